@@ -1,0 +1,190 @@
+"""Estimation: fuse UWB ranges and odometry over time (an extended Kalman filter).
+
+DESIGN.md, "How good is one two-module fix?": a single two-module fix has a good distance
+and a poor bearing, so formation error must not be driven by raw range noise. The filter
+state is ``[x, y, vx, vy]`` in the world frame; it predicts with the commanded
+acceleration (eq. (8)), corrects with the odometry velocity, and with every range from
+each of the robot's own modules to a fixed anchor. Ranges whose innovation is implausible
+(NLOS bias, outliers) are gated out and counted. Its covariance feeds the trigger's
+dead-band.
+
+Pure: no clock, no I/O; time steps and measurements are arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.uwb import multilaterate_modules
+
+__all__ = ["RangeEkf", "module_offsets"]
+
+FloatArray = NDArray[np.float64]
+
+
+def module_offsets(heading: float, l0: float) -> FloatArray:
+    """Offsets of modules A and B from the robot centre D.
+
+    Parameters
+    ----------
+    heading : float [rad, world]
+    l0 : float [m] baseline
+
+    Returns
+    -------
+    (2, 2) [m, world]
+        Row 0 is A at body (0, +l0/2), row 1 is B at body (0, -l0/2).
+
+    Notes
+    -----
+    The module layout of Fig. 1 of the paper.
+    """
+    left = np.array([-np.sin(heading), np.cos(heading)]) * (l0 / 2.0)
+    return np.stack([left, -left])
+
+
+@dataclass
+class RangeEkf:
+    """Constant-acceleration-input EKF on anchor ranges and odometry.
+
+    Parameters
+    ----------
+    range_sigma : float [m]
+        1-σ of a UWB range.
+    odom_sigma : float [m/s]
+        1-σ of the odometry velocity per axis.
+    accel_sigma : float [m/s²]
+        1-σ of the unmodelled acceleration (process noise).
+    gate_sigmas : float
+        Ranges whose normalised innovation exceeds this are rejected (and counted).
+    """
+
+    range_sigma: float
+    odom_sigma: float
+    accel_sigma: float
+    gate_sigmas: float = 5.0
+
+    def __post_init__(self) -> None:
+        self.x: FloatArray = np.zeros(4)
+        self.P: FloatArray = np.eye(4) * 1e6
+        self.initialised = False
+        #: ranges rejected by the innovation gate
+        self.rejected = 0
+        #: frames in which the filter had to be (re)started from a fresh fix
+        self.restarts = 0
+
+    @property
+    def position(self) -> FloatArray:
+        """(2,) [m, world]"""
+        return self.x[:2]
+
+    @property
+    def velocity(self) -> FloatArray:
+        """(2,) [m/s, world]"""
+        return self.x[2:]
+
+    @property
+    def sigma_position(self) -> float:
+        """1-σ of the position estimate [m]: the root of the largest eigenvalue."""
+        return float(np.sqrt(max(np.linalg.eigvalsh(self.P[:2, :2]).max(), 0.0)))
+
+    @property
+    def sigma_velocity(self) -> float:
+        """1-σ of the velocity estimate [m/s]."""
+        return float(np.sqrt(max(np.linalg.eigvalsh(self.P[2:, 2:]).max(), 0.0)))
+
+    def predict(self, u: FloatArray, h: float) -> None:
+        """Propagate over ``h`` seconds with the commanded acceleration ``u`` (2,) [m/s²].
+
+        Notes
+        -----
+        Exact discretisation of the double integrator of eq. (8).
+        """
+        if not self.initialised:
+            return
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = h
+        G = np.array([[0.5 * h * h, 0.0], [0.0, 0.5 * h * h], [h, 0.0], [0.0, h]])
+        self.x = F @ self.x + G @ u
+        q = self.accel_sigma**2
+        self.P = F @ self.P @ F.T + q * (G @ G.T)
+
+    def update(
+        self,
+        anchors: FloatArray,
+        ranges: FloatArray,
+        offsets: FloatArray,
+        odom_v: FloatArray | None,
+    ) -> None:
+        """Correct with anchor ranges and the odometry velocity.
+
+        Parameters
+        ----------
+        anchors : (M, 2) [m, world]
+            The anchor each range was measured to.
+        ranges : (M,) [m]
+        offsets : (M, 2) [m, world]
+            Offset from the robot centre of the own module that measured each range.
+        odom_v : (2,) [m/s, world] or None
+        """
+        ok = np.isfinite(ranges)
+        anchors, ranges, offsets = anchors[ok], ranges[ok], offsets[ok]
+        if not self.initialised and not self._start(anchors, ranges, offsets):
+            return
+        if len(ranges):
+            self._update_ranges(anchors, ranges, offsets)
+        if odom_v is not None and np.all(np.isfinite(odom_v)):
+            H = np.zeros((2, 4))
+            H[0, 2] = H[1, 3] = 1.0
+            self._correct(np.asarray(odom_v) - self.x[2:], H, np.eye(2) * self.odom_sigma**2)
+
+    def _start(self, anchors: FloatArray, ranges: FloatArray, offsets: FloatArray) -> bool:
+        """Initialise from a least-squares fix of the robot centre."""
+        if len(ranges) < 3:
+            return False
+        # Group ranges by module: multilaterate_modules takes a (K, M) table.
+        uniq, inv = np.unique(offsets, axis=0, return_inverse=True)
+        pts, idx_a = np.unique(anchors, axis=0, return_inverse=True)
+        table = np.full((len(uniq), len(pts)), np.nan)
+        table[inv.reshape(-1), idx_a.reshape(-1)] = ranges
+        fix = multilaterate_modules(pts, table, uniq, self.range_sigma)
+        if not fix.ok:
+            return False
+        self.x = np.concatenate([fix.position, np.zeros(2)])
+        self.P = np.diag([*np.diag(fix.covariance), 1.0, 1.0])
+        self.initialised = True
+        self.restarts += 1
+        return True
+
+    def _update_ranges(self, anchors: FloatArray, ranges: FloatArray, offsets: FloatArray) -> None:
+        mod = self.x[:2] + offsets
+        diff = mod - anchors
+        pred = np.linalg.norm(diff, axis=1)
+        pred = np.maximum(pred, 1e-6)
+        H = np.zeros((len(ranges), 4))
+        H[:, :2] = diff / pred[:, None]
+        innov = ranges - pred
+        # Gate each range on its own innovation variance (NLOS, outliers).
+        s = np.einsum("ij,jk,ik->i", H[:, :2], self.P[:2, :2], H[:, :2]) + self.range_sigma**2
+        good = np.abs(innov) <= self.gate_sigmas * np.sqrt(s)
+        self.rejected += int((~good).sum())
+        if good.sum() == 0:
+            return
+        if good.sum() < max(3, len(ranges) // 2) and self.sigma_position > 1.0:
+            # Lost: most ranges disagree with a vague estimate; start again.
+            self.initialised = False
+            self._start(anchors, ranges, offsets)
+            return
+        R = np.eye(int(good.sum())) * self.range_sigma**2
+        self._correct(innov[good], H[good], R)
+
+    def _correct(self, innov: FloatArray, H: FloatArray, R: FloatArray) -> None:
+        S = H @ self.P @ H.T + R
+        K = np.linalg.solve(S, H @ self.P).T
+        self.x = self.x + K @ innov
+        IKH = np.eye(4) - K @ H
+        # Joseph form: keeps P symmetric positive definite.
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T

@@ -1,0 +1,105 @@
+"""The agent's asyncio shell: one robot's bus I/O around its pure :class:`Brain`.
+
+One subscription carries, in arrival order, the robot's sensor frames, every robot's
+state broadcasts and the sim's clock events: processing them in that order is what makes
+lockstep deterministic (a neighbour's broadcast for frame k-1 is routed before the frame
+k that the sim sends only after every command for k-1). Liveliness tokens tell it which
+neighbours are lost, and when the sim is gone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+from agents.brain import Brain
+from protocol.bus import Bus
+from protocol.codec import TypedSubscription, encode
+from protocol.keys import Keys, robot_of
+from protocol.messages import AgentMessage, AgentStatus, SensorFrame, SimEvent, StateBroadcast
+from protocol.scenario import Scenario
+
+__all__ = ["run_agent"]
+
+log = logging.getLogger("agents")
+
+#: sim-time seconds between periodic status reports
+STATUS_PERIOD_S = 1.0
+
+
+def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> AgentStatus:
+    return AgentStatus(
+        robot=brain.robot,
+        frame=frame,
+        t=t,
+        triggers=brain.triggers,
+        heartbeats=brain.heartbeats,
+        mode=brain.mode,
+        mode_switches=brain.mode_switches,
+        dropped_messages=dropped,
+        final=final,
+        sources=brain.sources,
+    )
+
+
+async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> AgentStatus:
+    """Run robot ``robot`` until the sim ends the run (or disappears)."""
+    brain = Brain(scenario, robot)
+    sub: TypedSubscription[AgentMessage] = TypedSubscription(
+        bus.subscribe(keys.sensors(robot), keys.state(), keys.clock), AgentMessage
+    )
+    peers = bus.watch_liveliness(keys.alive())
+    sim_alive = bus.watch_liveliness(keys.sim_alive)
+    # The token last: the sim starts only when every agent's subscriptions are in place.
+    token = bus.declare_token(keys.alive(robot))
+    state_key, cmd_key, status_key = keys.state(robot), keys.cmd(robot), keys.status(robot)
+    frame_no, t, next_status = 0, 0.0, STATUS_PERIOD_S
+
+    async def watch_sim() -> None:
+        # The sim's token going away ends the run: wake the main loop by closing its inbox.
+        seen = False
+        async for ev in sim_alive:
+            seen |= ev.alive
+            if seen and not ev.alive:
+                log.warning("robot %d: the sim is gone; stopping", robot)
+                sub.close()
+                return
+
+    watcher = asyncio.create_task(watch_sim())
+    try:
+        while True:
+            for ev in peers.poll():
+                j = robot_of(ev.key)
+                if j is not None and j != robot and not ev.alive:
+                    brain.mark_lost(j)
+            batch = await sub.batch()
+            if not batch:
+                break
+            for _, msg in batch:
+                match msg:
+                    case StateBroadcast():
+                        brain.receive(msg)
+                    case SensorFrame(robot=r) if r == robot:
+                        step = brain.step(msg)
+                        if step.broadcast is not None:
+                            bus.publish(state_key, encode(step.broadcast))
+                        bus.publish(cmd_key, encode(step.command))
+                        frame_no, t = msg.frame, msg.t
+                        if t >= next_status:
+                            next_status += STATUS_PERIOD_S
+                            bus.publish(
+                                status_key, encode(_status(brain, frame_no, t, sub.dropped, False))
+                            )
+                    case SimEvent(kind="end"):
+                        final = _status(brain, msg.frame, msg.t, sub.dropped, True)
+                        bus.publish(status_key, encode(final))
+                        return final
+                    case _:
+                        pass
+        return _status(brain, frame_no, t, sub.dropped, True)
+    finally:
+        watcher.cancel()
+        token.undeclare()
+        sub.close()
+        peers.close()
+        sim_alive.close()

@@ -1,0 +1,688 @@
+"""Event triggers: when robot i broadcasts its state, eqs. (12)-(14) of the paper.
+
+The agent evaluates its trigger once per frame (every UWB refresh period ``h``) with a
+:class:`TriggerInput` and broadcasts its state only when :meth:`Trigger.decide` returns
+a :class:`Firing`. Neighbours hold the last broadcast value (zero-order hold) until the
+next one. When a trigger fires it has already recorded the input as the last broadcast
+``(t_k, δ(t_k), x̄(t_k), v̄(t_k))``.
+
+Four rules share that interface:
+
+``PaperTrigger``
+    eqs. (12)-(14) exactly as written. On noisy estimates it fires on almost every frame
+    once ``δ(t_k) ≈ 0`` (its threshold goes to zero: Zeno behaviour, bounded only by
+    the frame sampling).
+``GuardedTrigger``
+    the product default: the paper's relative threshold on the hold error of the
+    broadcast state ``x̄``, plus an absolute dead-band from the estimate's uncertainty, a
+    heartbeat (maximum silence) and a minimum interval.
+``DynamicTrigger``
+    Girard's dynamic triggering (IEEE TAC 60(7), 2015) on the guarded rule's quantities:
+    an internal budget ``η >= 0`` lets marginal threshold crossings pass.
+``PeriodicTrigger``
+    fires every frame: the baseline the bandwidth benchmark compares against.
+
+Everything here is pure: time, parameters and signals are arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final, Literal, Protocol, get_args
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "RULES",
+    "TIME_EPS_S",
+    "DynamicTrigger",
+    "Firing",
+    "FiringReason",
+    "GuardedTrigger",
+    "PaperTrigger",
+    "PeriodicTrigger",
+    "Trigger",
+    "TriggerInput",
+    "make_trigger",
+]
+
+TIME_EPS_S: Final[float] = 1e-9
+"""[s] Slack in time comparisons, so frames at multiples of ``h`` are not missed by
+float rounding (``0.1 * 3 < 0.3``)."""
+
+FiringReason = Literal["first", "threshold", "heartbeat", "periodic"]
+"""Why a trigger fired: the first evaluation, its threshold condition, the maximum
+silence, or the periodic baseline."""
+
+_REASONS: Final[tuple[str, ...]] = get_args(FiringReason)
+
+RULES: Final[tuple[str, ...]] = ("paper", "guarded", "dynamic", "periodic")
+"""Rule names accepted by :func:`make_trigger`."""
+
+
+def _vector(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    arr = np.array(value, dtype=np.float64)  # a private copy: the caller may reuse its buffer
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D vector, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _nonneg(value: float, name: str, unit: str) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0:
+        raise ValueError(f"{name} must be finite and >= 0 [{unit}], got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class TriggerInput:
+    """What the trigger sees at one frame.
+
+    Parameters
+    ----------
+    t : float [s]
+        Sim time of this frame; strictly increasing from one :meth:`Trigger.decide`
+        call to the next.
+    delta_x : (2,) [m]
+        ``δ_ix(t)``, the formation error of eq. (11), computed with the neighbours' held
+        states.
+    delta_v : (2,) [m/s]
+        ``δ_iv(t)``.
+    state_x : (2,) [m, world]
+        ``x̄_i(t) = x_i - x_0(t) - x_di``, the error coordinates of eq. (15): what is
+        broadcast.
+    state_v : (2,) [m/s, world]
+        ``v̄_i(t) = v_i - v_0(t)``.
+    sigma_x : float [m]
+        1-σ (per axis) uncertainty of the position estimate.
+    sigma_v : float [m/s]
+        1-σ (per axis) uncertainty of the velocity estimate.
+
+    Notes
+    -----
+    The signals of eqs. (11)-(15) of the paper at one sampling instant. Any common
+    dimension ``n >= 1`` works (the paper has ``x_i ∈ R^n``); this project uses 2. The
+    arrays are copied and made read-only, so a recorded broadcast cannot change under
+    the trigger. Raises ``ValueError`` on bad shapes or non-finite values.
+    """
+
+    t: float
+    delta_x: NDArray[np.float64]
+    delta_v: NDArray[np.float64]
+    state_x: NDArray[np.float64]
+    state_v: NDArray[np.float64]
+    sigma_x: float = 0.0
+    sigma_v: float = 0.0
+
+    def __post_init__(self) -> None:
+        t = float(self.t)
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite [s], got {self.t!r}")
+        object.__setattr__(self, "t", t)
+        shape: tuple[int, ...] | None = None
+        for name in ("delta_x", "delta_v", "state_x", "state_v"):
+            arr = _vector(getattr(self, name), name)
+            if shape is not None and arr.shape != shape:
+                raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
+            shape = arr.shape
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "sigma_x", _nonneg(self.sigma_x, "sigma_x", "m"))
+        object.__setattr__(self, "sigma_v", _nonneg(self.sigma_v, "sigma_v", "m/s"))
+
+
+@dataclass(frozen=True)
+class Firing:
+    """A decision to broadcast.
+
+    Parameters
+    ----------
+    reason : {"first", "threshold", "heartbeat", "periodic"}
+        ``"first"``: the first evaluation always broadcasts. ``"threshold"``: the rule's
+        condition (eq. (14) for the paper's rule, its guarded or dynamic variant
+        otherwise). ``"heartbeat"``: the maximum silence was reached. ``"periodic"``:
+        the every-frame baseline.
+
+    Notes
+    -----
+    A firing is a trigger instant ``t_{k+1}`` of eq. (14) of the paper.
+    """
+
+    reason: FiringReason
+
+    def __post_init__(self) -> None:
+        if self.reason not in _REASONS:
+            raise ValueError(f"unknown firing reason {self.reason!r}; expected one of {_REASONS}")
+
+
+class Trigger(Protocol):
+    """The interface of every rule.
+
+    Attributes
+    ----------
+    counts : dict[str, int]
+        Firings so far by reason; their sum is the number of broadcasts.
+    frames : int
+        Number of :meth:`decide` calls (frames evaluated).
+    last : TriggerInput or None
+        The last broadcast ``(t_k, δ(t_k), x̄(t_k), v̄(t_k))``, None before the first.
+
+    Notes
+    -----
+    One trigger per robot; the mechanism of eqs. (12)-(14) of the paper, sampled at
+    the UWB frames.
+    """
+
+    counts: dict[str, int]
+    frames: int
+    last: TriggerInput | None
+
+    def decide(self, inp: TriggerInput) -> Firing | None:
+        """Evaluate the rule at this frame.
+
+        Parameters
+        ----------
+        inp : TriggerInput
+            This frame's signals; ``inp.t`` strictly greater than at the previous call.
+
+        Returns
+        -------
+        Firing or None
+            A Firing means: broadcast ``x̄_i(t), v̄_i(t)`` now; ``inp`` has then been
+            recorded as the last broadcast. None: stay silent (neighbours hold).
+
+        Raises
+        ------
+        ValueError
+            If time does not increase or the state dimension changes.
+
+        Notes
+        -----
+        One sampled evaluation of eq. (14) of the paper (or of its variant).
+        """
+        ...
+
+
+class _Base:
+    """Shared bookkeeping: counts, the last broadcast, time checks."""
+
+    _reasons: tuple[FiringReason, ...] = ("first", "threshold")
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = dict.fromkeys(self._reasons, 0)
+        self.frames: int = 0
+        self.last: TriggerInput | None = None
+        self._t_prev: float | None = None
+
+    def _step_time(self, inp: TriggerInput) -> float | None:
+        """Check monotonic time, count the frame; return the previous frame's time."""
+        prev = self._t_prev
+        if prev is not None and not inp.t > prev:
+            raise ValueError(f"frame time must increase strictly: got t={inp.t!r} after t={prev!r}")
+        if self.last is not None and inp.state_x.shape != self.last.state_x.shape:
+            raise ValueError(
+                f"state dimension changed from {self.last.state_x.shape} to {inp.state_x.shape}"
+            )
+        self._t_prev = inp.t
+        self.frames += 1
+        return prev
+
+    def _fire(self, inp: TriggerInput, reason: FiringReason) -> Firing:
+        self.last = inp
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        return Firing(reason)
+
+
+def _norm(v: NDArray[np.float64]) -> float:
+    return float(np.linalg.norm(v))
+
+
+def _positive(value: float, name: str) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return v
+
+
+def _silence_limits(heartbeat_s: float, min_interval_s: float) -> tuple[float, float]:
+    hb = float(heartbeat_s)
+    if math.isnan(hb) or hb <= 0.0:
+        raise ValueError(f"heartbeat_s must be > 0 [s] (math.inf: none), got {heartbeat_s!r}")
+    mi = _nonneg(min_interval_s, "min_interval_s", "s")
+    if mi > hb:
+        raise ValueError(
+            f"min_interval_s ({mi}) must not exceed heartbeat_s ({hb}): the heartbeat "
+            "could never be honoured"
+        )
+    return hb, mi
+
+
+class PaperTrigger(_Base):
+    """The paper's trigger, eqs. (12)-(14), exactly as written.
+
+    Parameters
+    ----------
+    alpha : float
+        Relative threshold ``α > 0`` on the position channel.
+    beta : float
+        Relative threshold ``β > 0`` on the velocity channel.
+
+    Notes
+    -----
+    Implements eqs. (12)-(14) of the paper. With ``t_k`` the last broadcast,
+    ``e_ix(t) = δ_ix(t) - δ_ix(t_k)``, ``f_ix(t) = ‖e_ix(t)‖ - α‖δ_ix(t_k)‖`` (12),
+    ``f_iv(t) = ‖e_iv(t)‖ - β‖δ_iv(t_k)‖`` (13), and the robot broadcasts at the first
+    frame where ``f_ix > 0`` or ``f_iv > 0`` (14; the infimum over continuous time
+    becomes the first sampled frame). No dead-band and no heartbeat: once ``δ(t_k) ≈ 0``
+    the threshold is ≈ 0 and any estimation noise fires it, frame after frame (Zeno
+    behaviour, only bounded below by the frame period ``h``). Kept for comparison; use
+    :class:`GuardedTrigger` on real, noisy estimates. A robot whose ``δ`` never changes
+    never broadcasts again.
+    """
+
+    _reasons = ("first", "threshold")
+
+    def __init__(self, alpha: float, beta: float) -> None:
+        super().__init__()
+        self.alpha = _positive(alpha, "alpha")
+        self.beta = _positive(beta, "beta")
+
+    def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
+        """The trigger functions against the last broadcast, without recording anything.
+
+        Parameters
+        ----------
+        inp : TriggerInput
+            This frame's signals.
+
+        Returns
+        -------
+        (f_ix [m], f_iv [m/s]) or None
+            None before the first broadcast.
+
+        Notes
+        -----
+        Implements eqs. (12)-(13) of the paper: ``f_ix = ‖δ_ix(t) - δ_ix(t_k)‖ -
+        α‖δ_ix(t_k)‖``, ``f_iv`` likewise with β.
+        """
+        last = self.last
+        if last is None:
+            return None
+        f_x = _norm(inp.delta_x - last.delta_x) - self.alpha * _norm(last.delta_x)
+        f_v = _norm(inp.delta_v - last.delta_v) - self.beta * _norm(last.delta_v)
+        return f_x, f_v
+
+    def decide(self, inp: TriggerInput) -> Firing | None:
+        """Fire ``"first"`` on the first call, then ``"threshold"`` when f_ix or f_iv > 0.
+
+        Notes
+        -----
+        Implements eq. (14) of the paper, sampled at this frame; see :meth:`Trigger.decide`.
+        """
+        self._step_time(inp)
+        m = self.margins(inp)
+        if m is None:
+            return self._fire(inp, "first")
+        if m[0] > 0.0 or m[1] > 0.0:
+            return self._fire(inp, "threshold")
+        return None
+
+
+class GuardedTrigger(_Base):
+    """The paper's relative threshold on the broadcast state, with dead-band and heartbeat.
+
+    At each frame ``t`` with last broadcast ``t_k`` and silence ``s = t - t_k``:
+
+    * nothing if ``s < min_interval_s`` (heartbeat included);
+    * ``"threshold"`` if ``‖x̄_i(t) - x̄_i(t_k)‖ > α‖δ_ix(t_k)‖ + d·σ_x`` or
+      ``‖v̄_i(t) - v̄_i(t_k)‖ > β‖δ_iv(t_k)‖ + d·σ_v`` (``d = deadband_sigmas``, σ of the
+      current frame);
+    * otherwise ``"heartbeat"`` if ``s >= heartbeat_s``.
+
+    Time comparisons allow :data:`TIME_EPS_S` of slack. Called once per frame, so two
+    firings are always at least one frame apart, and the longest silence is
+    ``heartbeat_s`` rounded up to a whole frame.
+
+    Parameters
+    ----------
+    alpha : float
+        Relative threshold ``α >= 0`` on the position channel (the paper's α).
+    beta : float
+        Relative threshold ``β >= 0`` on the velocity channel (the paper's β).
+    deadband_sigmas : float
+        Absolute dead-band in units of the estimate's 1-σ, ``>= 0``. If successive
+        estimates had independent Gaussian errors of σ per axis (2-D), the hold error of
+        a still robot would exceed ``d·σ`` on a fraction ``exp(-d²/4)`` of the frames:
+        37 % for d = 2, 10.5 % for d = 3, 1.8 % for d = 4. Filtered estimates are
+        correlated from frame to frame and fire less.
+    heartbeat_s : float [s]
+        Maximum silence, ``> 0`` (``math.inf``: none); lets neighbours tell a quiet robot
+        from a dead one and bounds the age of what they hold.
+    min_interval_s : float [s]
+        Minimum time between two broadcasts, ``0 <= min_interval_s <= heartbeat_s``.
+
+    Notes
+    -----
+    Implements eqs. (12)-(14) of the paper, adapted to noisy estimates. Why the hold
+    error of ``x̄`` and not the paper's ``e_ix``: what the neighbours hold is
+    ``x̄_i(t_k)`` (and ``v̄_i(t_k)``), and the error robot i's silence causes in a
+    neighbour j's ``δ_jx`` is exactly ``a_ji (x̄_i(t) - x̄_i(t_k))``. In error
+    coordinates (eq. (15)) a held ``x̄_i`` stays accurate while robot i tracks, so the
+    hold error stays small and broadcasts are needed only when something actually
+    changes (DESIGN.md, "What to broadcast"). The paper's ``e_ix`` also moves when a
+    *neighbour* broadcasts, which tells the others nothing new about robot i. With the
+    neighbours' held states fixed, ``δ_ix`` changes by ``(deg_i + c_i0) Δx̄_i``
+    (``deg_i = Σ_j a_ij``), so the paper's condition ``‖e_ix‖ > α‖δ_ix(t_k)‖`` is this
+    rule's ``‖Δx̄_i‖ > α'‖δ_ix(t_k)‖`` with ``α' = α / (deg_i + c_i0)``: the same α is
+    a looser threshold here by the factor ``deg_i + c_i0``. The dead-band keeps the
+    threshold away from zero as ``δ(t_k) → 0`` (no Zeno chatter on noise), the heartbeat
+    bounds the silence, and frame sampling bounds the inter-event time below by ``h``.
+    """
+
+    _reasons = ("first", "threshold", "heartbeat")
+
+    def __init__(
+        self,
+        alpha: float = 0.2,
+        beta: float = 0.2,
+        deadband_sigmas: float = 3.0,
+        heartbeat_s: float = 10.0,
+        min_interval_s: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.alpha = _nonneg(alpha, "alpha", "1")
+        self.beta = _nonneg(beta, "beta", "1")
+        self.deadband_sigmas = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
+        self.heartbeat_s, self.min_interval_s = _silence_limits(heartbeat_s, min_interval_s)
+
+    def thresholds(self, inp: TriggerInput) -> tuple[float, float] | None:
+        """The hold-error thresholds at this frame.
+
+        Parameters
+        ----------
+        inp : TriggerInput
+            This frame's signals (its ``sigma_x``, ``sigma_v`` set the dead-band).
+
+        Returns
+        -------
+        (thr_x [m], thr_v [m/s]) or None
+            ``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)``; None before the first
+            broadcast.
+
+        Notes
+        -----
+        The relative thresholds of eqs. (12)-(13) of the paper plus the dead-band.
+        """
+        last = self.last
+        if last is None:
+            return None
+        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
+        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
+        return thr_x, thr_v
+
+    def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
+        """Hold errors minus :meth:`thresholds`, without recording anything.
+
+        Parameters
+        ----------
+        inp : TriggerInput
+            This frame's signals.
+
+        Returns
+        -------
+        (m_x [m], m_v [m/s]) or None
+            ``‖x̄_i(t) - x̄_i(t_k)‖ - thr_x`` and ``‖v̄_i(t) - v̄_i(t_k)‖ - thr_v``; a
+            positive value fires (heartbeat and minimum interval aside). None before the
+            first broadcast.
+
+        Notes
+        -----
+        The guarded counterpart of ``f_ix``, ``f_iv`` of eqs. (12)-(13) of the paper.
+        """
+        last = self.last
+        thr = self.thresholds(inp)
+        if last is None or thr is None:
+            return None
+        return (
+            _norm(inp.state_x - last.state_x) - thr[0],
+            _norm(inp.state_v - last.state_v) - thr[1],
+        )
+
+    def decide(self, inp: TriggerInput) -> Firing | None:
+        """Apply the rule at this frame (see the class docstring).
+
+        Notes
+        -----
+        Eq. (14) of the paper, guarded; see :meth:`Trigger.decide`.
+        """
+        self._step_time(inp)
+        last = self.last
+        m = self.margins(inp)
+        if last is None or m is None:
+            return self._fire(inp, "first")
+        silence = inp.t - last.t
+        if silence < self.min_interval_s - TIME_EPS_S:
+            return None
+        if m[0] > 0.0 or m[1] > 0.0:
+            return self._fire(inp, "threshold")
+        if silence >= self.heartbeat_s - TIME_EPS_S:
+            return self._fire(inp, "heartbeat")
+        return None
+
+
+class DynamicTrigger(_Base):
+    """Girard's dynamic event trigger on the guarded rule's quantities.
+
+    Per channel, with the hold error of the broadcast state and the guarded rule's
+    threshold (:meth:`GuardedTrigger.thresholds`),
+
+    ``W_x = (α‖δ_ix(t_k)‖ + d σ_x)² - ‖x̄_i(t) - x̄_i(t_k)‖²``  [m²],
+    ``W_v = (β‖δ_iv(t_k)‖ + d σ_v)² - ‖v̄_i(t) - v̄_i(t_k)‖²``  [m²/s²],
+
+    an internal variable ``η_c >= 0`` integrates ``dη_c/dt = -λ η_c + W_c`` (forward Euler
+    over the frame step ``h = t - t_prev``, with ``W_c`` of the previous frame, after its
+    reset if it fired) and the rule fires ``"threshold"`` when
+    ``η_c + θ W_c < 0`` for either channel. The dead-band, heartbeat and minimum interval
+    act exactly as in :class:`GuardedTrigger`.
+
+    Parameters
+    ----------
+    alpha, beta : float
+        Relative thresholds ``>= 0``; ``α²`` and ``β²`` play the role of Girard's σ in
+        ``σ‖δ‖² - ‖e‖²``.
+    deadband_sigmas : float
+        Absolute dead-band in units of the estimate's 1-σ, ``>= 0`` (see GuardedTrigger).
+    heartbeat_s : float [s]
+        Maximum silence, ``> 0`` (``math.inf``: none).
+    min_interval_s : float [s]
+        Minimum time between broadcasts, ``<= heartbeat_s``.
+    dynamic_lambda : float [1/s]
+        Decay rate ``λ > 0`` of η: how fast the budget saved during quiet periods is
+        forgotten (its memory is about ``1/λ`` seconds).
+    dynamic_theta : float [s]
+        Weight ``θ > 0`` of the instantaneous condition. ``θ → ∞`` gives back the static
+        (guarded) rule; small θ lets η absorb longer or larger threshold violations.
+    eta0 : float
+        Initial ``η_x = η_v >= 0`` [m², m²/s²].
+
+    Notes
+    -----
+    Implements eqs. (12)-(14) of the paper with the dynamic triggering mechanism of
+    A. Girard, "Dynamic triggering mechanisms for event-triggered control", IEEE TAC
+    60(7):1992-1997, 2015: ``dη/dt = -β(η) + σα(|x|) - γ(|e|)``, fire when
+    ``η + θ(σα(|x|) - γ(|e|)) < 0``, here with ``β(η) = λη``, quadratic α and γ, and
+    the paper's ``δ(t_k)`` in place of the state. Since ``η >= 0``, the rule can only
+    fire ``"threshold"`` where the static condition ``W_c < 0`` holds, i.e. where the
+    guarded rule would; it lets through crossings the budget η can pay for. One η per
+    channel because ``W_x`` and ``W_v`` have different units. In continuous time
+    ``η`` stays >= 0 by construction; the Euler step could overshoot below zero when
+    ``h(λ + 1/θ) > 1``, so η is projected back onto ``η >= 0`` after each step.
+    """
+
+    _reasons = ("first", "threshold", "heartbeat")
+
+    def __init__(
+        self,
+        alpha: float = 0.2,
+        beta: float = 0.2,
+        deadband_sigmas: float = 3.0,
+        heartbeat_s: float = 10.0,
+        min_interval_s: float = 0.0,
+        dynamic_lambda: float = 1.0,
+        dynamic_theta: float = 1.0,
+        eta0: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.alpha = _nonneg(alpha, "alpha", "1")
+        self.beta = _nonneg(beta, "beta", "1")
+        self.deadband_sigmas = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
+        self.heartbeat_s, self.min_interval_s = _silence_limits(heartbeat_s, min_interval_s)
+        self.dynamic_lambda = _positive(dynamic_lambda, "dynamic_lambda")
+        self.dynamic_theta = _positive(dynamic_theta, "dynamic_theta")
+        e0 = _nonneg(eta0, "eta0", "m²")
+        self._eta = np.array([e0, e0], dtype=np.float64)
+        self._w_prev = np.zeros(2, dtype=np.float64)
+
+    @property
+    def eta(self) -> tuple[float, float]:
+        """Current ``(η_x [m²], η_v [m²/s²])``, both >= 0.
+
+        Notes
+        -----
+        Girard's internal variable, one per channel of eqs. (12)-(13) of the paper.
+        """
+        return float(self._eta[0]), float(self._eta[1])
+
+    def _w(self, inp: TriggerInput, last: TriggerInput) -> NDArray[np.float64]:
+        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
+        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
+        ex = _norm(inp.state_x - last.state_x)
+        ev = _norm(inp.state_v - last.state_v)
+        return np.array([thr_x * thr_x - ex * ex, thr_v * thr_v - ev * ev], dtype=np.float64)
+
+    def decide(self, inp: TriggerInput) -> Firing | None:
+        """Update η over the frame step and apply the rule (see the class docstring).
+
+        Notes
+        -----
+        Eq. (14) of the paper with Girard's dynamic condition; see :meth:`Trigger.decide`.
+        """
+        t_prev = self._step_time(inp)
+        last = self.last
+        if t_prev is None or last is None:
+            first = self._fire(inp, "first")
+            self._w_prev = self._w(inp, inp)
+            return first
+        h = inp.t - t_prev
+        eta = self._eta + h * (-self.dynamic_lambda * self._eta + self._w_prev)
+        self._eta = np.maximum(eta, 0.0)
+        w = self._w(inp, last)
+        silence = inp.t - last.t
+        fired: Firing | None = None
+        if silence >= self.min_interval_s - TIME_EPS_S:
+            if np.any(self._eta + self.dynamic_theta * w < 0.0):
+                fired = self._fire(inp, "threshold")
+            elif silence >= self.heartbeat_s - TIME_EPS_S:
+                fired = self._fire(inp, "heartbeat")
+        self._w_prev = self._w(inp, inp) if fired is not None else w
+        return fired
+
+
+class PeriodicTrigger(_Base):
+    """Broadcast every frame: the baseline.
+
+    Notes
+    -----
+    The time-triggered counterpart of eqs. (12)-(14) of the paper: every sampling
+    instant is a trigger instant. The first call fires ``"first"``, the others
+    ``"periodic"``; ``sum(counts.values()) == frames``.
+    """
+
+    _reasons = ("first", "periodic")
+
+    def decide(self, inp: TriggerInput) -> Firing | None:
+        """Always fire.
+
+        Notes
+        -----
+        Every frame is a trigger instant of eq. (14) of the paper.
+        """
+        self._step_time(inp)
+        return self._fire(inp, "first" if self.last is None else "periodic")
+
+
+def make_trigger(
+    rule: str,
+    *,
+    alpha: float = 0.2,
+    beta: float = 0.2,
+    heartbeat_s: float = 10.0,
+    deadband_sigmas: float = 3.0,
+    min_interval_s: float = 0.0,
+    dynamic_lambda: float = 1.0,
+    dynamic_theta: float = 1.0,
+    dynamic_eta0: float = 0.0,
+) -> Trigger:
+    """Build a trigger by rule name.
+
+    Parameters
+    ----------
+    rule : {"paper", "guarded", "dynamic", "periodic"}
+        Which rule (see the module docstring).
+    alpha, beta : float
+        Relative thresholds of eqs. (12)-(13); > 0 for "paper", >= 0 otherwise.
+    heartbeat_s : float [s]
+        Maximum silence of "guarded" and "dynamic" (``math.inf``: none).
+    deadband_sigmas : float
+        Dead-band of "guarded" and "dynamic", in 1-σ of the estimate.
+    min_interval_s : float [s]
+        Minimum time between broadcasts of "guarded" and "dynamic".
+    dynamic_lambda : float [1/s]
+        Decay rate λ of "dynamic".
+    dynamic_theta : float [s]
+        Weight θ of "dynamic".
+    dynamic_eta0 : float
+        Initial η of "dynamic".
+
+    Returns
+    -------
+    Trigger
+        A fresh trigger (one per robot).
+
+    Raises
+    ------
+    ValueError
+        Unknown rule, or any parameter out of its range. Every parameter is validated,
+        also those the chosen rule does not use (they are then ignored), so one
+        configuration record can build any rule.
+
+    Notes
+    -----
+    Selects among eqs. (12)-(14) of the paper as written ("paper") and the variants
+    documented in :class:`GuardedTrigger` and :class:`DynamicTrigger`.
+    """
+    if rule not in RULES:
+        raise ValueError(f"unknown trigger rule {rule!r}; expected one of {RULES}")
+    # Validate everything up front, whatever the rule.
+    guarded = GuardedTrigger(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
+    dynamic = DynamicTrigger(
+        alpha,
+        beta,
+        deadband_sigmas,
+        heartbeat_s,
+        min_interval_s,
+        dynamic_lambda,
+        dynamic_theta,
+        dynamic_eta0,
+    )
+    if rule == "paper":
+        return PaperTrigger(alpha, beta)
+    if rule == "guarded":
+        return guarded
+    if rule == "dynamic":
+        return dynamic
+    return PeriodicTrigger()

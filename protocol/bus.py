@@ -1,0 +1,214 @@
+"""The Bus: the one transport interface the shells talk to.
+
+Two implementations: :class:`protocol.memory_bus.MemoryBus` (one process, for unit tests
+and ``--transport memory``) and :class:`protocol.zenoh_bus.ZenohBus` (the network). The
+core (sim and agent shells, tap) takes a Bus as an argument and never knows which.
+
+Delivery into asyncio goes through :class:`Inbox`: a bounded deque filled from any thread,
+with one loop wake-up per burst rather than per sample (``../shared/notes/zenoh.md``:
+10x the throughput of one ``call_soon_threadsafe`` per sample). A full inbox drops its
+oldest item and counts it: nothing is lost silently.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+__all__ = [
+    "Bus",
+    "BusError",
+    "Inbox",
+    "LivelinessEvent",
+    "Sample",
+    "Subscription",
+    "Token",
+]
+
+T = TypeVar("T")
+
+
+class BusError(RuntimeError):
+    """A transport failure, translated at the boundary (the backend's error is the cause)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One message as it came off the bus."""
+
+    key: str
+    payload: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class LivelinessEvent:
+    """A liveliness token appeared (``alive``) or went away."""
+
+    key: str
+    alive: bool
+
+
+class Inbox(Generic[T]):
+    """A bounded, thread-safe queue that wakes an asyncio loop once per burst.
+
+    ``push`` may be called from any thread (a zenoh callback) or from the loop itself.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int = 65536) -> None:
+        self._loop = loop
+        self._items: collections.deque[T] = collections.deque()
+        self._capacity = capacity
+        self._event = asyncio.Event()
+        self._wake_pending = False
+        self._lock = threading.Lock()
+        self._closed = False
+        #: items dropped because the consumer fell ``capacity`` behind
+        self.overflowed = 0
+
+    def push(self, item: T) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            if len(self._items) >= self._capacity:
+                self._items.popleft()
+                self.overflowed += 1
+            self._items.append(item)
+            if self._wake_pending:
+                return
+            self._wake_pending = True
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self._loop:
+            self._wake()
+        else:
+            # A late callback after the loop closed has nobody to wake.
+            with contextlib.suppress(RuntimeError):
+                self._loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
+        with self._lock:
+            self._wake_pending = False
+        self._event.set()
+
+    def close(self) -> None:
+        """Stop accepting items and release a waiting consumer."""
+        with self._lock:
+            self._closed = True
+        with contextlib.suppress(RuntimeError):
+            self._loop.call_soon_threadsafe(self._event.set)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def drain(self) -> list[T]:
+        """Everything queued now, oldest first (never blocks)."""
+        out: list[T] = []
+        pop = self._items.popleft
+        try:
+            while True:
+                out.append(pop())
+        except IndexError:
+            return out
+
+    async def get_batch(self) -> list[T]:
+        """Wait until something is queued (or the inbox is closed) and return it all."""
+        while True:
+            batch = self.drain()
+            if batch or self._closed:
+                return batch
+            self._event.clear()
+            batch = self.drain()
+            if batch:
+                return batch
+            await self._event.wait()
+
+
+class Subscription(Generic[T]):
+    """An async iterator over what arrives on one or more key expressions, in order."""
+
+    def __init__(self, inbox: Inbox[T], on_close: Callable[[], None] | None = None) -> None:
+        self._inbox = inbox
+        self._on_close = on_close
+        self._pending: collections.deque[T] = collections.deque()
+
+    @property
+    def overflowed(self) -> int:
+        """Items lost because this subscriber fell behind its capacity."""
+        return self._inbox.overflowed
+
+    def __aiter__(self) -> AsyncIterator[T]:
+        return self
+
+    async def __anext__(self) -> T:
+        if not self._pending:
+            batch = await self._inbox.get_batch()
+            if not batch:
+                raise StopAsyncIteration
+            self._pending.extend(batch)
+        return self._pending.popleft()
+
+    def poll(self) -> list[T]:
+        """Whatever has arrived, without waiting (possibly nothing)."""
+        out = list(self._pending)
+        self._pending.clear()
+        out.extend(self._inbox.drain())
+        return out
+
+    async def batch(self) -> list[T]:
+        """The next burst of items (empty once closed): one wake-up, many messages."""
+        if self._pending:
+            out = list(self._pending)
+            self._pending.clear()
+            out.extend(self._inbox.drain())
+            return out
+        return await self._inbox.get_batch()
+
+    def close(self) -> None:
+        """Stop delivery and undeclare the backend's subscriber. Safe to call twice."""
+        self._inbox.close()
+        if self._on_close is not None:
+            on_close, self._on_close = self._on_close, None
+            on_close()
+
+
+class Token(ABC):
+    """A liveliness token; undeclared explicitly or when its bus closes."""
+
+    @abstractmethod
+    def undeclare(self) -> None: ...
+
+
+class Bus(ABC):
+    """Publish bytes on keys, subscribe to key expressions, hold liveliness tokens."""
+
+    @abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` on ``key``. Never blocks the loop for long."""
+
+    @abstractmethod
+    def subscribe(self, *exprs: str, capacity: int = 65536) -> Subscription[Sample]:
+        """One ordered stream of everything matching any of ``exprs``.
+
+        Must be called from inside the running event loop.
+        """
+
+    @abstractmethod
+    def declare_token(self, key: str) -> Token:
+        """Announce that this participant is alive under ``key``."""
+
+    @abstractmethod
+    def watch_liveliness(self, expr: str) -> Subscription[LivelinessEvent]:
+        """Tokens matching ``expr``: the ones alive now first, then appear/disappear events."""
+
+    @abstractmethod
+    async def close(self) -> None:
+        """Undeclare everything and release the transport. Safe to call twice."""

@@ -1,0 +1,135 @@
+"""An in-process bus: a test double that is product code (``--transport memory``).
+
+All participants of one :class:`MemoryHub` share an event loop. Delivery is immediate and
+in publication order, with the same key-expression semantics as zenoh
+(:func:`protocol.keys.intersects`), so the shells behave as they do over the network.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+
+from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
+from protocol.keys import intersects
+
+__all__ = ["MemoryBus", "MemoryHub"]
+
+
+@dataclass
+class _Route:
+    exprs: tuple[str, ...]
+    inbox: Inbox[Sample]
+
+
+@dataclass
+class _Watch:
+    expr: str
+    inbox: Inbox[LivelinessEvent]
+
+
+@dataclass
+class MemoryHub:
+    """The shared medium: routes, tokens, and per-key traffic counters."""
+
+    routes: list[_Route] = field(default_factory=list)
+    watches: list[_Watch] = field(default_factory=list)
+    tokens: dict[str, int] = field(default_factory=dict)
+
+    def bus(self) -> MemoryBus:
+        """A new participant."""
+        return MemoryBus(self)
+
+    def _set_token(self, key: str, delta: int) -> None:
+        before = self.tokens.get(key, 0)
+        after = before + delta
+        if after:
+            self.tokens[key] = after
+        else:
+            self.tokens.pop(key, None)
+        if (before == 0) != (after == 0):
+            for w in list(self.watches):
+                if intersects(w.expr, key):
+                    w.inbox.push(LivelinessEvent(key, after > 0))
+
+
+class _MemoryToken(Token):
+    def __init__(self, bus: MemoryBus, key: str) -> None:
+        self._bus, self._key, self._live = bus, key, True
+
+    def undeclare(self) -> None:
+        if self._live:
+            self._live = False
+            self._bus._tokens.discard(self)
+            self._bus._hub._set_token(self._key, -1)
+
+
+class MemoryBus(Bus):
+    """One participant on a :class:`MemoryHub`."""
+
+    def __init__(self, hub: MemoryHub) -> None:
+        self._hub = hub
+        self._routes: list[_Route] = []
+        self._watches: list[_Watch] = []
+        self._tokens: set[_MemoryToken] = set()
+        self._closed = False
+
+    def _check(self) -> None:
+        if self._closed:
+            raise BusError("bus is closed")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check()
+        sample = Sample(key, bytes(payload))
+        for r in self._hub.routes:
+            if any(intersects(e, key) for e in r.exprs):
+                r.inbox.push(sample)
+
+    def subscribe(self, *exprs: str, capacity: int = 65536) -> Subscription[Sample]:
+        self._check()
+        route = _Route(exprs, Inbox(asyncio.get_running_loop(), capacity))
+        self._hub.routes.append(route)
+        self._routes.append(route)
+
+        def undeclare() -> None:
+            if route in self._hub.routes:
+                self._hub.routes.remove(route)
+
+        return Subscription(route.inbox, undeclare)
+
+    def declare_token(self, key: str) -> Token:
+        self._check()
+        tok = _MemoryToken(self, key)
+        self._tokens.add(tok)
+        self._hub._set_token(key, +1)
+        return tok
+
+    def watch_liveliness(self, expr: str) -> Subscription[LivelinessEvent]:
+        self._check()
+        watch = _Watch(expr, Inbox(asyncio.get_running_loop()))
+        for key in sorted(self._hub.tokens):
+            if intersects(expr, key):
+                watch.inbox.push(LivelinessEvent(key, True))
+        self._hub.watches.append(watch)
+        self._watches.append(watch)
+
+        def undeclare() -> None:
+            if watch in self._hub.watches:
+                self._hub.watches.remove(watch)
+
+        return Subscription(watch.inbox, undeclare)
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        for tok in list(self._tokens):
+            tok.undeclare()
+        for r in self._routes:
+            r.inbox.close()
+            if r in self._hub.routes:
+                self._hub.routes.remove(r)
+        for w in self._watches:
+            w.inbox.close()
+            if w in self._hub.watches:
+                self._hub.watches.remove(w)
+        self._closed = True

@@ -1,0 +1,158 @@
+"""Reference paths x_0(t) and the formation reference of each robot.
+
+Every process evaluates the same reference from the scenario: the leader tracks it, the
+followers need it to put their state in error coordinates (eq. (15)), and the metrics
+measure against it. So it is part of the wire contract and lives here.
+
+All functions are pure and vectorised over ``t``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from protocol.scenario import PathSpec, Scenario
+
+__all__ = ["Reference", "formation_reference", "path_reference"]
+
+FloatArray = NDArray[np.float64]
+
+
+class Reference(NamedTuple):
+    """A reference trajectory sampled at times ``t`` (shape ``(T,)`` or scalar).
+
+    position : (..., 2) [m, world]; velocity : (..., 2) [m/s]; acceleration : (..., 2)
+    [m/s²]; heading : (...,) [rad], direction of travel.
+    """
+
+    position: FloatArray
+    velocity: FloatArray
+    acceleration: FloatArray
+    heading: FloatArray
+
+
+def _stack(x: FloatArray, y: FloatArray) -> FloatArray:
+    return np.stack([x, y], axis=-1)
+
+
+def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
+    """Evaluate the leader's reference x_0(t), v_0(t), a_0(t) of the scenario's path.
+
+    Parameters
+    ----------
+    path : PathSpec
+        ``kind`` is one of "circle", "sine", "line", "figure8", "waypoints".
+    t : float or (T,) array [s]
+
+    Notes
+    -----
+    x_0(t) is the leader's trajectory of eq. (8); v_0 and a_0 are its exact derivatives
+    (a feed-forward for the formation law, eq. (11), whose error dynamics eq. (16) assume
+    the reference is tracked).
+    """
+    tt = np.asarray(t, dtype=np.float64)
+    zero = np.zeros_like(tt)
+    cx, cy = path.center
+    if path.kind == "circle":
+        r = path.radius
+        w = path.speed / r * (1.0 if path.ccw else -1.0)
+        ph = w * tt + path.phase
+        c, s = np.cos(ph), np.sin(ph)
+        pos = _stack(cx + r * c, cy + r * s)
+        vel = _stack(-r * w * s, r * w * c)
+        acc = _stack(-r * w * w * c, -r * w * w * s)
+    elif path.kind == "sine":
+        # The paper's sin(x): y = A sin(2π x / λ), advancing at a constant speed along x.
+        k = 2.0 * np.pi / path.wavelength
+        x = path.speed * tt
+        pos = _stack(cx + x, cy + path.amplitude * np.sin(k * x))
+        vel = _stack(zero + path.speed, path.amplitude * k * path.speed * np.cos(k * x))
+        acc = _stack(zero, -path.amplitude * (k * path.speed) ** 2 * np.sin(k * x))
+    elif path.kind == "line":
+        d = np.array([np.cos(path.phase), np.sin(path.phase)])
+        pos = np.asarray(path.center) + (path.speed * tt)[..., None] * d
+        vel = np.broadcast_to(path.speed * d, pos.shape).copy()
+        acc = np.zeros_like(pos)
+    elif path.kind == "figure8":
+        # Lemniscate of Gerono, one loop every 2π/ω; ω from the mean speed over a loop.
+        a = path.radius
+        w = path.speed / (2.43 * a)  # loop length of Gerono's lemniscate ≈ 6.1 a per 2π
+        ph = w * tt + path.phase
+        pos = _stack(cx + a * np.sin(ph), cy + a * np.sin(ph) * np.cos(ph))
+        vel = _stack(a * w * np.cos(ph), a * w * np.cos(2 * ph))
+        acc = _stack(-a * w * w * np.sin(ph), -2 * a * w * w * np.sin(2 * ph))
+    elif path.kind == "waypoints":
+        pos, vel = _waypoints(path, tt)
+        acc = np.zeros_like(pos)
+    else:  # pragma: no cover - the scenario decoder refuses other kinds
+        raise ValueError(f"unknown path kind {path.kind!r}")
+    heading = np.arctan2(vel[..., 1], vel[..., 0])
+    return Reference(pos, vel, acc, heading)
+
+
+def _waypoints(path: PathSpec, tt: FloatArray) -> tuple[FloatArray, FloatArray]:
+    pts = np.asarray(path.points, dtype=np.float64)
+    if path.loop:
+        pts = np.vstack([pts, pts[:1]])
+    seg = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    total = cum[-1]
+    s = path.speed * tt
+    s = np.mod(s, total) if path.loop else np.clip(s, 0.0, total)
+    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    frac = (s - cum[idx]) / lengths[idx]
+    pos = pts[idx] + frac[..., None] * seg[idx]
+    vel = seg[idx] / lengths[idx][..., None] * path.speed
+    if not path.loop:
+        vel = np.where((path.speed * tt >= total)[..., None], 0.0, vel)
+    return pos, vel
+
+
+def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -> Reference:
+    """Robot ``robot``'s reference: the leader's x_0(t) plus its formation offset x_di.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    robot : int
+        0 is the leader (offset zero).
+    t : float or (T,) array [s]
+
+    Notes
+    -----
+    The expected position of DESIGN.md "Metrics" and the origin of the error coordinates
+    of eq. (15): x̄_i = x_i - x_0(t) - x_di. With ``formation.rotate_with_path`` the offset
+    turns with the reference heading ψ(t): x_di(t) = R(ψ) d_i, whose derivatives
+    ψ' J R d_i and (ψ'' J - ψ'²) R d_i are added to v and a.
+    """
+    ref = path_reference(scenario.path, t)
+    d = np.asarray(scenario.formation.offsets[robot], dtype=np.float64)
+    if not scenario.formation.rotate_with_path:
+        return Reference(ref.position + d, ref.velocity, ref.acceleration, ref.heading)
+    psi = ref.heading
+    c, s = np.cos(psi), np.sin(psi)
+    rd = _stack(c * d[0] - s * d[1], s * d[0] + c * d[1])
+    jrd = _stack(-rd[..., 1], rd[..., 0])
+    v, a = ref.velocity, ref.acceleration
+    speed2 = np.maximum(np.sum(v * v, axis=-1), 1e-12)
+    dpsi = (v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / speed2
+    # ψ'' by a central difference of ψ': exact enough for the smooth built-in paths.
+    eps = 1e-3
+    vp, ap = path_reference(scenario.path, np.asarray(t) + eps)[1:3]
+    vm, am = path_reference(scenario.path, np.asarray(t) - eps)[1:3]
+    dpsi_p = (vp[..., 0] * ap[..., 1] - vp[..., 1] * ap[..., 0]) / np.maximum(
+        np.sum(vp * vp, axis=-1), 1e-12
+    )
+    dpsi_m = (vm[..., 0] * am[..., 1] - vm[..., 1] * am[..., 0]) / np.maximum(
+        np.sum(vm * vm, axis=-1), 1e-12
+    )
+    ddpsi = (dpsi_p - dpsi_m) / (2 * eps)
+    pos = ref.position + rd
+    vel = v + dpsi[..., None] * jrd
+    acc = a + ddpsi[..., None] * jrd - (dpsi**2)[..., None] * rd
+    return Reference(pos, vel, acc, psi)

@@ -1,0 +1,96 @@
+"""Running one bus participant as a process: signals, parent watch, clean exit.
+
+Shared by ``python -m sim`` and ``python -m agents`` (which may not import each other).
+Every exit path closes the bus: a zenoh session left open hangs the process at exit
+(``../shared/notes/zenoh.md``). A child whose launcher died notices (its parent pid
+changes) and ends itself, so no orphan survives ``kill -9`` of ``swarm run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import signal
+import sys
+from collections.abc import Awaitable, Callable
+
+from protocol.bus import Bus, BusError
+
+__all__ = ["add_bus_arguments", "run_participant"]
+
+EXIT_INTERRUPTED = 130
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The transport options every participant process takes."""
+    parser.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        required=True,
+        help="zenoh endpoint of the router to join, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=["client", "peer"],
+        default="client",
+        help="zenoh session mode (default: client of the router)",
+    )
+    parser.add_argument(
+        "--swarm-id", default="default", help="swarm id: the <swarm-id> chunk of every key"
+    )
+
+
+async def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        await asyncio.sleep(0.5)
+
+
+async def _serve(
+    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Awaitable[int]]
+) -> int:
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    assert task is not None
+    stop: dict[str, str] = {}
+
+    def on_signal(name: str) -> None:
+        stop["why"] = name
+        task.cancel()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal, sig.name)
+    parent = asyncio.create_task(_watch_parent(os.getppid()))
+    bus: Bus | None = None
+    work: asyncio.Task[int] | None = None
+    try:
+        bus = await open_bus()
+        work = asyncio.create_task(main(bus))
+        done, _ = await asyncio.wait({work, parent}, return_when=asyncio.FIRST_COMPLETED)
+        if work in done:
+            return work.result()
+        print("parent process is gone; exiting", file=sys.stderr)
+        return 1
+    except asyncio.CancelledError:
+        return EXIT_INTERRUPTED if stop else 1
+    finally:
+        parent.cancel()
+        if work is not None and not work.done():
+            work.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await work
+        if bus is not None:
+            await bus.close()
+
+
+def run_participant(
+    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Awaitable[int]]
+) -> int:
+    """Run ``main(bus)`` to completion, Ctrl-C or SIGTERM; return the exit code."""
+    try:
+        return asyncio.run(_serve(open_bus, main))
+    except BusError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

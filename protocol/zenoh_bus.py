@@ -1,0 +1,195 @@
+"""The zenoh bus: the only module of the project that imports zenoh.
+
+Facts it relies on (``../shared/notes/zenoh.md``, measured here): no asyncio API, so
+callbacks (on zenoh's threads) push into an :class:`~protocol.bus.Inbox` that wakes the
+loop once per burst; ``open``/``close`` go to a worker thread; never call zenoh from a
+zenoh callback; a session never closed hangs the process at exit, so every owner closes it
+in ``finally``; multicast scouting is off and endpoints are explicit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import socket
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
+
+__all__ = ["ZenohBus", "free_endpoint", "make_config"]
+
+
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    """A ``tcp/host:port`` endpoint on a port that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        port = s.getsockname()[1]
+    return f"tcp/{host}:{port}"
+
+
+def make_config(
+    mode: str = "client",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    extra: dict[str, Any] | None = None,
+) -> Any:
+    """A zenoh Config: explicit endpoints, multicast scouting off.
+
+    ``extra`` maps config paths (``"transport/link/tx/lease"``) to JSON values, for
+    deployments (auth, TLS, ACL) that the caller builds.
+    """
+    if mode not in ("client", "peer", "router"):
+        raise BusError(f"zenoh mode must be client, peer or router, not {mode!r}")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        # Wait for the router rather than fail at once if it is a moment late.
+        conf.insert_json5("connect/timeout_ms", json.dumps(10000))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for path, value in (extra or {}).items():
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+class _ZenohToken(Token):
+    def __init__(self, token: Any) -> None:
+        self._token: Any = token
+
+    def undeclare(self) -> None:
+        tok, self._token = self._token, None
+        if tok is not None:
+            with contextlib.suppress(zenoh.ZError):
+                tok.undeclare()
+
+
+class ZenohBus(Bus):
+    """A Bus over one zenoh session. Create it with :meth:`open`."""
+
+    def __init__(self, session: Any, loop: asyncio.AbstractEventLoop) -> None:
+        self._session = session
+        self._loop = loop
+        self._publishers: dict[str, Any] = {}
+        self._subscribers: list[Any] = []
+        self._tokens: list[_ZenohToken] = []
+        self._inboxes: list[Inbox[Any]] = []
+        self._closed = False
+
+    @classmethod
+    async def open(
+        cls,
+        mode: str = "client",
+        connect: Sequence[str] = (),
+        listen: Sequence[str] = (),
+        extra: dict[str, Any] | None = None,
+    ) -> ZenohBus:
+        """Open a session (in a worker thread: it may take a while)."""
+        conf = make_config(mode, connect, listen, extra)
+        try:
+            session = await asyncio.to_thread(zenoh.open, conf)
+        except zenoh.ZError as exc:
+            where = ", ".join(connect or listen) or "default endpoints"
+            raise BusError(f"cannot open a zenoh {mode} session on {where}: {exc}") from exc
+        return cls(session, asyncio.get_running_loop())
+
+    def _check(self) -> None:
+        if self._closed:
+            raise BusError("bus is closed")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check()
+        pub = self._publishers.get(key)
+        try:
+            if pub is None:
+                # BLOCK: lockstep must not lose a frame; on loopback queues never fill.
+                pub = self._session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                )
+                self._publishers[key] = pub
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            raise BusError(f"publish on {key} failed: {exc}") from exc
+
+    def _inbox(self, capacity: int) -> Inbox[Any]:
+        inbox: Inbox[Any] = Inbox(self._loop, capacity)
+        self._inboxes.append(inbox)
+        return inbox
+
+    def subscribe(self, *exprs: str, capacity: int = 65536) -> Subscription[Sample]:
+        self._check()
+        inbox: Inbox[Sample] = self._inbox(capacity)
+
+        def on_sample(sample: Any) -> None:
+            inbox.push(Sample(str(sample.key_expr), sample.payload.to_bytes()))
+
+        subs = []
+        try:
+            for e in exprs:
+                subs.append(self._session.declare_subscriber(e, on_sample))
+        except zenoh.ZError as exc:
+            raise BusError(f"subscribe to {exprs} failed: {exc}") from exc
+        self._subscribers.extend(subs)
+
+        def undeclare() -> None:
+            for s in subs:
+                self._undeclare(s)
+
+        return Subscription(inbox, undeclare)
+
+    def _undeclare(self, sub: Any) -> None:
+        if sub in self._subscribers:
+            self._subscribers.remove(sub)
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def declare_token(self, key: str) -> Token:
+        self._check()
+        try:
+            tok = _ZenohToken(self._session.liveliness().declare_token(key))
+        except zenoh.ZError as exc:
+            raise BusError(f"liveliness token {key} failed: {exc}") from exc
+        self._tokens.append(tok)
+        return tok
+
+    def watch_liveliness(self, expr: str) -> Subscription[LivelinessEvent]:
+        self._check()
+        inbox: Inbox[LivelinessEvent] = self._inbox(4096)
+
+        def on_sample(sample: Any) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            inbox.push(LivelinessEvent(str(sample.key_expr), alive))
+
+        try:
+            sub = self._session.liveliness().declare_subscriber(expr, on_sample, history=True)
+        except zenoh.ZError as exc:
+            raise BusError(f"liveliness subscription {expr} failed: {exc}") from exc
+        self._subscribers.append(sub)
+        return Subscription(inbox, lambda: self._undeclare(sub))
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for inbox in self._inboxes:
+            inbox.close()
+        for tok in self._tokens:
+            tok.undeclare()
+        session, self._session = self._session, None
+        subs, self._subscribers = self._subscribers, []
+        pubs, self._publishers = list(self._publishers.values()), {}
+
+        def shutdown() -> None:
+            for s in subs + pubs:
+                with contextlib.suppress(zenoh.ZError):
+                    s.undeclare()
+            # A close timeout while a queue drains: the process exits anyway.
+            with contextlib.suppress(zenoh.ZError):
+                session.close()
+
+        await asyncio.to_thread(shutdown)

@@ -1,0 +1,180 @@
+"""The ``swarm`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+import msgspec
+
+from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
+from swarm.launcher import RunError, RunOptions, run_swarm
+from swarm.report import format_table, write_summary
+
+__all__ = ["main"]
+
+
+def _positive_float(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="swarm",
+        description="Event-triggered multi-robot formation control over Zenoh: run a "
+        "simulated swarm (one process per robot) and measure what it sends.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="run a scenario: sim + one agent per robot, print a per-robot table",
+        description="Run a scenario end to end: an embedded zenoh router (unless --connect), "
+        "the simulator process and one agent process per robot, and a tap that counts every "
+        "state message and byte per robot from the bus. Prints a per-robot table and writes "
+        "DIR/summary.json (and DIR/scenario.json, the resolved scenario).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    run.add_argument(
+        "scenario",
+        nargs="?",
+        default="circle",
+        metavar="SCENARIO",
+        help=f"built-in scenario ({', '.join(builtin_names())}) or path to a .toml file",
+    )
+    run.add_argument("--robots", type=_positive_int, help="number of robots (default: scenario's)")
+    run.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
+    run.add_argument(
+        "--trigger",
+        choices=["event", "periodic"],
+        default="event",
+        help="event: broadcast state only when the trigger fires (the scenario's rule); "
+        "periodic: broadcast every frame (the baseline)",
+    )
+    run.add_argument(
+        "--rule",
+        choices=["guarded", "paper", "dynamic"],
+        help="which event-trigger rule (default: the scenario's trigger.rule)",
+    )
+    run.add_argument("--seed", type=int, help="random seed (default: scenario's)")
+    run.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        help="lockstep: deterministic, faster than real time; realtime: wall clock "
+        "(default: scenario's clock.mode)",
+    )
+    run.add_argument(
+        "--transport",
+        choices=["zenoh", "memory"],
+        default="zenoh",
+        help="zenoh: real processes over a zenoh router; memory: everything in this process",
+    )
+    run.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        help="use an existing zenoh router at ENDPOINT (e.g. tcp/10.0.0.2:7447) instead of "
+        "starting one (repeatable)",
+    )
+    run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
+    run.add_argument(
+        "--out", type=Path, metavar="DIR", help="output directory (default: runs/SCENARIO)"
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress display")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    return parser
+
+
+def resolve_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario with the command line's overrides applied."""
+    sc = load_scenario(args.scenario)
+    rep = msgspec.structs.replace
+    if args.robots is not None and args.robots != sc.robots:
+        sc = resize(sc, args.robots)
+    if args.duration is not None:
+        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+    if args.seed is not None:
+        sc = rep(sc, seed=args.seed)
+    if args.clock is not None:
+        sc = rep(sc, clock=rep(sc.clock, mode=args.clock))
+    rule = sc.trigger.rule
+    if args.trigger == "periodic":
+        rule = "periodic"
+    elif args.rule is not None:
+        rule = args.rule
+    elif rule == "periodic":
+        rule = "guarded"
+    sc = rep(sc, trigger=rep(sc.trigger, rule=rule))
+    # Re-validate the combination (replace() does not run __post_init__).
+    return msgspec.convert(msgspec.to_builtins(sc), Scenario)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    try:
+        scenario = resolve_scenario(args)
+    except (ScenarioError, msgspec.ValidationError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / scenario.name
+    opts = RunOptions(
+        transport=args.transport,
+        connect=args.connect,
+        out_dir=out,
+        swarm_id=args.swarm_id,
+        progress=not args.quiet,
+    )
+    if args.connect and args.transport == "memory":
+        print("error: --connect needs --transport zenoh", file=sys.stderr)
+        return 2
+    print(
+        f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
+        f"{scenario.trigger.rule} trigger, {args.transport} transport, "
+        f"{scenario.clock.mode} clock, seed {scenario.seed}",
+        file=sys.stderr,
+    )
+    try:
+        summary = asyncio.run(run_swarm(scenario, opts))
+    except KeyboardInterrupt:
+        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    except RunError as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 1
+    path = write_summary(summary, out)
+    print(format_table(summary))
+    print(f"summary: {path}")
+    return 0
+
+
+def cmd_scenarios(_: argparse.Namespace) -> int:
+    for name in builtin_names():
+        sc = load_scenario(name)
+        print(f"{name:<12} {sc.description}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "scenarios":
+        return cmd_scenarios(args)
+    raise AssertionError(args.command)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

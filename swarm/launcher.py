@@ -1,0 +1,237 @@
+"""Launching a whole swarm: router, sim process, one agent process per robot, and the tap.
+
+``zenoh`` transport: an embedded router (a Python zenoh session in router mode, loopback,
+a free port, multicast scouting off) unless ``connect`` names an existing one; the sim
+and the agents are separate processes started with ``asyncio.create_subprocess_exec``
+(fork + exec at once: nothing forks with zenoh open, ``../shared/notes/zenoh.md``).
+``memory`` transport: the same shells as tasks of this process on a MemoryHub.
+
+Every exit path ends every child: success, Ctrl-C, and a child that dies.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import secrets
+import signal
+import sys
+import time
+from collections.abc import Awaitable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.shell import run_agent
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.memory_bus import MemoryHub
+from protocol.scenario import Scenario, encode_scenario
+from protocol.zenoh_bus import ZenohBus, free_endpoint
+from sim.shell import run_sim
+from swarm.report import build_summary
+from swarm.tap import Tap
+
+__all__ = ["Progress", "RunError", "RunOptions", "run_swarm"]
+
+#: wall seconds to wait for the children to finish after the sim's end of run
+EXIT_GRACE_S = 15.0
+
+
+class RunError(RuntimeError):
+    """The run failed: a process died, or the swarm never started or finished."""
+
+
+@dataclass
+class RunOptions:
+    transport: str = "zenoh"  #: "zenoh" or "memory"
+    connect: list[str] = field(default_factory=list)  #: existing router endpoints
+    out_dir: Path = Path("runs/latest")
+    swarm_id: str | None = None  #: default: a fresh random id, so runs never mix
+    progress: bool = True
+
+
+class Progress:
+    """A one-line progress display on stderr (a bar on a terminal, 10% steps otherwise)."""
+
+    def __init__(self, total: int, period_s: float, enabled: bool = True) -> None:
+        self.total, self.period_s, self.enabled = total, period_s, enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.monotonic()
+        self._last_draw = 0.0
+        self._last_decile = -1
+
+    def update(self, frame: int) -> None:
+        if not self.enabled:
+            return
+        done = frame + 1
+        now = time.monotonic()
+        elapsed = max(now - self.t0, 1e-9)
+        speed = done * self.period_s / elapsed
+        if self.tty:
+            if now - self._last_draw < 0.1 and done < self.total:
+                return
+            self._last_draw = now
+            width = 30
+            fill = int(width * done / self.total)
+            sys.stderr.write(
+                f"\r[{'#' * fill}{'.' * (width - fill)}] {100 * done / self.total:5.1f}% "
+                f"frame {done}/{self.total}  t={done * self.period_s:6.1f} s  "
+                f"{speed:5.1f}x real time"
+            )
+            if done >= self.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        else:
+            decile = 10 * done // self.total
+            if decile != self._last_decile:
+                self._last_decile = decile
+                print(
+                    f"progress: {10 * decile:3d}% frame {done}/{self.total} "
+                    f"({speed:.1f}x real time)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+
+async def run_swarm(scenario: Scenario, opts: RunOptions) -> dict[str, Any]:
+    """Run the scenario to the end and return its summary (see :mod:`swarm.report`)."""
+    keys = Keys(opts.swarm_id or f"run-{secrets.token_hex(4)}")
+    opts.out_dir.mkdir(parents=True, exist_ok=True)
+    tap = Tap(keys, scenario.robots, scenario.frames)
+    progress = Progress(scenario.frames, scenario.period_s, opts.progress)
+    tap.on_truth = progress.update
+    started = time.monotonic()
+    if opts.transport == "memory":
+        await _run_memory(scenario, keys, tap)
+    elif opts.transport == "zenoh":
+        await _run_zenoh(scenario, keys, tap, opts)
+    else:
+        raise RunError(f"unknown transport {opts.transport!r} (zenoh or memory)")
+    return build_summary(scenario, tap, transport=opts.transport, wall_s=time.monotonic() - started)
+
+
+async def _await_finals(tap: Tap, timeout: float) -> None:
+    try:
+        await asyncio.wait_for(tap.finals.wait(), timeout)
+    except TimeoutError:
+        missing = [i for i in range(tap.n) if not (i in tap.status and tap.status[i].final)]
+        raise RunError(
+            f"the run ended but robots {missing} sent no final status within {timeout:.0f} s"
+        ) from None
+
+
+async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap) -> None:
+    hub = MemoryHub()
+    buses: list[Bus] = [hub.bus() for _ in range(scenario.robots + 2)]
+    tap_task = tap.subscribe(buses[0])
+    agents = [
+        asyncio.create_task(run_agent(buses[i + 2], scenario, keys, i))
+        for i in range(scenario.robots)
+    ]
+    sim = asyncio.create_task(run_sim(buses[1], scenario, keys))
+    try:
+        await sim
+        await asyncio.gather(*agents)
+        await _await_finals(tap, 5.0)
+    finally:
+        for task in [sim, *agents, tap_task]:
+            task.cancel()
+        await asyncio.gather(sim, *agents, tap_task, return_exceptions=True)
+        for bus in buses:
+            await bus.close()
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: asyncio.subprocess.Process
+
+
+async def _spawn(name: str, *args: str) -> _Child:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, *args, stdin=asyncio.subprocess.DEVNULL
+    )
+    return _Child(name, proc)
+
+
+async def _end_children(children: list[_Child], grace: float = 5.0) -> None:
+    """SIGTERM every child still running, then SIGKILL what is left after ``grace``."""
+    running = [c for c in children if c.proc.returncode is None]
+    for c in running:
+        with contextlib.suppress(ProcessLookupError):
+            c.proc.send_signal(signal.SIGTERM)
+    if not running:
+        return
+    _, pending = await asyncio.wait(
+        [asyncio.create_task(c.proc.wait()) for c in running], timeout=grace
+    )
+    for c in running:
+        if c.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                c.proc.kill()
+    for task in pending:
+        with contextlib.suppress(Exception):
+            await task
+
+
+async def _first_failure(children: list[_Child]) -> _Child | None:
+    """The first child to exit with a non-zero code, or None once all exited cleanly."""
+    waits = {asyncio.create_task(c.proc.wait()): c for c in children}
+    try:
+        while waits:
+            done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                child = waits.pop(task)
+                if task.result() != 0:
+                    return child
+        return None
+    finally:
+        for task in waits:
+            task.cancel()
+
+
+async def _run_zenoh(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
+    if opts.connect:
+        endpoints = list(opts.connect)
+        bus = await ZenohBus.open("client", connect=endpoints)
+    else:
+        endpoints = [free_endpoint()]
+        bus = await ZenohBus.open("router", listen=endpoints)
+    scenario_file = opts.out_dir / "scenario.json"
+    scenario_file.write_bytes(encode_scenario(scenario))
+    common = ["--scenario", str(scenario_file), "--swarm-id", keys.swarm_id]
+    for ep in endpoints:
+        common += ["--connect", ep]
+    children: list[_Child] = []
+    tap_task = tap.subscribe(bus)
+    try:
+        children.append(await _spawn("sim", "-m", "sim", *common))
+        for i in range(scenario.robots):
+            children.append(await _spawn(f"agent {i}", "-m", "agents", "--id", str(i), *common))
+        failure = asyncio.create_task(_first_failure(children))
+        finals = asyncio.create_task(tap.finals.wait())
+        done, _ = await asyncio.wait({failure, finals}, return_when=asyncio.FIRST_COMPLETED)
+        if failure in done:
+            finals.cancel()
+            child = failure.result()
+            if child is not None:
+                raise RunError(f"{child.name} exited with code {child.proc.returncode}")
+            await _await_finals(tap, 5.0)
+        failure.cancel()
+        await _wait_exit(children, EXIT_GRACE_S)
+    finally:
+        await _end_children(children)
+        tap_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await tap_task
+        await bus.close()
+
+
+async def _wait_exit(children: list[_Child], timeout: float) -> None:
+    waits: list[Awaitable[int]] = [c.proc.wait() for c in children]
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.gather(*waits), timeout)
+    bad = [c for c in children if c.proc.returncode not in (0, None)]
+    if bad:
+        raise RunError(", ".join(f"{c.name} exited with code {c.proc.returncode}" for c in bad))

@@ -1,0 +1,139 @@
+"""summary.json and the per-robot table printed at the end of a run."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.scenario import Scenario
+from swarm.metrics import tracking_errors
+from swarm.tap import Tap
+
+__all__ = ["SCHEMA", "build_summary", "format_table", "write_summary"]
+
+SCHEMA = "swarm.summary/1"
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 6)
+
+
+def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float) -> dict[str, Any]:
+    """The summary of a finished run, from what the tap counted and recorded.
+
+    ``periodic_messages`` is what broadcasting every frame would have sent: one state
+    message per live robot per frame. ``message_ratio`` = state_messages / that.
+    """
+    n, frames = scenario.robots, scenario.frames
+    report = tap.report
+    lost_at: list[float | None] = list(report.lost_at) if report else [None] * n
+    for i, tl in tap.lost.items():
+        lost_at[i] = lost_at[i] if lost_at[i] is not None else tl
+    seen = np.isfinite(tap.truth_t)
+    t = np.where(seen, tap.truth_t, np.arange(frames) * scenario.period_s)
+    te = tracking_errors(scenario, t, tap.truth_p, lost_at)
+    robots = []
+    periodic = 0
+    for i in range(n):
+        st = tap.status.get(i)
+        alive_frames = frames if lost_at[i] is None else round(lost_at[i] / scenario.period_s)
+        periodic += alive_frames
+        robots.append(
+            {
+                "id": i,
+                "role": "leader" if i == 0 else "follower",
+                "rmse_m": _num(te.rmse_m[i]),
+                "max_error_m": _num(te.max_error_m[i]),
+                "state_messages": int(tap.state_messages[i]),
+                "state_bytes": int(tap.state_bytes[i]),
+                "triggers": st.triggers if st else None,
+                "heartbeats": st.heartbeats if st else None,
+                "mode_switches": st.mode_switches if st else None,
+                "dropped_messages": st.dropped_messages if st else None,
+                "deadline_misses": int(report.deadline_misses[i]) if report else None,
+                "lost_at_s": lost_at[i],
+                "final_status": bool(st and st.final),
+                "sources": list(st.sources) if st else [],
+            }
+        )
+    total_msgs = int(tap.state_messages.sum())
+    follower_rmse = [r["rmse_m"] for r in robots[1:] if r["rmse_m"] is not None]
+    return {
+        "schema": SCHEMA,
+        "scenario": scenario.name,
+        "trigger": "periodic" if scenario.trigger.rule == "periodic" else "event",
+        "trigger_rule": scenario.trigger.rule,
+        "seed": scenario.seed,
+        "robots_count": n,
+        "duration_s": scenario.duration_s,
+        "period_s": scenario.period_s,
+        "transport": transport,
+        "clock": scenario.clock.mode,
+        "uwb_sigma_m": scenario.uwb.sigma_m,
+        "error_reference": "reference path (absolute, anchors present)"
+        if scenario.arena.anchors
+        else "reference path (no anchors: absolute position unobservable)",
+        "robots": robots,
+        "totals": {
+            "state_messages": total_msgs,
+            "state_bytes": int(tap.state_bytes.sum()),
+            "periodic_messages": periodic,
+            "message_ratio": round(total_msgs / periodic, 6) if periodic else None,
+            "follower_rmse_m": _num(float(np.mean(follower_rmse))) if follower_rmse else None,
+            "sensor_messages": tap.sensor_messages,
+            "sensor_bytes": tap.sensor_bytes,
+            "command_messages": tap.command_messages,
+            "frames_recorded": int(seen.sum()),
+            "frames": frames,
+            "invalid_messages_at_tap": tap.invalid,
+            "sim_dropped_messages": report.dropped_messages if report else None,
+            "deadline_misses": int(sum(report.deadline_misses)) if report else None,
+            "sim_wall_s": round(report.wall_s, 3) if report else None,
+            "wall_s": round(wall_s, 3),
+        },
+    }
+
+
+def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "summary.json"
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+    return path
+
+
+def _fmt(x: Any, spec: str = "") -> str:
+    if x is None:
+        return "-"
+    return format(x, spec) if spec else str(x)
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """A fixed-width per-robot table with the totals underneath."""
+    head = (
+        f"{'robot':>5} {'role':<8} {'rmse_m':>7} {'max_m':>7} {'state_msgs':>10} "
+        f"{'bytes':>8} {'triggers':>8} {'heartb':>6} {'switches':>8} {'dropped':>7} "
+        f"{'misses':>6} {'lost_at_s':>9}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in summary["robots"]:
+        lines.append(
+            f"{r['id']:>5} {r['role']:<8} {_fmt(r['rmse_m'], '.3f'):>7} "
+            f"{_fmt(r['max_error_m'], '.3f'):>7} {r['state_messages']:>10} "
+            f"{r['state_bytes']:>8} {_fmt(r['triggers']):>8} {_fmt(r['heartbeats']):>6} "
+            f"{_fmt(r['mode_switches']):>8} {_fmt(r['dropped_messages']):>7} "
+            f"{_fmt(r['deadline_misses']):>6} {_fmt(r['lost_at_s']):>9}"
+        )
+    tot = summary["totals"]
+    lines.append("-" * len(head))
+    lines.append(
+        f"state messages {tot['state_messages']} of {tot['periodic_messages']} periodic "
+        f"(ratio {_fmt(tot['message_ratio'], '.4f')}), {tot['state_bytes']} bytes; "
+        f"follower RMSE {_fmt(tot['follower_rmse_m'], '.3f')} m "
+        f"[{summary['trigger_rule']} trigger, {summary['transport']}, {summary['clock']}, "
+        f"seed {summary['seed']}]"
+    )
+    return "\n".join(lines)

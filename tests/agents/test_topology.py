@@ -1,0 +1,447 @@
+"""Tests of agents.topology: eqs. (9)-(10) of the paper."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from numpy.typing import NDArray
+
+from agents.topology import (
+    KDTREE_MIN_N,
+    MAX_DENSE_N,
+    adjacency,
+    convex_laplacian,
+    is_connected_to_leader,
+    laplacian,
+    neighbour_lists,
+    neighbours,
+    pinned_laplacian,
+    pinning_matrix,
+    reachable_from_leader,
+)
+
+# --------------------------------------------------------------------------- strategies
+
+coords = st.floats(-20.0, 20.0, allow_nan=False, allow_infinity=False, width=64)
+
+
+@st.composite
+def point_sets(draw: st.DrawFn, max_n: int = 25) -> NDArray[np.float64]:
+    n = draw(st.integers(0, max_n))
+    arr: NDArray[np.float64] = draw(hnp.arrays(np.float64, (n, 2), elements=coords))
+    return arr
+
+
+@st.composite
+def symmetric_adjacency(draw: st.DrawFn, max_n: int = 8) -> NDArray[np.float64]:
+    n = draw(st.integers(1, max_n))
+    w = draw(hnp.arrays(np.float64, (n, n), elements=st.floats(0.0, 5.0, width=64)))
+    keep = draw(hnp.arrays(np.bool_, (n, n)))
+    a = np.triu(np.where(keep, w, 0.0), k=1)
+    out: NDArray[np.float64] = a + a.T
+    return out
+
+
+def brute_neighbours(p: NDArray[np.float64], r: float, alive: NDArray[np.bool_]) -> list[list[int]]:
+    out: list[list[int]] = []
+    for i in range(p.shape[0]):
+        row = []
+        for j in range(p.shape[0]):
+            if i != j and alive[i] and alive[j]:
+                dx, dy = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
+                if np.sqrt(dx * dx + dy * dy) <= r:
+                    row.append(j)
+        out.append(row)
+    return out
+
+
+# --------------------------------------------------------------------------- adjacency
+
+
+def test_adjacency_binary_hand_made() -> None:
+    p = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0], [10.0, 10.0]])
+    a = adjacency(p, comm_range=5.0)
+    expected = np.array(
+        [
+            [0, 1, 1, 0],  # d(0,2) = 5 exactly: within range (inclusive)
+            [1, 0, 1, 0],
+            [1, 1, 0, 0],
+            [0, 0, 0, 0],
+        ],
+        dtype=np.float64,
+    )
+    np.testing.assert_array_equal(a, expected)
+    assert a.dtype == np.float64
+
+
+def test_adjacency_distance_weight_profile() -> None:
+    r = 10.0
+    d = np.array([1.0, 5.0, 7.5, 9.999, 10.0, 10.5])
+    a = np.array(
+        [adjacency(np.array([[0.0, 0.0], [di, 0.0]]), r, weight="distance")[0, 1] for di in d]
+    )
+    # 1 inside half the range, 1/2 at three quarters (raised cosine), -> 0 at the range.
+    np.testing.assert_allclose(a[:2], 1.0)
+    np.testing.assert_allclose(a[2], 0.5, atol=1e-12)
+    assert 0.0 < a[3] < 1e-6
+    assert a[4] == 0.0 and a[5] == 0.0
+    # monotone non-increasing in distance
+    dd = np.linspace(0.0, 11.0, 200)
+    w = [adjacency(np.array([[0.0, 0.0], [x, 0.0]]), r, weight="distance")[0, 1] for x in dd]
+    assert np.all(np.diff(w) <= 1e-15)
+
+
+def test_adjacency_inner_fraction() -> None:
+    p = np.array([[0.0, 0.0], [2.0, 0.0]])
+    assert adjacency(p, 10.0, weight="distance", inner_fraction=0.0)[0, 1] < 1.0
+    assert adjacency(p, 10.0, weight="distance", inner_fraction=0.3)[0, 1] == 1.0
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(point_sets(), st.floats(0.5, 30.0), st.sampled_from(["binary", "distance"]))
+def test_adjacency_symmetric_zero_diagonal_nonnegative(
+    p: NDArray[np.float64], r: float, weight: str
+) -> None:
+    a = adjacency(p, r, weight=weight)  # type: ignore[arg-type]
+    n = p.shape[0]
+    assert a.shape == (n, n)
+    np.testing.assert_array_equal(a, a.T)
+    np.testing.assert_array_equal(np.diag(a), 0.0)
+    assert np.all(a >= 0.0) and np.all(a <= 1.0)
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(point_sets(), st.floats(0.5, 30.0), st.data())
+def test_alive_masking_zeroes_rows_and_columns(
+    p: NDArray[np.float64], r: float, data: st.DataObject
+) -> None:
+    n = p.shape[0]
+    alive = data.draw(hnp.arrays(np.bool_, (n,)))
+    full = adjacency(p, r)
+    masked = adjacency(p, r, alive=alive)
+    dead = ~alive
+    assert np.all(masked[dead, :] == 0.0) and np.all(masked[:, dead] == 0.0)
+    # Between alive robots nothing changes.
+    np.testing.assert_array_equal(masked[np.ix_(alive, alive)], full[np.ix_(alive, alive)])
+
+
+def test_dead_robots_may_have_nan_positions() -> None:
+    p = np.array([[0.0, 0.0], [np.nan, np.nan], [1.0, 0.0]])
+    alive = np.array([True, False, True])
+    a = adjacency(p, 2.0, alive=alive)
+    np.testing.assert_array_equal(a, [[0, 0, 1], [0, 0, 0], [1, 0, 0]])
+    lists = neighbour_lists(p, 2.0, alive=alive)
+    assert [x.tolist() for x in lists] == [[2], [], [0]]
+    with pytest.raises(ValueError, match="finite"):
+        adjacency(p, 2.0)
+
+
+def test_kdtree_path_equals_brute_force_path() -> None:
+    rng = np.random.default_rng(7)
+    n = KDTREE_MIN_N + 50
+    r = 5.0
+    p = rng.uniform(0.0, 100.0, size=(n, 2))
+    p[1] = p[0] + np.array([3.0, 4.0])  # exactly at the range: where the paths could differ
+    alive = rng.random(n) > 0.1
+    alive[:2] = True
+    q = np.where(alive[:, None], p, 0.0)
+    dx = q[:, None, 0] - q[None, :, 0]
+    dy = q[:, None, 1] - q[None, :, 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    inside = (d <= r) & alive[:, None] & alive[None, :]
+    np.fill_diagonal(inside, False)
+
+    binary = adjacency(p, r, alive=alive)  # k-d tree path
+    np.testing.assert_array_equal(binary, inside.astype(np.float64))
+    assert binary[0, 1] == 1.0
+
+    smooth = adjacency(p, r, alive=alive, weight="distance")
+    s = np.clip((d - 0.5 * r) / (0.5 * r), 0.0, 1.0)
+    expected = np.where(inside, 0.5 * (1.0 + np.cos(np.pi * s)), 0.0)
+    np.testing.assert_allclose(smooth, expected, rtol=0.0, atol=1e-15)
+
+    # The brute-force path on a subset gives the sub-matrix of the k-d tree path.
+    k = KDTREE_MIN_N - 1
+    for weight, full in (("binary", binary), ("distance", smooth)):
+        small = adjacency(p[:k], r, alive=alive[:k], weight=weight)  # type: ignore[arg-type]
+        np.testing.assert_array_equal(small, full[:k, :k])
+
+
+def test_dense_limit() -> None:
+    p = np.zeros((MAX_DENSE_N + 1, 2))
+    with pytest.raises(ValueError, match="neighbour_lists"):
+        adjacency(p, 1.0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"positions": np.zeros((3, 2)), "comm_range": 0.0}, "comm_range"),
+        ({"positions": np.zeros((3, 2)), "comm_range": np.inf}, "comm_range"),
+        ({"positions": np.zeros(3), "comm_range": 1.0}, "shape"),
+        ({"positions": np.zeros((3, 2)), "comm_range": 1.0, "alive": np.ones(2, bool)}, "alive"),
+        ({"positions": np.zeros((3, 2)), "comm_range": 1.0, "alive": np.ones(3)}, "boolean"),
+        ({"positions": np.zeros((3, 2)), "comm_range": 1.0, "weight": "gauss"}, "weight"),
+        (
+            {"positions": np.zeros((3, 2)), "comm_range": 1.0, "inner_fraction": 1.0},
+            "inner_fraction",
+        ),
+    ],
+)
+def test_adjacency_rejects_bad_input(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        adjacency(**kwargs)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- neighbour lists
+
+
+@settings(max_examples=80, deadline=None, database=None)
+@given(point_sets(max_n=40), st.floats(0.5, 30.0), st.data())
+def test_neighbour_lists_equal_brute_force(
+    p: NDArray[np.float64], r: float, data: st.DataObject
+) -> None:
+    alive = data.draw(hnp.arrays(np.bool_, (p.shape[0],)))
+    lists = neighbour_lists(p, r, alive=alive)
+    assert [x.tolist() for x in lists] == brute_neighbours(p, r, alive)
+    assert all(x.dtype == np.int64 for x in lists)
+    a = adjacency(p, r, alive=alive)
+    assert all(np.array_equal(lists[i], neighbours(a, i)) for i in range(p.shape[0]))
+
+
+def test_neighbour_lists_large_random_equal_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0.0, 60.0, size=(400, 2))
+    p[5] = p[4] + np.array([0.0, 2.5])  # exactly at the range
+    alive = np.ones(400, dtype=bool)
+    lists = neighbour_lists(p, 2.5, alive)
+    assert [x.tolist() for x in lists] == brute_neighbours(p, 2.5, alive)
+    assert 5 in lists[4].tolist()
+    a = adjacency(p, 2.5)
+    assert all(np.array_equal(lists[i], neighbours(a, i)) for i in range(400))
+
+
+def test_neighbour_lists_scales_beyond_dense_limit() -> None:
+    rng = np.random.default_rng(11)
+    n = 5000
+    p = rng.uniform(0.0, 500.0, size=(n, 2))
+    lists = neighbour_lists(p, 5.0)
+    assert len(lists) == n
+    # symmetric relation
+    pairs = {(i, int(j)) for i, row in enumerate(lists) for j in row}
+    assert all((j, i) in pairs for (i, j) in pairs)
+    i = 17
+    d = np.linalg.norm(p - p[i], axis=1)
+    expected = np.flatnonzero(d <= 5.0)
+    assert lists[i].tolist() == [j for j in expected.tolist() if j != i]
+
+
+def test_neighbour_lists_empty_and_single() -> None:
+    assert neighbour_lists(np.zeros((0, 2)), 1.0) == []
+    out = neighbour_lists(np.zeros((1, 2)), 1.0)
+    assert len(out) == 1 and out[0].size == 0
+
+
+# --------------------------------------------------------------------------- Laplacian
+
+
+def test_laplacian_hand_made() -> None:
+    a = np.array([[0.0, 2.0, 0.0], [2.0, 0.0, 0.5], [0.0, 0.5, 0.0]])
+    lap = laplacian(a)
+    np.testing.assert_array_equal(lap, [[2.0, -2.0, 0.0], [-2.0, 2.5, -0.5], [0.0, -0.5, 0.5]])
+
+
+@settings(max_examples=100, deadline=None, database=None)
+@given(symmetric_adjacency())
+def test_laplacian_rows_sum_to_zero_symmetric_psd(a: NDArray[np.float64]) -> None:
+    lap = laplacian(a)
+    np.testing.assert_allclose(lap.sum(axis=1), 0.0, atol=1e-12)
+    np.testing.assert_array_equal(lap, lap.T)
+    eig = np.linalg.eigvalsh(lap)
+    assert eig.min() >= -1e-9 * max(1.0, float(np.abs(a).sum()))
+    # l_ij = -a_ij off the diagonal, l_ii = Σ_j a_ij
+    off = ~np.eye(a.shape[0], dtype=bool)
+    np.testing.assert_array_equal(lap[off], -a[off])
+    np.testing.assert_allclose(np.diag(lap), a.sum(axis=1))
+
+
+def test_laplacian_directed_rows_sum_to_zero() -> None:
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    lap = laplacian(a)
+    np.testing.assert_array_equal(lap.sum(axis=1), 0.0)
+
+
+@pytest.mark.parametrize(
+    ("a", "match"),
+    [
+        (np.zeros((2, 3)), "square"),
+        (np.array([[0.0, -1.0], [-1.0, 0.0]]), ">= 0"),
+        (np.array([[1.0, 1.0], [1.0, 0.0]]), "diagonal"),
+        (np.array([[0.0, np.nan], [1.0, 0.0]]), "finite"),
+    ],
+)
+def test_laplacian_rejects_bad_adjacency(a: NDArray[np.float64], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        laplacian(a)
+
+
+# --------------------------------------------------------------------------- pinning
+
+
+def test_pinning_matrix_and_pinned_laplacian_sign() -> None:
+    a = np.array([[0.0, 1.0], [1.0, 0.0]])
+    c = np.array([0.5, 0.0])
+    np.testing.assert_array_equal(pinning_matrix(c), [[0.5, 0.0], [0.0, 0.0]])
+    h = pinned_laplacian(a, c)
+    # eq. (16): -k1 Σ a_ij (x̄_i - x̄_j) - k1 c_i0 x̄_i = -k1 [(L + C) x̄]_i
+    np.testing.assert_array_equal(h, laplacian(a) + pinning_matrix(c))
+    x_bar = np.array([0.3, -0.2])
+    k1 = 2.0
+    eq16 = np.array([-k1 * (a[i] @ (x_bar[i] - x_bar)) - k1 * c[i] * x_bar[i] for i in range(2)])
+    np.testing.assert_allclose(-k1 * h @ x_bar, eq16)
+
+
+def test_pinning_rejects_bad_gains() -> None:
+    with pytest.raises(ValueError, match="c_i0"):
+        pinning_matrix(np.array([1.0, -0.1]))
+    with pytest.raises(ValueError, match="shape"):
+        pinning_matrix(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="shape"):
+        pinned_laplacian(np.zeros((2, 2)), np.zeros(3))
+
+
+@settings(max_examples=100, deadline=None, database=None)
+@given(symmetric_adjacency(), st.data())
+def test_connected_to_leader_iff_pinned_laplacian_positive_definite(
+    a: NDArray[np.float64], data: st.DataObject
+) -> None:
+    n = a.shape[0]
+    c = data.draw(hnp.arrays(np.float64, (n,), elements=st.sampled_from([0.0, 0.5, 1.0])))
+    # Keep weights away from tiny values so the eigenvalue test is well conditioned.
+    a = np.where(a > 0.1, a, 0.0)
+    h = pinned_laplacian(a, c)
+    min_eig = float(np.linalg.eigvalsh(h).min())
+    connected = is_connected_to_leader(a, c)
+    if connected:
+        assert min_eig > 1e-12
+    else:
+        assert min_eig < 1e-9
+
+
+def test_reachability_hand_made_directed_chain() -> None:
+    # 0 <- leader, 1 listens to 0, 2 listens to 1, 3 listens to nobody.
+    a = np.zeros((4, 4))
+    a[1, 0] = 1.0
+    a[2, 1] = 1.0
+    a[0, 3] = 1.0  # 0 listens to 3: does not help 3.
+    c = np.array([1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(reachable_from_leader(a, c), [True, True, True, False])
+    assert not is_connected_to_leader(a, c)
+    # Robot 3 lost: the rest is connected.
+    alive = np.array([True, True, True, False])
+    assert is_connected_to_leader(a, c, alive=alive)
+    # Losing the relay 1 cuts 2 off.
+    alive = np.array([True, False, True, True])
+    np.testing.assert_array_equal(
+        reachable_from_leader(a, c, alive=alive), [True, False, False, False]
+    )
+    # Direction matters: reversed edges, leader reaches only 0.
+    np.testing.assert_array_equal(reachable_from_leader(a.T, c), [True, False, False, True])
+
+
+def test_reachability_edge_cases() -> None:
+    assert is_connected_to_leader(np.zeros((0, 0)), np.zeros(0))
+    assert not is_connected_to_leader(np.zeros((2, 2)), np.zeros(2))
+    assert is_connected_to_leader(np.zeros((2, 2)), np.ones(2))
+
+
+def test_reachability_long_path_is_fast() -> None:
+    n = 2000
+    a = np.zeros((n, n))
+    idx = np.arange(n - 1)
+    a[idx + 1, idx] = 1.0
+    a[idx, idx + 1] = 1.0
+    c = np.zeros(n)
+    c[0] = 1.0
+    assert is_connected_to_leader(a, c)
+    a[1000, 999] = a[999, 1000] = 0.0
+    r = reachable_from_leader(a, c)
+    assert r[:1000].all() and not r[1000:].any()
+
+
+# --------------------------------------------------------------------------- eq. (10)
+
+
+@st.composite
+def convex_mixes(draw: st.DrawFn) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+    n = draw(st.integers(1, 6))
+    m = draw(st.integers(1, 5))
+    raw = draw(hnp.arrays(np.float64, (m,), elements=st.floats(0.01, 10.0, width=64)))
+    etas = raw / raw.sum()
+    laps = []
+    for _ in range(m):
+        w = draw(hnp.arrays(np.float64, (n, n), elements=st.floats(0.0, 3.0, width=64)))
+        a = np.triu(w, k=1)
+        laps.append(laplacian(a + a.T))
+    return etas, laps
+
+
+@settings(max_examples=100, deadline=None, database=None)
+@given(convex_mixes())
+def test_convex_laplacian_is_a_laplacian(
+    mix: tuple[NDArray[np.float64], list[NDArray[np.float64]]],
+) -> None:
+    etas, laps = mix
+    lap = convex_laplacian(etas, laps)
+    np.testing.assert_allclose(lap, sum(e * lp for e, lp in zip(etas, laps, strict=True)))
+    np.testing.assert_allclose(lap.sum(axis=1), 0.0, atol=1e-9)
+    np.testing.assert_allclose(lap, lap.T, atol=1e-12)
+    assert np.linalg.eigvalsh(lap).min() >= -1e-9
+    # Off-diagonal entries stay <= 0 and the result lies between the extreme entries.
+    stack = np.stack(laps)
+    assert np.all(lap <= stack.max(axis=0) + 1e-12)
+    assert np.all(lap >= stack.min(axis=0) - 1e-12)
+    # The same with a (m, N, N) array.
+    np.testing.assert_array_equal(convex_laplacian(etas, stack), lap)
+
+
+def test_convex_laplacian_single_term_is_identity() -> None:
+    lap = laplacian(np.array([[0.0, 1.0], [1.0, 0.0]]))
+    np.testing.assert_array_equal(convex_laplacian([1.0], [lap]), lap)
+
+
+@pytest.mark.parametrize(
+    ("etas", "n_mats", "match"),
+    [
+        ([0.5, 0.6], 2, "sum to 1"),
+        ([1.0, 0.0], 2, "> 0"),
+        ([1.5, -0.5], 2, "> 0"),
+        ([], 0, "non-empty"),
+        ([0.5, 0.5], 3, "2 weights"),
+        ([np.nan, 1.0], 2, "finite"),
+    ],
+)
+def test_convex_laplacian_rejects_bad_weights(etas: list[float], n_mats: int, match: str) -> None:
+    mats = [np.zeros((2, 2))] * n_mats
+    with pytest.raises(ValueError, match=match):
+        convex_laplacian(etas, mats)
+
+
+def test_convex_laplacian_rejects_mismatched_matrices() -> None:
+    with pytest.raises(ValueError, match="square"):
+        convex_laplacian([0.5, 0.5], [np.zeros((2, 2)), np.zeros((3, 3))])
+
+
+# --------------------------------------------------------------------------- neighbours
+
+
+def test_neighbours() -> None:
+    a = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert neighbours(a, 0).tolist() == [2]
+    assert neighbours(a, 1).tolist() == []
+    assert neighbours(a, 0).dtype == np.int64
+    with pytest.raises(ValueError, match="out of range"):
+        neighbours(a, 3)

@@ -1,0 +1,515 @@
+"""Tests of agents.trigger: eqs. (12)-(14) of the paper and the guarded/dynamic variants."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+from agents.trigger import (
+    RULES,
+    TIME_EPS_S,
+    DynamicTrigger,
+    Firing,
+    GuardedTrigger,
+    PaperTrigger,
+    PeriodicTrigger,
+    Trigger,
+    TriggerInput,
+    make_trigger,
+)
+
+H = 0.1  # [s] frame period
+DURATION = 600.0  # [s]
+N_FRAMES = round(DURATION / H)
+SIGMA_X = 0.05  # [m]
+SIGMA_V = 0.02  # [m/s]
+
+# --------------------------------------------------------------------------- helpers
+
+
+def vec(*xs: float) -> NDArray[np.float64]:
+    return np.array(xs, dtype=np.float64)
+
+
+def inp(
+    t: float,
+    dx: Sequence[float] = (0.0, 0.0),
+    dv: Sequence[float] = (0.0, 0.0),
+    x: Sequence[float] = (0.0, 0.0),
+    v: Sequence[float] = (0.0, 0.0),
+    sx: float = 0.0,
+    sv: float = 0.0,
+) -> TriggerInput:
+    return TriggerInput(t, vec(*dx), vec(*dv), vec(*x), vec(*v), sx, sv)
+
+
+def noisy_signal(
+    seed: int,
+    n: int = N_FRAMES,
+    h: float = H,
+    step_at: int | None = None,
+    step: Sequence[float] | NDArray[np.float64] = (0.0, 0.0),
+    step_v: Sequence[float] | NDArray[np.float64] = (0.0, 0.0),
+) -> list[TriggerInput]:
+    """A robot holding formation: small true error plus Gaussian estimation noise.
+
+    δ_x = 0.01 m + N(0, σ_x²) per axis, δ_v likewise with σ_v, state x̄ and v̄ the same.
+    From frame ``step_at`` on, the state (and δ, by (deg + c) = 2) jumps by ``step``.
+    """
+    rng = np.random.default_rng(seed)
+    true_x = np.array([0.01, -0.005])
+    true_v = np.array([0.002, 0.0])
+    dx = true_x + rng.normal(0.0, SIGMA_X, size=(n, 2))
+    dv = true_v + rng.normal(0.0, SIGMA_V, size=(n, 2))
+    x = true_x + rng.normal(0.0, SIGMA_X, size=(n, 2))
+    v = true_v + rng.normal(0.0, SIGMA_V, size=(n, 2))
+    if step_at is not None:
+        x[step_at:] += np.asarray(step)
+        dx[step_at:] += 2.0 * np.asarray(step)
+        v[step_at:] += np.asarray(step_v)
+        dv[step_at:] += 2.0 * np.asarray(step_v)
+    return [TriggerInput(k * h, dx[k], dv[k], x[k], v[k], SIGMA_X, SIGMA_V) for k in range(n)]
+
+
+def run(trigger: Trigger, inputs: Iterable[TriggerInput]) -> list[tuple[float, str]]:
+    fired: list[tuple[float, str]] = []
+    for i in inputs:
+        f = trigger.decide(i)
+        if f is not None:
+            assert trigger.last is i
+            fired.append((i.t, f.reason))
+    return fired
+
+
+def gaps(fired: list[tuple[float, str]]) -> NDArray[np.float64]:
+    return np.diff(np.array([t for t, _ in fired]))
+
+
+def assert_counts_add_up(trigger: Trigger, fired: list[tuple[float, str]]) -> None:
+    assert sum(trigger.counts.values()) == len(fired)
+    by_reason = Counter(r for _, r in fired)
+    for reason, n in trigger.counts.items():
+        assert by_reason.get(reason, 0) == n
+    assert set(by_reason) <= set(trigger.counts)
+    assert trigger.counts["first"] == 1
+
+
+# --------------------------------------------------------------------------- noise: Zeno vs guarded
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_guarded_on_noise_is_sparse_bounded_and_heartbeats(seed: int) -> None:
+    signal = noisy_signal(seed)
+    paper = PaperTrigger(alpha=0.2, beta=0.2)
+    guarded = GuardedTrigger(alpha=0.2, beta=0.2, deadband_sigmas=3.0, heartbeat_s=10.0)
+    fired_p = run(paper, signal)
+    fired_g = run(guarded, signal)
+
+    # The paper's rule chatters on noise (Zeno, bounded only by the frame period).
+    assert len(fired_p) > 0.7 * N_FRAMES
+    # The guarded rule fires far less on the same signal.
+    assert len(fired_g) <= len(fired_p) / 5
+    # Never twice within a frame period, never silent longer than the heartbeat
+    # (including the tail of the run).
+    g = gaps(fired_g)
+    assert g.min() >= H - 1e-9
+    assert g.max() <= 10.0 + 1e-9
+    assert signal[-1].t - fired_g[-1][0] <= 10.0 + 1e-9
+    assert fired_g[0] == (0.0, "first")
+    assert_counts_add_up(paper, fired_p)
+    assert_counts_add_up(guarded, fired_g)
+    assert paper.frames == guarded.frames == N_FRAMES
+
+
+def test_guarded_with_strong_deadband_only_heartbeats_on_exact_frames() -> None:
+    # Time accumulated by repeated addition drifts (100 * 0.1 != 10.0): the epsilon in the
+    # comparison must still catch the heartbeat on the 100th frame, not the 101st.
+    rng = np.random.default_rng(5)
+    g = GuardedTrigger(deadband_sigmas=50.0, heartbeat_s=10.0)
+    t = 0.0
+    fired: list[tuple[float, str]] = []
+    for k in range(3001):
+        x = rng.normal(0.0, SIGMA_X, 2)
+        f = g.decide(TriggerInput(t, x, x / 10, x, x / 10, SIGMA_X, SIGMA_V))
+        if f is not None:
+            fired.append((float(k), f.reason))
+        t += H
+    assert fired[0] == (0.0, "first")
+    assert [k for k, _ in fired] == [float(100 * i) for i in range(31)]
+    assert {r for _, r in fired[1:]} == {"heartbeat"}
+    assert g.counts == {"first": 1, "threshold": 0, "heartbeat": 30}
+
+
+@pytest.mark.parametrize("min_interval", [0.1, 0.5, 2.0])
+def test_guarded_min_interval(min_interval: float) -> None:
+    signal = noisy_signal(9, n=2000)
+    g = GuardedTrigger(deadband_sigmas=0.0, alpha=0.0, beta=0.0, min_interval_s=min_interval)
+    fired = run(g, signal)
+    assert gaps(fired).min() >= min_interval - 1e-9
+    # With no dead-band at all it fires as often as it may: every min_interval.
+    np.testing.assert_allclose(gaps(fired), min_interval, atol=1e-9)
+
+
+def test_guarded_without_heartbeat_can_stay_silent() -> None:
+    g = GuardedTrigger(heartbeat_s=math.inf)
+    fired = run(g, [inp(k * H) for k in range(1000)])
+    assert fired == [(0.0, "first")]
+
+
+# --------------------------------------------------------------------------- step changes
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_step_change_fires_guarded_at_that_frame(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    for _ in range(5):
+        k_jump = int(rng.integers(50, 1500))
+        direction = rng.normal(size=2)
+        direction /= np.linalg.norm(direction)
+        for min_interval in (0.0, H):
+            signal = noisy_signal(seed, n=k_jump + 5, step_at=k_jump, step=10 * SIGMA_X * direction)
+            g = GuardedTrigger(min_interval_s=min_interval)
+            for i in signal[:k_jump]:
+                g.decide(i)
+            f = g.decide(signal[k_jump])
+            assert f == Firing("threshold")
+            assert g.last is signal[k_jump]
+
+
+def test_velocity_step_fires_guarded_and_dynamic() -> None:
+    k = 700
+    signal = noisy_signal(4, n=k + 1, step_at=k, step_v=(10 * SIGMA_V, 0.0))
+    for trig in (GuardedTrigger(), DynamicTrigger()):
+        fired = run(trig, signal)
+        assert fired[-1] == (signal[k].t, "threshold")
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_step_change_fires_dynamic_at_that_frame(seed: int) -> None:
+    k_jump = 1234 + 17 * seed
+    signal = noisy_signal(seed, n=k_jump + 1, step_at=k_jump, step=(0.0, -10 * SIGMA_X))
+    d = DynamicTrigger()
+    fired = run(d, signal)
+    assert fired[-1] == (signal[k_jump].t, "threshold")
+
+
+# --------------------------------------------------------------------------- the paper's rule
+
+
+def test_paper_rule_exact_values() -> None:
+    p = PaperTrigger(alpha=0.5, beta=0.5)
+    assert p.margins(inp(0.0)) is None
+    assert p.decide(inp(0.0, dx=(1.0, 0.0))) == Firing("first")
+    # e = 0.4, α‖δ(t_k)‖ = 0.5: f_x = -0.1; δ_v unchanged at 0: f_v = 0, not > 0.
+    i1 = inp(0.1, dx=(1.4, 0.0))
+    m = p.margins(i1)
+    assert m is not None
+    assert m[0] == pytest.approx(-0.1) and m[1] == 0.0
+    assert p.decide(i1) is None
+    # e = 0.6 > 0.5: fires; δ(t_k) becomes 1.6.
+    i2 = inp(0.2, dx=(1.6, 0.0))
+    assert p.decide(i2) == Firing("threshold")
+    assert p.last is i2
+    # e = 0.8 = α‖δ(t_k)‖ exactly: f_x = 0, not > 0.
+    i3 = inp(0.3, dx=(1.6, 0.8))
+    m = p.margins(i3)
+    assert m == (0.0, 0.0)
+    assert p.decide(i3) is None
+    # Just above: fires.
+    assert p.decide(inp(0.4, dx=(1.6, 0.8000001))) == Firing("threshold")
+    # δ_v(t_k) = 0: the threshold is zero and any change at all fires (Zeno).
+    assert p.decide(inp(0.5, dx=(1.6, 0.8000001), dv=(0.0, 1e-12))) == Firing("threshold")
+    assert p.counts == {"first": 1, "threshold": 3}
+    assert p.frames == 6
+
+
+def test_paper_rule_uses_delta_not_state() -> None:
+    p = PaperTrigger(alpha=0.1, beta=0.1)
+    p.decide(inp(0.0, dx=(1.0, 1.0), dv=(1.0, 1.0)))
+    # The broadcast state moves a lot but δ does not: the paper's rule does not fire.
+    assert p.decide(inp(0.1, dx=(1.0, 1.0), dv=(1.0, 1.0), x=(5.0, 5.0), v=(3.0, 0.0))) is None
+
+
+def test_paper_rule_never_fires_again_on_a_constant_delta() -> None:
+    p = PaperTrigger(alpha=0.2, beta=0.2)
+    fired = run(p, [inp(k * H, dx=(0.3, 0.1), dv=(0.0, 0.0)) for k in range(500)])
+    assert fired == [(0.0, "first")]
+
+
+finite = st.floats(-10.0, 10.0, allow_nan=False, width=64)
+pair = st.tuples(finite, finite)
+
+
+@settings(max_examples=200, deadline=None, database=None)
+@given(
+    st.lists(st.tuples(pair, pair), min_size=1, max_size=40),
+    st.floats(0.01, 2.0),
+    st.floats(0.01, 2.0),
+)
+def test_paper_rule_fires_exactly_when_f_positive(
+    seq: list[tuple[tuple[float, float], tuple[float, float]]], alpha: float, beta: float
+) -> None:
+    p = PaperTrigger(alpha, beta)
+    held: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    for k, (dx, dv) in enumerate(seq):
+        i = inp(k * H, dx=dx, dv=dv)
+        fired = p.decide(i)
+        if held is None:
+            assert fired == Firing("first")
+        else:
+            f_x = np.linalg.norm(i.delta_x - held[0]) - alpha * np.linalg.norm(held[0])
+            f_v = np.linalg.norm(i.delta_v - held[1]) - beta * np.linalg.norm(held[1])
+            expected = bool(f_x > 0 or f_v > 0)
+            assert (fired is not None) == expected
+            if fired is not None:
+                assert fired.reason == "threshold"
+        if fired is not None:
+            held = (i.delta_x, i.delta_v)
+    assert sum(p.counts.values()) == p.counts["first"] + p.counts["threshold"]
+
+
+# --------------------------------------------------------------------------- guarded: exact
+
+
+def test_guarded_threshold_exact_values() -> None:
+    g = GuardedTrigger(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0)
+    assert g.decide(inp(0.0, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) == Firing("first")
+    # threshold_x = 0.5 * 0.2 + 2 * 0.05 = 0.2; threshold_v = 0 + 2 * 0.01 = 0.02
+    i = inp(0.1, dx=(0.2, 0.0), x=(1.0, 1.15), sx=0.05, sv=0.01)
+    thr = g.thresholds(i)
+    assert thr is not None
+    assert thr == pytest.approx((0.2, 0.02))
+    m = g.margins(i)
+    assert m is not None and m[0] == pytest.approx(-0.05)
+    assert g.decide(i) is None
+    # δ changes a lot (a neighbour broadcast) but x̄ did not: the guarded rule holds.
+    assert g.decide(inp(0.2, dx=(5.0, 5.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) is None
+    # x̄ moves 0.25 > 0.2: fires.
+    assert g.decide(inp(0.3, dx=(0.2, 0.0), x=(1.25, 1.0), sx=0.05, sv=0.01)) == Firing("threshold")
+    # v̄ moves 0.03 > 0.02: fires.
+    assert g.decide(inp(0.4, x=(1.25, 1.0), v=(0.0, 0.03), sx=0.05, sv=0.01)) == Firing("threshold")
+    assert g.counts == {"first": 1, "threshold": 2, "heartbeat": 0}
+
+
+def test_guarded_threshold_takes_precedence_over_heartbeat_and_min_interval_blocks_both() -> None:
+    g = GuardedTrigger(deadband_sigmas=1.0, heartbeat_s=1.0, min_interval_s=0.5)
+    g.decide(inp(0.0, sx=0.1))
+    assert g.decide(inp(0.3, x=(5.0, 0.0), sx=0.1)) is None  # too soon
+    assert g.decide(inp(0.5, x=(5.0, 0.0), sx=0.1)) == Firing("threshold")
+    assert g.decide(inp(1.5, x=(9.0, 0.0), sx=0.1)) == Firing("threshold")  # not heartbeat
+    assert g.decide(inp(2.5, x=(9.0, 0.0), sx=0.1)) == Firing("heartbeat")
+
+
+# --------------------------------------------------------------------------- dynamic
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dynamic_on_noise(seed: int) -> None:
+    signal = noisy_signal(seed)
+    paper = PaperTrigger(alpha=0.2, beta=0.2)
+    guarded = GuardedTrigger(alpha=0.2, beta=0.2)
+    dynamic = DynamicTrigger(alpha=0.2, beta=0.2)
+    fired_p = run(paper, signal)
+    fired_g = run(guarded, signal)
+
+    fired_d: list[tuple[float, str]] = []
+    etas = []
+    for i in signal:
+        before = dynamic.last
+        f = dynamic.decide(i)
+        etas.append(dynamic.eta)
+        if f is None:
+            continue
+        fired_d.append((i.t, f.reason))
+        if f.reason == "threshold":
+            # η >= 0, so it fires only where the static (guarded) condition holds.
+            assert before is not None
+            thr_x = 0.2 * np.linalg.norm(before.delta_x) + 3.0 * i.sigma_x
+            thr_v = 0.2 * np.linalg.norm(before.delta_v) + 3.0 * i.sigma_v
+            assert (
+                np.linalg.norm(i.state_x - before.state_x) > thr_x
+                or np.linalg.norm(i.state_v - before.state_v) > thr_v
+            )
+    eta = np.array(etas)
+    assert np.all(eta >= 0.0)
+    assert eta.max() > 0.0
+    assert len(fired_d) <= len(fired_p)
+    assert len(fired_d) <= len(fired_g)
+    g = gaps(fired_d)
+    assert g.min() >= H - 1e-9
+    assert g.max() <= 10.0 + 1e-9
+    assert_counts_add_up(dynamic, fired_d)
+
+
+def test_dynamic_with_huge_theta_is_the_guarded_rule() -> None:
+    signal = noisy_signal(8, n=3000)
+    fired_g = run(GuardedTrigger(), signal)
+    fired_d = run(DynamicTrigger(dynamic_theta=1e12), signal)
+    assert fired_d == fired_g
+
+
+def test_dynamic_eta_stays_nonnegative_with_coarse_steps() -> None:
+    # h (λ + 1/θ) = 0.5 * (10 + 10) = 10 > 1: the Euler step overshoots and is projected.
+    rng = np.random.default_rng(1)
+    d = DynamicTrigger(dynamic_lambda=10.0, dynamic_theta=0.1, eta0=1.0, deadband_sigmas=1.0)
+    for k in range(2000):
+        x = rng.normal(0.0, SIGMA_X, 2)
+        d.decide(TriggerInput(0.5 * k, x, x, x, x, SIGMA_X, SIGMA_V))
+        assert min(d.eta) >= 0.0
+
+
+def test_dynamic_budget_absorbs_a_marginal_crossing() -> None:
+    # After a quiet period η has saved budget; a small crossing of the threshold passes,
+    # where the guarded rule fires at once.
+    kw = {"alpha": 0.0, "beta": 0.0, "deadband_sigmas": 1.0, "heartbeat_s": math.inf}
+    d = DynamicTrigger(**kw, dynamic_lambda=0.1, dynamic_theta=1.0)
+    g = GuardedTrigger(**kw)
+    seq = [inp(k * H, sx=0.1, sv=0.1) for k in range(100)]
+    seq.append(inp(100 * H, x=(0.11, 0.0), sx=0.1, sv=0.1))
+    fired_d = run(d, seq)
+    fired_g = run(g, seq)
+    assert fired_g[-1] == (seq[-1].t, "threshold")
+    assert fired_d == [(0.0, "first")]
+    # η_x: starts at 0, grows by h (−λη + 0.01) per frame.
+    eta_x = 0.0
+    for _ in range(100):
+        eta_x += H * (-0.1 * eta_x + 0.1**2)
+    assert d.eta[0] == pytest.approx(eta_x)
+
+
+# --------------------------------------------------------------------------- periodic
+
+
+def test_periodic_fires_every_frame() -> None:
+    signal = noisy_signal(0, n=500)
+    p = PeriodicTrigger()
+    fired = run(p, signal)
+    assert len(fired) == 500 == p.frames
+    assert fired[0][1] == "first" and {r for _, r in fired[1:]} == {"periodic"}
+    assert p.counts == {"first": 1, "periodic": 499}
+    assert_counts_add_up(p, fired)
+
+
+# --------------------------------------------------------------------------- contracts
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_make_trigger_builds_every_rule(rule: str) -> None:
+    trig = make_trigger(rule)
+    assert trig.decide(inp(0.0)) == Firing("first")
+    assert trig.counts["first"] == 1
+    expected = {
+        "paper": PaperTrigger,
+        "guarded": GuardedTrigger,
+        "dynamic": DynamicTrigger,
+        "periodic": PeriodicTrigger,
+    }[rule]
+    assert type(trig) is expected
+
+
+def test_make_trigger_passes_parameters() -> None:
+    g = make_trigger("guarded", alpha=0.3, heartbeat_s=4.0, deadband_sigmas=1.5, min_interval_s=1)
+    assert isinstance(g, GuardedTrigger)
+    assert (g.alpha, g.heartbeat_s, g.deadband_sigmas, g.min_interval_s) == (0.3, 4.0, 1.5, 1.0)
+    d = make_trigger("dynamic", dynamic_lambda=2.0, dynamic_theta=0.5, dynamic_eta0=0.1)
+    assert isinstance(d, DynamicTrigger)
+    assert (d.dynamic_lambda, d.dynamic_theta, d.eta) == (2.0, 0.5, (0.1, 0.1))
+
+
+@pytest.mark.parametrize(
+    ("rule", "kwargs", "match"),
+    [
+        ("zeno", {}, "unknown trigger rule"),
+        ("Paper", {}, "unknown trigger rule"),
+        ("paper", {"alpha": 0.0}, "alpha"),
+        ("paper", {"beta": -1.0}, "beta"),
+        ("guarded", {"alpha": -0.1}, "alpha"),
+        ("guarded", {"alpha": math.nan}, "alpha"),
+        ("guarded", {"heartbeat_s": 0.0}, "heartbeat_s"),
+        ("guarded", {"heartbeat_s": math.nan}, "heartbeat_s"),
+        ("guarded", {"deadband_sigmas": -1.0}, "deadband_sigmas"),
+        ("guarded", {"min_interval_s": -0.1}, "min_interval_s"),
+        ("guarded", {"min_interval_s": 20.0, "heartbeat_s": 10.0}, "min_interval_s"),
+        ("dynamic", {"dynamic_lambda": 0.0}, "dynamic_lambda"),
+        ("dynamic", {"dynamic_theta": -1.0}, "dynamic_theta"),
+        ("dynamic", {"dynamic_theta": math.inf}, "dynamic_theta"),
+        ("dynamic", {"dynamic_eta0": -1.0}, "eta0"),
+        # Parameters another rule would use are validated too.
+        ("paper", {"heartbeat_s": -1.0}, "heartbeat_s"),
+        ("periodic", {"dynamic_lambda": -1.0}, "dynamic_lambda"),
+    ],
+)
+def test_make_trigger_errors(rule: str, kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        make_trigger(rule, **kwargs)
+
+
+@pytest.mark.parametrize("trig", [PaperTrigger(0.1, 0.1), GuardedTrigger(), PeriodicTrigger()])
+def test_time_must_increase(trig: Trigger) -> None:
+    trig.decide(inp(1.0))
+    with pytest.raises(ValueError, match="increase"):
+        trig.decide(inp(1.0))
+    with pytest.raises(ValueError, match="increase"):
+        trig.decide(inp(0.5))
+
+
+def test_state_dimension_must_not_change() -> None:
+    g = GuardedTrigger()
+    g.decide(inp(0.0))
+    three = vec(0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="dimension"):
+        g.decide(TriggerInput(0.1, three, three, three, three))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"t": math.nan}, "t must be finite"),
+        ({"delta_x": vec(0.0, math.nan)}, "delta_x must be finite"),
+        ({"state_v": vec(0.0, 0.0, 0.0)}, "state_v has shape"),
+        ({"state_x": np.zeros((2, 2))}, "1-D"),
+        ({"sigma_x": -0.1}, "sigma_x"),
+        ({"sigma_v": math.inf}, "sigma_v"),
+    ],
+)
+def test_trigger_input_validation(kwargs: dict[str, object], match: str) -> None:
+    base: dict[str, object] = {
+        "t": 0.0,
+        "delta_x": vec(0.0, 0.0),
+        "delta_v": vec(0.0, 0.0),
+        "state_x": vec(0.0, 0.0),
+        "state_v": vec(0.0, 0.0),
+        "sigma_x": 0.0,
+        "sigma_v": 0.0,
+    }
+    base.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        TriggerInput(**base)  # type: ignore[arg-type]
+
+
+def test_trigger_input_copies_and_freezes_arrays() -> None:
+    x = vec(1.0, 2.0)
+    i = TriggerInput(0.0, x, x, x, x, 0.1, 0.1)
+    x[0] = 99.0  # the caller reuses its buffer
+    assert i.state_x[0] == 1.0
+    with pytest.raises(ValueError):
+        i.state_x[0] = 5.0
+    g = GuardedTrigger()
+    g.decide(i)
+    assert g.last is not None and g.last.state_x.tolist() == [1.0, 2.0]
+
+
+def test_firing_rejects_unknown_reason() -> None:
+    with pytest.raises(ValueError, match="reason"):
+        Firing("bored")  # type: ignore[arg-type]
+
+
+def test_time_eps_is_small() -> None:
+    assert 0.0 < TIME_EPS_S < 1e-6
