@@ -25,6 +25,8 @@ log = logging.getLogger("agents")
 
 #: sim-time seconds between periodic status reports
 STATUS_PERIOD_S = 1.0
+#: wall seconds to wait for the end-of-run event after the sim's token went away
+SIM_GONE_GRACE_S = 2.0
 
 
 def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> AgentStatus:
@@ -61,6 +63,9 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
         async for ev in sim_alive:
             seen |= ev.alive
             if seen and not ev.alive:
+                # Declarations travel at a higher priority than data: the sim's end-of-run
+                # event may still be on its way. Give it a moment before giving up.
+                await asyncio.sleep(SIM_GONE_GRACE_S)
                 log.warning("robot %d: the sim is gone; stopping", robot)
                 sub.close()
                 return
@@ -96,7 +101,9 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
                         return final
                     case _:
                         pass
-        return _status(brain, frame_no, t, sub.dropped, True)
+        final = _status(brain, frame_no, t, sub.dropped, True)
+        bus.publish(status_key, encode(final))
+        return final
     finally:
         watcher.cancel()
         token.undeclare()

@@ -17,7 +17,6 @@ import secrets
 import signal
 import sys
 import time
-from collections.abc import Awaitable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,13 +101,19 @@ async def run_swarm(scenario: Scenario, opts: RunOptions) -> dict[str, Any]:
     progress = Progress(scenario.frames, scenario.period_s, opts.progress)
     tap.on_truth = progress.update
     started = time.monotonic()
+    exit_codes: dict[str, int | None] = {}
     if opts.transport == "memory":
         await _run_memory(scenario, keys, tap)
     elif opts.transport == "zenoh":
-        await _run_zenoh(scenario, keys, tap, opts)
+        await _run_zenoh(scenario, keys, tap, opts, exit_codes)
     else:
         raise RunError(f"unknown transport {opts.transport!r} (zenoh or memory)")
-    return build_summary(scenario, tap, transport=opts.transport, wall_s=time.monotonic() - started)
+    summary = build_summary(
+        scenario, tap, transport=opts.transport, wall_s=time.monotonic() - started
+    )
+    summary["swarm_id"] = keys.swarm_id
+    summary["process_exit_codes"] = exit_codes
+    return summary
 
 
 async def _await_finals(tap: Tap, timeout: float) -> None:
@@ -175,23 +180,17 @@ async def _end_children(children: list[_Child], grace: float = 5.0) -> None:
             await task
 
 
-async def _first_failure(children: list[_Child]) -> _Child | None:
-    """The first child to exit with a non-zero code, or None once all exited cleanly."""
-    waits = {asyncio.create_task(c.proc.wait()): c for c in children}
-    try:
-        while waits:
-            done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
-            for task in done:
-                child = waits.pop(task)
-                if task.result() != 0:
-                    return child
-        return None
-    finally:
-        for task in waits:
-            task.cancel()
+async def _report_exit(child: _Child) -> int:
+    """Wait for an agent; say so if it dies early (the sim counts the robot as lost)."""
+    code = await child.proc.wait()
+    if code != 0:
+        print(f"\nswarm: {child.name} exited with code {code}; its robot is lost", file=sys.stderr)
+    return code
 
 
-async def _run_zenoh(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
+async def _run_zenoh(
+    scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions, exit_codes: dict[str, int | None]
+) -> None:
     if opts.connect:
         endpoints = list(opts.connect)
         bus = await ZenohBus.open("client", connect=endpoints)
@@ -209,29 +208,23 @@ async def _run_zenoh(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions)
         children.append(await _spawn("sim", "-m", "sim", *common))
         for i in range(scenario.robots):
             children.append(await _spawn(f"agent {i}", "-m", "agents", "--id", str(i), *common))
-        failure = asyncio.create_task(_first_failure(children))
+        sim, agents = children[0], children[1:]
+        watchers = [asyncio.create_task(_report_exit(c)) for c in agents]
+        sim_exit = asyncio.create_task(sim.proc.wait())
         finals = asyncio.create_task(tap.finals.wait())
-        done, _ = await asyncio.wait({failure, finals}, return_when=asyncio.FIRST_COMPLETED)
-        if failure in done:
+        await asyncio.wait({sim_exit, finals}, return_when=asyncio.FIRST_COMPLETED)
+        if sim_exit.done() and sim_exit.result() != 0:
             finals.cancel()
-            child = failure.result()
-            if child is not None:
-                raise RunError(f"{child.name} exited with code {child.proc.returncode}")
+            raise RunError(f"the sim exited with code {sim_exit.result()}")
+        if not finals.done():
+            finals.cancel()
             await _await_finals(tap, 5.0)
-        failure.cancel()
-        await _wait_exit(children, EXIT_GRACE_S)
+        # The run is over: every child should now exit by itself.
+        await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
+        exit_codes.update({c.name: c.proc.returncode for c in children})
     finally:
         await _end_children(children)
         tap_task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await tap_task
         await bus.close()
-
-
-async def _wait_exit(children: list[_Child], timeout: float) -> None:
-    waits: list[Awaitable[int]] = [c.proc.wait() for c in children]
-    with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(asyncio.gather(*waits), timeout)
-    bad = [c for c in children if c.proc.returncode not in (0, None)]
-    if bad:
-        raise RunError(", ".join(f"{c.name} exited with code {c.proc.returncode}" for c in bad))

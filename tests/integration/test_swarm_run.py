@@ -1,0 +1,144 @@
+"""`swarm run` end to end: the sim and one agent per robot as processes over zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+from harness import SWARM, new_swarm_id, processes_with, run_swarm, wait_until
+
+
+def test_tap_counts_equal_agents_trigger_counts_over_real_zenoh(tmp_path: Path) -> None:
+    sid = new_swarm_id()
+    s = run_swarm(tmp_path, "circle", "--duration", "30", "--swarm-id", sid)
+    assert s["transport"] == "zenoh" and s["clock"] == "lockstep" and len(s["robots"]) == 4
+    for r in s["robots"]:
+        # Nothing lost on loopback: what the tap saw is what each agent says it sent.
+        assert r["final_status"], r
+        assert r["state_messages"] == r["triggers"] > 0, r
+        assert r["dropped_messages"] == 0 and r["deadline_misses"] == 0, r
+    assert all(r["rmse_m"] < 0.5 for r in s["robots"] if r["role"] == "follower")
+    assert 0 < s["totals"]["message_ratio"] < 1
+    assert s["process_exit_codes"] == {"sim": 0, **{f"agent {i}": 0 for i in range(4)}}
+    assert processes_with(sid) == []
+
+
+def test_periodic_baseline_sends_every_frame(tmp_path: Path) -> None:
+    s = run_swarm(tmp_path, "circle", "--duration", "10", "--trigger", "periodic")
+    assert s["trigger"] == "periodic"
+    assert s["totals"]["message_ratio"] == 1.0
+    assert all(r["state_messages"] == 100 for r in s["robots"])
+
+
+def test_memory_and_zenoh_transports_agree_exactly(tmp_path: Path) -> None:
+    args = ("circle", "--duration", "20", "--seed", "3")
+    z = run_swarm(tmp_path / "z", *args, "--transport", "zenoh")
+    m = run_swarm(tmp_path / "m", *args, "--transport", "memory")
+    for rz, rm in zip(z["robots"], m["robots"], strict=True):
+        assert rz["triggers"] == rm["triggers"]
+        assert rz["mode_switches"] == rm["mode_switches"]
+        assert rz["rmse_m"] == rm["rmse_m"]
+        assert rz["state_messages"] == rm["state_messages"]
+
+
+def _start(tmp_path: Path, sid: str, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            *SWARM,
+            "run",
+            "circle",
+            "--duration",
+            "3000",
+            "--swarm-id",
+            sid,
+            "--quiet",
+            "--out",
+            str(tmp_path),
+            *extra,
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _all_up(sid: str) -> bool:
+    # the sim and four agents carry the swarm id in their argv (swarm run too)
+    return len(processes_with(sid)) == 6
+
+
+def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
+    sid = new_swarm_id()
+    proc = _start(tmp_path, sid)
+    try:
+        wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert "interrupted" in err
+        wait_until(lambda: processes_with(sid) == [], 10, "every child to end")
+    finally:
+        proc.kill()
+        proc.communicate()
+
+
+def test_killing_the_launcher_orphans_nothing(tmp_path: Path) -> None:
+    sid = new_swarm_id()
+    proc = _start(tmp_path, sid)
+    try:
+        wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
+        proc.kill()  # SIGKILL: no cleanup code of the launcher runs
+        proc.communicate()
+        # Children notice that their parent is gone and end themselves.
+        wait_until(lambda: processes_with(sid) == [], 15, "the orphans to end")
+    finally:
+        proc.kill()
+        proc.communicate()
+
+
+def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -> None:
+    sid = new_swarm_id()
+    proc = subprocess.Popen(
+        [
+            *SWARM,
+            "run",
+            "circle",
+            "--duration",
+            "8",
+            "--clock",
+            "realtime",
+            "--swarm-id",
+            sid,
+            "--quiet",
+            "--out",
+            str(tmp_path),
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
+        wait_until(lambda: (tmp_path / "scenario.json").exists(), 5, "the run to start")
+        time.sleep(2.0)
+        victim = [pid for pid, cmd in processes_with(sid) if "--id 2 " in cmd + " "]
+        assert len(victim) == 1
+        os.kill(victim[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert "agent 2 exited with code -9" in err
+        s = json.loads((tmp_path / "summary.json").read_text())
+        lost = s["robots"][2]["lost_at_s"]
+        assert lost is not None and 1.0 < lost < 8.0
+        assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
+        assert s["totals"]["periodic_messages"] < 4 * 80
+        assert processes_with(sid) == []
+    finally:
+        proc.kill()
+        proc.communicate()

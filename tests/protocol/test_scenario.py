@@ -1,0 +1,83 @@
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from protocol.scenario import (
+    ScenarioError,
+    builtin_names,
+    decode_scenario,
+    encode_scenario,
+    load_scenario,
+    resize,
+)
+
+
+def test_builtin_circle_is_the_issue_s_experiment() -> None:
+    sc = load_scenario("circle")
+    assert "circle" in builtin_names()
+    assert sc.robots == 4 and sc.period_s == 0.1 and sc.duration_s == 60.0
+    assert sc.uwb.sigma_m == 0.10
+    assert len(sc.arena.anchors) == 4
+    assert sc.path.kind == "circle"
+    assert sc.frames == 600
+
+
+def test_every_builtin_loads() -> None:
+    for name in builtin_names():
+        assert load_scenario(name).name == name
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+def test_unknown_field_is_refused_with_file_and_field(tmp_path: Path) -> None:
+    p = _write(tmp_path, 'name = "x"\n[uwb]\nsigma_m = 0.1\nsigmaa = 3\n')
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(p)
+    msg = str(err.value)
+    assert str(p) in msg and "uwb" in msg and "sigmaa" in msg
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ('name = "x"\n[uwb]\nsigma_m = -0.1\n', "uwb.sigma_m"),
+        ('name = "x"\nperiod_s = 0\n', "period_s"),
+        ('name = "x"\n[trigger]\nrule = "sometimes"\n', "trigger.rule"),
+        ('name = "x"\nrobots = 9\n', "formation.offsets"),
+        ('name = "x"\n[path]\nkind = "waypoints"\npoints = [[0.0, 0.0]]\n', "waypoints"),
+        ('name = "x"\n[arena]\nbounds = [1.0, 1.0, 0.0, 0.0]\n', "bounds"),
+    ],
+)
+def test_bad_values_are_refused_naming_the_field(tmp_path: Path, text: str, field: str) -> None:
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
+        load_scenario(_write(tmp_path, text))
+
+
+def test_not_toml_and_unknown_names(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(_write(tmp_path, "name = \n"))
+    with pytest.raises(ScenarioError, match="unknown scenario 'nope'"):
+        load_scenario("nope")
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "missing.toml")
+
+
+def test_resolved_json_round_trips() -> None:
+    sc = load_scenario("circle")
+    assert decode_scenario(encode_scenario(sc), json=True) == sc
+
+
+def test_resize_generates_distinct_offsets_and_keeps_the_given_ones() -> None:
+    sc = load_scenario("circle")
+    big = resize(sc, 30)
+    assert big.robots == 30 and len(big.formation.offsets) == 30
+    assert big.formation.offsets[:4] == sc.formation.offsets
+    assert len(set(big.formation.offsets)) == 30
+    # Still a valid scenario.
+    assert msgspec.convert(msgspec.to_builtins(big), type(sc)) == big
+    assert resize(sc, 2).formation.offsets == sc.formation.offsets[:2]

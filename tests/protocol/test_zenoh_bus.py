@@ -1,0 +1,76 @@
+"""The zenoh bus against a real zenoh router (in this process, loopback)."""
+
+import asyncio
+from collections.abc import AsyncIterator
+
+import pytest
+import pytest_asyncio
+
+from protocol.bus import BusError, LivelinessEvent
+from protocol.zenoh_bus import ZenohBus, free_endpoint
+
+
+@pytest_asyncio.fixture
+async def router() -> AsyncIterator[str]:
+    ep = free_endpoint()
+    bus = await ZenohBus.open("router", listen=[ep])
+    try:
+        yield ep
+    finally:
+        await bus.close()
+
+
+async def _events(watch, count: int) -> list[LivelinessEvent]:  # type: ignore[no-untyped-def]
+    got: list[LivelinessEvent] = []
+    while len(got) < count:
+        got += await asyncio.wait_for(watch.batch(), 5.0)
+    return got
+
+
+@pytest.mark.asyncio
+async def test_publish_subscribe_in_order_across_sessions(router: str) -> None:
+    a = await ZenohBus.open("client", connect=[router])
+    b = await ZenohBus.open("client", connect=[router])
+    try:
+        sub = a.subscribe("t/*/x", "t/clock")
+        await asyncio.sleep(0.2)  # subscriber declaration reaches the router
+        for i in range(200):
+            b.publish(f"t/{i % 3}/x", i.to_bytes(2, "big"))
+            if i % 50 == 0:
+                b.publish("t/clock", b"c")
+        got: list[bytes] = []
+        while len(got) < 204:
+            got += [s.payload for s in await asyncio.wait_for(sub.batch(), 5.0)]
+        data = [int.from_bytes(p, "big") for p in got if p != b"c"]
+        assert data == list(range(200))
+        assert got.count(b"c") == 4
+        assert sub.overflowed == 0
+    finally:
+        await a.close()
+        await b.close()
+
+
+@pytest.mark.asyncio
+async def test_liveliness_appears_and_disappears(router: str) -> None:
+    watcher = await ZenohBus.open("client", connect=[router])
+    owner = await ZenohBus.open("client", connect=[router])
+    try:
+        owner.declare_token("t/robot/1/alive")
+        watch = watcher.watch_liveliness("t/robot/*/alive")
+        assert await _events(watch, 1) == [LivelinessEvent("t/robot/1/alive", True)]
+        await owner.close()
+        assert await _events(watch, 1) == [LivelinessEvent("t/robot/1/alive", False)]
+    finally:
+        await owner.close()
+        await watcher.close()
+
+
+@pytest.mark.asyncio
+async def test_errors_are_translated_at_the_boundary() -> None:
+    with pytest.raises(BusError, match="zenoh mode"):
+        await ZenohBus.open("satellite")
+    bus = await ZenohBus.open("peer", listen=[free_endpoint()])
+    await bus.close()
+    await bus.close()  # twice is fine
+    with pytest.raises(BusError, match="closed"):
+        bus.publish("k", b"")

@@ -1,0 +1,35 @@
+import pytest
+
+from swarm.cli import build_parser, main, resolve_scenario
+
+
+def _resolve(*argv: str):  # type: ignore[no-untyped-def]
+    return resolve_scenario(build_parser().parse_args(["run", *argv]))
+
+
+def test_overrides_apply_and_revalidate() -> None:
+    sc = _resolve(
+        "circle", "--robots", "7", "--duration", "12", "--seed", "5", "--clock", "realtime"
+    )
+    assert sc.robots == 7 and len(sc.formation.offsets) == 7
+    assert sc.duration_s == 12 and sc.warmup_s <= 6 and sc.seed == 5
+    assert sc.clock.mode == "realtime"
+
+
+def test_trigger_choice() -> None:
+    assert _resolve("--trigger", "periodic").trigger.rule == "periodic"
+    assert _resolve().trigger.rule == "guarded"
+    assert _resolve("--rule", "paper").trigger.rule == "paper"
+
+
+def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "no-such-scenario"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--robots", "0"])
+    assert main(["run", "--transport", "memory", "--connect", "tcp/127.0.0.1:1"]) == 2
+
+
+def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scenarios"]) == 0
+    assert "circle" in capsys.readouterr().out
