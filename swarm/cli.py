@@ -9,7 +9,10 @@ from pathlib import Path
 
 import msgspec
 
+from protocol.bus import Bus
+from protocol.runtime import EXIT_INTERRUPTED, run_participant
 from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
+from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import format_table, write_summary
 
@@ -89,6 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="use an existing zenoh router at ENDPOINT (e.g. tcp/10.0.0.2:7447) instead of "
         "starting one (repeatable)",
     )
+    run.add_argument(
+        "--external",
+        action="store_true",
+        help="start no processes: observe a swarm whose sim and agents run elsewhere (docker "
+        "compose, other hosts) with the same --swarm-id and scenario; needs --connect. Start "
+        "it before the sim so that no frame is missed",
+    )
     run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
     run.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: runs/SCENARIO)"
@@ -96,6 +106,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress display")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    router = sub.add_parser(
+        "router",
+        help="run a zenoh router that swarms on several hosts join with --connect",
+        description="A zenoh router in this Python process (the same one `swarm run` embeds): "
+        "multicast scouting off, listening on the given endpoints until Ctrl-C.",
+    )
+    router.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447)",
+    )
     return parser
 
 
@@ -136,9 +159,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         out_dir=out,
         swarm_id=args.swarm_id,
         progress=not args.quiet,
+        external=args.external,
     )
     if args.connect and args.transport == "memory":
         print("error: --connect needs --transport zenoh", file=sys.stderr)
+        return 2
+    if args.external and not (args.connect and args.swarm_id):
+        print("error: --external needs --connect ENDPOINT and --swarm-id ID", file=sys.stderr)
         return 2
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
@@ -167,12 +194,26 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    endpoints = args.listen or ["tcp/0.0.0.0:7447"]
+
+    async def serve(bus: Bus) -> int:
+        print(f"swarm router listening on {', '.join(endpoints)}", file=sys.stderr, flush=True)
+        await asyncio.Event().wait()
+        return 0
+
+    code = run_participant(lambda: ZenohBus.open("router", listen=endpoints), serve)
+    return 0 if code == EXIT_INTERRUPTED else code
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         return cmd_run(args)
     if args.command == "scenarios":
         return cmd_scenarios(args)
+    if args.command == "router":
+        return cmd_router(args)
     raise AssertionError(args.command)
 
 

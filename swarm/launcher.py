@@ -5,6 +5,8 @@ a free port, multicast scouting off) unless ``connect`` names an existing one; t
 and the agents are separate processes started with ``asyncio.create_subprocess_exec``
 (fork + exec at once: nothing forks with zenoh open, ``../shared/notes/zenoh.md``).
 ``memory`` transport: the same shells as tasks of this process on a MemoryHub.
+``external``: only the tap, on an existing router; the sim and the agents were started
+elsewhere (docker compose, other hosts) with the same swarm id and scenario.
 
 Every exit path ends every child: success, Ctrl-C, and a child that dies.
 """
@@ -48,6 +50,8 @@ class RunOptions:
     out_dir: Path = Path("runs/latest")
     swarm_id: str | None = None  #: default: a fresh random id, so runs never mix
     progress: bool = True
+    #: start no processes: the sim and agents run elsewhere (compose, other hosts)
+    external: bool = False
 
 
 class Progress:
@@ -104,6 +108,8 @@ async def run_swarm(scenario: Scenario, opts: RunOptions) -> dict[str, Any]:
     exit_codes: dict[str, int | None] = {}
     if opts.transport == "memory":
         await _run_memory(scenario, keys, tap)
+    elif opts.transport == "zenoh" and opts.external:
+        await _run_external(scenario, keys, tap, opts)
     elif opts.transport == "zenoh":
         await _run_zenoh(scenario, keys, tap, opts, exit_codes)
     else:
@@ -224,6 +230,46 @@ async def _run_zenoh(
         exit_codes.update({c.name: c.proc.returncode for c in children})
     finally:
         await _end_children(children)
+        tap_task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await tap_task
+        await bus.close()
+
+
+async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
+    """Observe a swarm whose processes run elsewhere; fail if it never starts or stalls."""
+    if not opts.connect:
+        raise RunError("--external needs --connect ENDPOINT of the swarm's router")
+    bus = await ZenohBus.open("client", connect=opts.connect)
+    (opts.out_dir / "scenario.json").write_bytes(encode_scenario(scenario))
+    tap_task = tap.subscribe(bus)
+    print(
+        f"swarm: waiting for swarm id {keys.swarm_id!r} on {', '.join(opts.connect)}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        try:
+            await asyncio.wait_for(tap.started.wait(), scenario.clock.start_timeout_s + 30.0)
+        except TimeoutError:
+            raise RunError(
+                f"no sim started swarm {keys.swarm_id!r} within "
+                f"{scenario.clock.start_timeout_s + 30.0:.0f} s"
+            ) from None
+        if tap.started_frames != scenario.frames:
+            raise RunError(
+                f"the sim runs {tap.started_frames} frames but this scenario has "
+                f"{scenario.frames}: give `swarm run` the sim's scenario"
+            )
+        stall = scenario.clock.deadline_s * 2 + 10.0
+        while not tap.ended.is_set():
+            seen = tap.frames_seen
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(tap.ended.wait(), stall)
+            if not tap.ended.is_set() and tap.frames_seen == seen:
+                raise RunError(f"the swarm went silent for {stall:.0f} s")
+        await _await_finals(tap, 10.0)
+    finally:
         tap_task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await tap_task

@@ -41,6 +41,10 @@ class Tap:
         #: payloads the tap could not decode or validate (by key kind)
         self.invalid = 0
         self.started = asyncio.Event()
+        #: frames the sim announced at its start event
+        self.started_frames: int | None = None
+        #: ground-truth frames received so far
+        self.frames_seen = 0
         self.ended = asyncio.Event()
         self.finals = asyncio.Event()
         self.on_truth: Callable[[int], None] | None = None
@@ -72,6 +76,7 @@ class Tap:
             case Truth(frame=k) if k < self.frames and len(msg.positions) == self.n:
                 self.truth_t[k] = msg.t
                 self.truth_p[k] = msg.positions
+                self.frames_seen += 1
                 if self.on_truth is not None:
                     self.on_truth(k)
             case AgentStatus():
@@ -80,6 +85,7 @@ class Tap:
                     if self.ended.is_set():
                         self._check_finals()
             case SimEvent(kind="start"):
+                self.started_frames = msg.frames
                 self.started.set()
             case SimEvent(kind="lost", robot=r) if r is not None:
                 self.lost[r] = msg.t

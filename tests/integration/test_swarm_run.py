@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 from harness import SWARM, new_swarm_id, processes_with, run_swarm, wait_until
@@ -114,7 +113,6 @@ def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -
             "realtime",
             "--swarm-id",
             sid,
-            "--quiet",
             "--out",
             str(tmp_path),
         ],
@@ -124,20 +122,22 @@ def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -
         text=True,
     )
     try:
-        wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
-        wait_until(lambda: (tmp_path / "scenario.json").exists(), 5, "the run to start")
-        time.sleep(2.0)
+        assert proc.stderr is not None
+        # Not a terminal: progress comes as lines, one per 10% of the frames.
+        for line in proc.stderr:
+            if line.startswith("progress:  20%"):
+                break
         victim = [pid for pid, cmd in processes_with(sid) if "--id 2 " in cmd + " "]
         assert len(victim) == 1
         os.kill(victim[0], signal.SIGKILL)
-        out, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert "agent 2 exited with code -9" in err
         s = json.loads((tmp_path / "summary.json").read_text())
         lost = s["robots"][2]["lost_at_s"]
-        assert lost is not None and 1.0 < lost < 8.0
+        assert lost is not None and 1.5 < lost < 4.0
         assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
-        assert s["totals"]["periodic_messages"] < 4 * 80
+        assert s["totals"]["periodic_messages"] == 3 * 80 + round(lost / 0.1)
         assert processes_with(sid) == []
     finally:
         proc.kill()

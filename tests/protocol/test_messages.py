@@ -71,21 +71,14 @@ def test_negative_range_and_robot_id_are_refused() -> None:
 
 
 def test_schema_evolution_by_appending_fields_with_defaults() -> None:
-    class StateV0(msgspec.Struct, frozen=True, array_like=True, tag="state"):
-        robot: int
-        seq: int
-        frame: int
-        t: float
-        x_bar: tuple[float, float]
-        v_bar: tuple[float, float]
-        sigma_x: float
-        mode: str
-        reason: str
+    class StateNext(StateBroadcast, frozen=True, tag="state"):
+        """What a later version would send: today's fields plus one appended."""
 
-    class StateV2(StateV0, frozen=True, tag="state"):
-        extra: int = 0
+        later_field: int = 7
 
-    old = msgspec.msgpack.encode(StateV0(1, 1, 0, 0.0, (0, 0), (0, 0), 0.1, "m", "first"))
-    # Today's decoder reads yesterday's payload, and tomorrow's reads today's.
-    assert decoder(AgentMessage).decode(old).robot == 1
-    assert msgspec.msgpack.decode(encode(_state()), type=StateV2).extra == 0
+    today = _state()
+    # Tomorrow's decoder reads today's payload (the new field takes its default) ...
+    assert msgspec.msgpack.decode(encode(today), type=StateNext).later_field == 7
+    # ... and today's decoder reads tomorrow's payload (the extra field is ignored).
+    nxt = StateNext(**msgspec.structs.asdict(today), later_field=3)
+    assert decoder(AgentMessage).decode(encode(nxt)) == today

@@ -1,0 +1,197 @@
+"""``swarm bench sim``: how long one world step takes, from 10 to 10,000 robots.
+
+One step is what the simulator does every frame h: :meth:`sim.world.World.sense` (UWB
+ranges between the modules of every robot pair within range and to every anchor within
+range, with the NLOS line-of-sight test against the obstacles; odometry; a lidar scan on
+every carrier) plus :meth:`sim.world.World.step` (the omni robots' wheel dynamics).
+Building the per-robot wire messages and publishing them is not part of it.
+
+The workload (:func:`bench_scenario`) is a realistic dense swarm: robots on a square grid
+1.5 m apart, UWB max range 6 m (about 48 neighbours each, 2 modules per robot, so ~100
+module ranges per robot per frame), noise with NLOS, outliers and dropouts, anchors on a
+9 m grid, one obstacle (alternately a circle and a square) per 15 m x 15 m cell, every
+10th robot carrying a 180-ray lidar with 8 m range, and the omni model. Times are the
+median of repeated steps after a warm-up, all measured in one run, so the ratios between
+sizes compare like with like.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from protocol.scenario import (
+    ArenaSpec,
+    DynamicsSpec,
+    FormationSpec,
+    LidarSpec,
+    ObstacleSpec,
+    PathSpec,
+    Scenario,
+    UwbSpec,
+)
+from sim.world import World
+
+__all__ = ["DEFAULT_SIZES", "bench_scenario", "format_table", "run_bench", "time_world"]
+
+DEFAULT_SIZES = (10, 100, 1_000, 10_000)
+SPACING_M = 1.5  #: grid spacing of the robots [m]
+UWB_RANGE_M = 6.0  #: UWB max range of the benchmark [m]
+ANCHOR_SPACING_M = 9.0  #: anchor grid [m]
+OBSTACLE_CELL_M = 15.0  #: one obstacle per cell of this side [m]
+LIDAR_EVERY = 10  #: every k-th robot carries a lidar
+
+
+def bench_scenario(robots: int) -> Scenario:
+    """The benchmark's world of ``robots`` robots (see the module docstring)."""
+    side = math.ceil(math.sqrt(robots))
+    k = np.arange(robots)
+    grid = np.stack([k % side, k // side], axis=1) * SPACING_M
+    offsets = [(float(x), float(y)) for x, y in grid - grid[0]]
+    extent = (side - 1) * SPACING_M
+    na = max(1, math.ceil(extent / ANCHOR_SPACING_M) + 1)
+    anchors = [
+        (ax * ANCHOR_SPACING_M - 0.5, ay * ANCHOR_SPACING_M - 0.5)
+        for ax in range(na)
+        for ay in range(na)
+    ]
+    obstacles: list[ObstacleSpec] = []
+    cells = max(1, math.ceil(extent / OBSTACLE_CELL_M))
+    for cx in range(cells):
+        for cy in range(cells):
+            # Between grid points, so that no robot starts inside one.
+            x = cx * OBSTACLE_CELL_M + 0.75 * SPACING_M + 6 * SPACING_M
+            y = cy * OBSTACLE_CELL_M + 0.75 * SPACING_M + 4 * SPACING_M
+            if (cx + cy) % 2 == 0:
+                obstacles.append(ObstacleSpec(kind="circle", center=(x, y), radius=0.4))
+            else:
+                s = 0.4
+                obstacles.append(
+                    ObstacleSpec(
+                        kind="polygon",
+                        points=[(x - s, y - s), (x + s, y - s), (x + s, y + s), (x - s, y + s)],
+                    )
+                )
+    return Scenario(
+        name=f"bench-{robots}",
+        robots=robots,
+        duration_s=10.0,
+        warmup_s=1.0,
+        period_s=0.1,
+        arena=ArenaSpec(
+            bounds=(-1.0, -1.0, extent + 1.0, extent + 1.0),
+            anchors=anchors,
+        ),
+        path=PathSpec(kind="line", center=(0.0, 0.0), speed=0.2),
+        formation=FormationSpec(offsets=offsets, initial_error_m=0.05),
+        uwb=UwbSpec(
+            sigma_m=0.1,
+            max_range_m=UWB_RANGE_M,
+            nlos_probability=0.05,
+            outlier_probability=0.01,
+            dropout_probability=0.02,
+        ),
+        dynamics=DynamicsSpec(model="omni"),
+        obstacles=obstacles,
+        lidar=LidarSpec(carriers=list(range(0, robots, LIDAR_EVERY)), rays=180),
+    )
+
+
+def time_world(robots: int, *, min_reps: int = 10, min_time_s: float = 1.0) -> dict[str, Any]:
+    """Median step time of the benchmark world with ``robots`` robots.
+
+    Returns
+    -------
+    dict
+        ``robots``, ``step_ms`` (sense + step), ``sense_ms``, ``physics_ms``, ``reps``,
+        ``module_ranges`` (robot-robot module pairs ranged per frame), ``anchor_ranges``,
+        ``lidar_rays``.
+    """
+    sc = bench_scenario(robots)
+    world = World(sc, np.random.default_rng(7))
+    urng = np.random.default_rng(8)
+    h = sc.period_s
+    steps, senses, physics = [], [], []
+    batch = None
+    k = 0
+    started = time.perf_counter()
+    while True:
+        # Jitter around the start, damped so that the density stays what it was.
+        u = urng.normal(0.0, 0.3, size=(robots, 2)) - 2.0 * world.v
+        t0 = time.perf_counter()
+        batch = world.sense(k * h)
+        t1 = time.perf_counter()
+        world.step(u, h)
+        t2 = time.perf_counter()
+        if k >= 3:  # warm-up
+            steps.append(t2 - t0)
+            senses.append(t1 - t0)
+            physics.append(t2 - t1)
+        k += 1
+        if len(steps) >= min_reps and time.perf_counter() - started >= min_time_s:
+            break
+    assert batch is not None
+    return {
+        "robots": robots,
+        "step_ms": 1e3 * statistics.median(steps),
+        "sense_ms": 1e3 * statistics.median(senses),
+        "physics_ms": 1e3 * statistics.median(physics),
+        "reps": len(steps),
+        "module_ranges": int(batch.robot.ranges.size),
+        "anchor_ranges": int(batch.anchors.ranges.size),
+        "lidar_rays": int(batch.lidar.size),
+    }
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The rows as a text table with the ratio to the previous size."""
+    head = (
+        f"{'robots':>7} {'step_ms':>9} {'ratio':>6} {'sense_ms':>9} {'physics_ms':>10} "
+        f"{'module_ranges':>13} {'anchor_rngs':>11} {'lidar_rays':>10} {'reps':>5}"
+    )
+    lines = [head, "-" * len(head)]
+    prev: float | None = None
+    for r in rows:
+        ratio = f"{r['step_ms'] / prev:6.2f}" if prev else f"{'-':>6}"
+        lines.append(
+            f"{r['robots']:>7} {r['step_ms']:>9.3f} {ratio} {r['sense_ms']:>9.3f} "
+            f"{r['physics_ms']:>10.3f} {r['module_ranges']:>13} {r['anchor_ranges']:>11} "
+            f"{r['lidar_rays']:>10} {r['reps']:>5}"
+        )
+        prev = r["step_ms"]
+    return "\n".join(lines)
+
+
+def run_bench(sizes: list[int], out_dir: Path | None, *, min_time_s: float = 1.0) -> Path | None:
+    """Time every size, print the table, write ``out_dir/sim.json``; returns its path."""
+    rows = []
+    for n in sizes:
+        rows.append(time_world(n, min_time_s=min_time_s))
+    print(format_table(rows))
+    if out_dir is None:
+        return None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "sim.json"
+    doc = {
+        "rows": rows,
+        "workload": {
+            "spacing_m": SPACING_M,
+            "uwb_max_range_m": UWB_RANGE_M,
+            "anchor_spacing_m": ANCHOR_SPACING_M,
+            "obstacle_cell_m": OBSTACLE_CELL_M,
+            "lidar_every": LIDAR_EVERY,
+            "dynamics": "omni",
+            "timing": "median of repeated sense()+step() after 3 warm-up steps",
+        },
+        "numpy": np.__version__,
+        "msgspec": msgspec.__version__,
+    }
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return path
