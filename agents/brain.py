@@ -1,22 +1,56 @@
 """One robot's brain: sensor frame in, command and (sometimes) a state broadcast out.
 
 Pure: it sees only the messages it is given, the scenario and its own history; no clock,
-no bus. The loop of Fig. 2 of the paper: ranging → estimation → formation feedback
-(eq. (11)) → trigger (eqs. (12)-(14)) → broadcast.
+no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
+
+1. ranging → estimation: the EKF (:mod:`agents.estimation`) fuses odometry, the ranges
+   to fixed anchors and (followers) the four module-to-module ranges to each neighbour,
+   the neighbour placed where its last broadcast says (error coordinates of eq. (15)
+   plus its scenario reference);
+2. topology (eqs. (9)-(10)): the neighbour set N_i(t) from this frame's ranges, the
+   liveliness tokens and the held states; a_ij(t) from the measured distance; the
+   pinning node (the leader) with c_i0;
+3. the supervisor (§3) picks the mode from composite information (lidar, leader
+   liveness/age/distance, formation error, nearest robot, neighbours' modes);
+4. the mode's formation algorithm (:mod:`agents.algorithms`: eq. (11) leader-follower,
+   l-φ, l-l, behaviour-based with the §4 avoidance, virtual structure) gives u_i, with
+   the delay τ <= h of eq. (11) if the scenario asks for one;
+5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)); a
+   mode switch is broadcast at once (neighbours switch on each other's modes).
+
+Without anchors the absolute position is not observable: each filter starts from the
+robot's deployment slot (the scenario reference at the first frame, σ = the scenario's
+initial scatter) and the inter-robot ranges keep the formation's shape while the whole
+drifts with the odometry; the meaningful figure is then the formation error relative to
+the leader (DESIGN.md, "Who knows where the path is?").
 """
 
 from __future__ import annotations
 
+import math
+from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.algorithms import (
+    BehaviourBased,
+    ConsensusLaw,
+    Context,
+    Output,
+    Peer,
+    VirtualStructure,
+    make_algorithm,
+)
+from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf, module_offsets
-from agents.formation import consensus_errors, formation_input
+from agents.formation import delayed_feedback
+from agents.supervisor import Situation, Supervisor, Switch
+from agents.topology import edge_weights
 from agents.trigger import TriggerInput, make_trigger
-from protocol.messages import Command, SensorFrame, StateBroadcast
-from protocol.paths import formation_reference
+from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
+from protocol.paths import Reference, formation_reference
 from protocol.scenario import Scenario
 
 __all__ = ["Brain", "Step"]
@@ -26,26 +60,61 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Step:
-    """What one frame produced."""
+    """What one frame produced.
+
+    Attributes
+    ----------
+    command : Command
+        u_i for this frame (eq. (8), (11)).
+    broadcast : StateBroadcast or None
+        The state to publish if the trigger fired (eq. (14)).
+    x_bar : (2,) [m, world]
+        Own error-coordinate position, eq. (15).
+    switch : Switch or None
+        The supervisor's mode switch at this frame (§3).
+    """
 
     command: Command
     broadcast: StateBroadcast | None
-    x_bar: FloatArray = field(repr=False)  #: (2,) own error-coordinate position [m]
+    x_bar: FloatArray = field(repr=False)
+    switch: Switch | None = None
 
 
 class Brain:
-    """The pure decision core of agent ``robot``.
+    """The pure decision core of agent ``robot`` (Fig. 2 of the paper).
 
     Parameters
     ----------
     scenario : Scenario
     robot : int
         0 is the leader; it tracks the reference path. 1..N-1 are followers.
+
+    Attributes
+    ----------
+    trigger : Trigger
+        The broadcast rule of eqs. (12)-(14) chosen in the scenario.
+    ekf : RangeEkf
+        The estimator.
+    supervisor : Supervisor
+        The state-switching mechanism of §3.
+    sources : list of str
+        Sensing sources used so far ("anchors", "robots", "odometry", "lidar").
+
+    Raises
+    ------
+    ValueError
+        A robot id outside the scenario, or a delay τ > h.
     """
 
     def __init__(self, scenario: Scenario, robot: int) -> None:
         if not 0 <= robot < scenario.robots:
             raise ValueError(f"robot id {robot} is outside 0..{scenario.robots - 1}")
+        ctl = scenario.control
+        if ctl.delay_s > scenario.period_s + 1e-12:
+            raise ValueError(
+                f"control.delay_s = {ctl.delay_s} s exceeds the frame period h = "
+                f"{scenario.period_s} s (eq. (11) needs 0 <= τ <= h)"
+            )
         self.scenario = scenario
         self.robot = robot
         tr = scenario.trigger
@@ -63,29 +132,77 @@ class Brain:
             range_sigma=max(scenario.uwb.sigma_m, 1e-3),
             odom_sigma=max(scenario.odometry.sigma_v, 1e-3),
             accel_sigma=scenario.estimator.process_accel_sigma,
+            gate_sigmas=scenario.estimator.gate_sigmas,
         )
         self.anchors = np.asarray(scenario.arena.anchors, dtype=np.float64).reshape(-1, 2)
         #: neighbours' last two broadcasts (the zero-order hold), newest last
         self.held: dict[int, tuple[StateBroadcast | None, StateBroadcast]] = {}
         self.lost: set[int] = set()
         self.seq = 0
-        self.mode = "leader" if robot == 0 else "follower"
-        self.mode_switches = 0
+        self.supervisor = Supervisor(scenario.supervisor, scenario.avoidance)
+        self.law = make_algorithm(ctl.follower_law)
+        self.lidar_carrier = robot in scenario.lidar.carriers
         self._u = np.zeros(2)
+        self._fb_prev = np.zeros(2)
+        self._fb_hold = np.zeros(2)
         self._t: float | None = None
-        self.sources = ["anchors", "odometry"] if len(self.anchors) else ["odometry"]
+        self._t0: float | None = None
+        self._used: set[str] = {"odometry"}
+        self.obstacle: Obstacle | None = None
+
+    # ------------------------------------------------------------------ shell interface
 
     @property
     def triggers(self) -> int:
-        """State broadcasts fired so far (heartbeats included)."""
+        """State broadcasts fired so far (heartbeats and mode broadcasts included).
+
+        Notes
+        -----
+        The trigger instants t_k of eq. (14) of the paper.
+        """
         return self.seq
 
     @property
     def heartbeats(self) -> int:
+        """Broadcasts fired by the maximum silence (the guarded rule of eq. (14))."""
         return int(self.trigger.counts.get("heartbeat", 0))
 
+    @property
+    def mode(self) -> str:
+        """The supervisor's current mode (§3)."""
+        return self.supervisor.mode
+
+    @property
+    def mode_switches(self) -> int:
+        """Mode switches so far (§3; Tables 1-3 of the paper count them)."""
+        return self.supervisor.switches
+
+    @property
+    def switch_log(self) -> list[str]:
+        """The latest switches as ``"t old->new: reason"`` strings (§3)."""
+        return [str(s) for s in self.supervisor.log]
+
+    @property
+    def rejected_ranges(self) -> int:
+        """UWB ranges rejected by the estimator's innovation gate (§2, Fig. 2)."""
+        return self.ekf.rejected
+
+    @property
+    def sources(self) -> list[str]:
+        """Sensing sources used so far, in a fixed order (Fig. 2 of the paper)."""
+        return [s for s in ("anchors", "robots", "odometry", "lidar") if s in self._used]
+
     def receive(self, msg: StateBroadcast) -> None:
-        """Hold a neighbour's broadcast (newest sequence number wins)."""
+        """Hold a neighbour's broadcast (newest sequence number wins).
+
+        Parameters
+        ----------
+        msg : StateBroadcast
+
+        Notes
+        -----
+        The zero-order hold between trigger instants of eq. (14) of the paper.
+        """
         if msg.robot == self.robot or msg.robot >= self.scenario.robots:
             return
         old = self.held.get(msg.robot)
@@ -97,9 +214,21 @@ class Brain:
     def held_state(self, robot: int, frame: int) -> StateBroadcast | None:
         """Neighbour ``robot``'s newest broadcast from before ``frame``.
 
-        A neighbour's broadcast for frame k may arrive before this robot's own frame k
-        (it raced the sim's sensor frame); using only broadcasts of earlier frames keeps
-        lockstep runs identical on every transport.
+        Parameters
+        ----------
+        robot : int
+        frame : int
+
+        Returns
+        -------
+        StateBroadcast or None
+
+        Notes
+        -----
+        The held x̄_j(t_k^j) of eqs. (11) and (14). A neighbour's broadcast for frame k
+        may arrive before this robot's own frame k (it raced the sim's sensor frame);
+        using only broadcasts of earlier frames keeps lockstep runs identical on every
+        transport.
         """
         pair = self.held.get(robot)
         if pair is None:
@@ -110,95 +239,362 @@ class Brain:
         return prev if prev is not None and prev.frame < frame else None
 
     def mark_lost(self, robot: int) -> None:
-        """A neighbour's liveliness token went away: stop using its held state."""
+        """A neighbour's liveliness token went away: stop using its held state.
+
+        Parameters
+        ----------
+        robot : int
+
+        Notes
+        -----
+        Liveness in the neighbour sets N_i(t) of eqs. (9) and (11); the leader's loss is
+        composite information for the supervisor (§3).
+        """
         self.lost.add(robot)
+
+    # ------------------------------------------------------------------------ the loop
+
+    def _ref(self, robot: int, t: float) -> Reference:
+        return formation_reference(self.scenario, robot, t)
 
     def step(self, frame: SensorFrame) -> Step:
         """Process one sensor frame; return the command and, if the trigger fired, a state.
 
+        Parameters
+        ----------
+        frame : SensorFrame
+            This robot's ranges, odometry, heading and (lidar carriers) scan at t_k.
+
+        Returns
+        -------
+        Step
+
         Notes
         -----
-        Estimation fuses the frame with the filter's history; δ_ix, δ_iv follow eq. (11)
-        from the fresh own estimate and the neighbours' held states; u_i is eq. (11) with
-        τ = the age of the sample (0 in lockstep); the trigger is evaluated every frame.
+        Fig. 2 of the paper, one pass (see the module docstring): estimation (§2),
+        neighbour sets (eqs. (9)-(10)), supervisor (§3), formation algorithm (eq. (11),
+        §3, §4), trigger (eqs. (12)-(14)), broadcast in error coordinates (eq. (15)).
         """
         sc = self.scenario
+        ctl = sc.control
         t = frame.t
+        h = sc.period_s
         if self._t is not None:
             self.ekf.predict(self._u, t - self._t)
         self._t = t
-        offs = module_offsets(frame.heading, sc.uwb.baseline_m)
-        if frame.anchor_ranges and len(self.anchors):
-            idx = np.array([(r.module, r.anchor) for r in frame.anchor_ranges], dtype=np.int64)
-            valid = idx[:, 1] < len(self.anchors)
-            idx = idx[valid]
-            rng = np.array([r.range_m for r in frame.anchor_ranges])[valid]
-            self.ekf.update(self.anchors[idx[:, 1]], rng, offs[idx[:, 0]], np.asarray(frame.odom_v))
-        else:
-            self.ekf.update(
-                np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.asarray(frame.odom_v)
-            )
+        if self._t0 is None:
+            self._t0 = t
+        ref = self._ref(self.robot, t)
 
-        ref = formation_reference(sc, self.robot, t)
+        # 1. estimation --------------------------------------------------------------
+        self._estimate(frame, ref)
         x_bar = self.ekf.position - ref.position
         v_bar = self.ekf.velocity - ref.velocity
 
-        nb = self._neighbours(frame)
-        if nb:
-            xs = np.array([st.x_bar for _, st in nb], dtype=np.float64)
-            vs = np.array([st.v_bar for _, st in nb], dtype=np.float64)
-            w = np.full(len(nb), sc.control.neighbour_weight)
-        else:
-            xs = vs = np.zeros((0, 2))
-            w = np.zeros(0)
-        dx, dv = consensus_errors(x_bar, v_bar, xs, vs, w, sc.control.pinning)
-        ctl = sc.control
-        if self.ekf.initialised:
-            u = formation_input(dx, dv, ctl.k1, ctl.k2, ref.acceleration, sc.dynamics.max_accel)
-        else:
-            u = np.zeros(2)  # no fix yet: hold still rather than steer on nothing
-        self._u = u
-
-        broadcast = None
-        if self.ekf.initialised:
-            firing = self.trigger.decide(
-                TriggerInput(
-                    t=t,
-                    delta_x=dx,
-                    delta_v=dv,
-                    state_x=x_bar,
-                    state_v=v_bar,
-                    sigma_x=self.ekf.sigma_position,
-                    sigma_v=self.ekf.sigma_velocity,
-                )
+        # 2. topology ------------------------------------------------------------------
+        dist = self._distances(frame.robot_ranges)
+        neighbours, leader = self._peers(frame, t, dist)
+        if frame.lidar is not None and self.lidar_carrier:
+            self._used.add("lidar")
+            self.obstacle = lidar_obstacle(
+                frame.lidar, frame.heading, sc.avoidance.safety_distance_m
             )
-            if firing is not None:
-                self.seq += 1
-                broadcast = StateBroadcast(
-                    robot=self.robot,
-                    seq=self.seq,
-                    frame=frame.frame,
-                    t=t,
-                    x_bar=(float(x_bar[0]), float(x_bar[1])),
-                    v_bar=(float(v_bar[0]), float(v_bar[1])),
-                    sigma_x=self.ekf.sigma_position,
-                    mode=self.mode,
-                    reason=firing.reason,
-                )
-        command = Command(self.robot, frame.frame, (float(u[0]), float(u[1])), self.seq)
-        return Step(command, broadcast, x_bar)
+        else:
+            self.obstacle = None
 
-    def _neighbours(self, frame: SensorFrame) -> list[tuple[int, StateBroadcast]]:
-        """N_i(t): robots ranged this frame within comm range, alive, with a held state.
+        if not self.ekf.initialised:
+            # No fix yet: hold still rather than steer on nothing.
+            self._u = np.zeros(2)
+            return Step(Command(self.robot, frame.frame, (0.0, 0.0), self.seq), None, x_bar)
+
+        # 3. supervisor ----------------------------------------------------------------
+        switch = self.supervisor.update(self._situation(t, x_bar, dist, leader, neighbours))
+
+        # 4. formation algorithm ---------------------------------------------------------
+        out = self._control(ref, x_bar, v_bar, neighbours, leader)
+        fb = out.u - ref.acceleration
+
+        # 5. trigger -------------------------------------------------------------------
+        broadcast = None
+        inp = TriggerInput(
+            t=t,
+            delta_x=out.delta_x,
+            delta_v=out.delta_v,
+            state_x=x_bar,
+            state_v=v_bar,
+            sigma_x=self.ekf.sigma_position,
+            sigma_v=self.ekf.sigma_velocity,
+        )
+        firing = self.trigger.decide(inp)
+        if firing is None and switch is not None:
+            firing = self.trigger.force(inp, "mode")
+        if firing is not None:
+            self._fb_hold = fb
+            self.seq += 1
+            broadcast = StateBroadcast(
+                robot=self.robot,
+                seq=self.seq,
+                frame=frame.frame,
+                t=t,
+                x_bar=(float(x_bar[0]), float(x_bar[1])),
+                v_bar=(float(v_bar[0]), float(v_bar[1])),
+                sigma_x=self.ekf.sigma_position,
+                mode=self.mode,
+                reason=firing.reason,
+                heading=float(frame.heading),
+            )
+        if ctl.sample == "trigger":
+            fb = self._fb_hold
+        fb_now = delayed_feedback(fb, self._fb_prev, ctl.delay_s, h)
+        self._fb_prev = fb
+        u = ref.acceleration + fb_now
+        norm = float(np.hypot(u[0], u[1]))
+        if norm > sc.dynamics.max_accel:
+            u = u * (sc.dynamics.max_accel / norm)
+        self._u = np.asarray(u, dtype=np.float64)
+        command = Command(self.robot, frame.frame, (float(u[0]), float(u[1])), self.seq)
+        return Step(command, broadcast, x_bar, switch)
+
+    def _estimate(self, frame: SensorFrame, ref: Reference) -> None:
+        """Fuse this frame's anchor ranges, odometry and inter-robot ranges (§2, Fig. 2).
 
         Notes
         -----
-        The time-varying neighbour set of eq. (11); the leader (robot 0) follows only its
-        reference (a_0j = 0).
+        Anchors and odometry: :meth:`RangeEkf.update`; without anchors the filter starts
+        from the deployment slot (:meth:`RangeEkf.start_at`). Followers then fuse the
+        module-to-module ranges to every held neighbour (:meth:`RangeEkf.update_peers`);
+        the leader does not (its information would come back to it through the
+        followers).
+        """
+        sc = self.scenario
+        offs = module_offsets(frame.heading, sc.uwb.baseline_m)
+        odom = np.asarray(frame.odom_v, dtype=np.float64)
+        if not self.ekf.initialised and not len(self.anchors):
+            self.ekf.start_at(ref.position, max(sc.formation.initial_error_m, 0.05))
+        rows = [
+            (r.module, r.anchor, r.range_m)
+            for r in frame.anchor_ranges
+            if r.anchor < len(self.anchors) and r.module < 2
+        ]
+        if rows and len(self.anchors):
+            idx = np.array([(m, a) for m, a, _ in rows], dtype=np.int64)
+            rng = np.array([r for _, _, r in rows], dtype=np.float64)
+            self.ekf.update(self.anchors[idx[:, 1]], rng, offs[idx[:, 0]], odom)
+            self._used.add("anchors")
+        else:
+            self.ekf.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), odom)
+        if self.robot == 0 or not sc.estimator.use_robot_ranges or not self.ekf.initialised:
+            return
+        peers, rngs, own_o, peer_o, var = [], [], [], [], []
+        d2 = sc.trigger.deadband_sigmas**2
+        for r in frame.robot_ranges:
+            if r.peer in self.lost or r.module >= 2 or r.peer_module >= 2:
+                continue
+            st = self.held_state(r.peer, frame.frame)
+            if st is None or frame.t - st.t > sc.control.stale_s:
+                continue
+            ref_j = self._ref(r.peer, frame.t).position
+            peers.append(np.asarray(st.x_bar) + ref_j)
+            rngs.append(r.range_m)
+            own_o.append(offs[r.module])
+            peer_o.append(module_offsets(st.heading, sc.uwb.baseline_m)[r.peer_module])
+            var.append(st.sigma_x**2 * (1.0 + d2 / 4.0))
+        if peers and self.ekf.update_peers(
+            np.array(peers), np.array(rngs), np.array(own_o), np.array(peer_o), np.array(var)
+        ):
+            self._used.add("robots")
+
+    def _distances(self, ranges: list[RobotRange]) -> dict[int, float]:
+        """Measured centre distance to each ranged robot: the mean of its module ranges.
+
+        Notes
+        -----
+        Section 2 of the paper: four ranges per robot pair; their mean estimates |DC|
+        to within O(l0²/d) (the distance of eq. (4) is the well-determined part).
+        """
+        acc: dict[int, list[float]] = defaultdict(list)
+        for r in ranges:
+            if r.peer != self.robot and r.peer < self.scenario.robots:
+                acc[r.peer].append(r.range_m)
+        return {j: float(np.mean(v)) for j, v in acc.items()}
+
+    def _peers(
+        self, frame: SensorFrame, t: float, dist: dict[int, float]
+    ) -> tuple[list[Peer], Peer | None]:
+        """N_i(t) with a_ij(t), and the leader's held state (the pinning node).
+
+        Parameters
+        ----------
+        frame : SensorFrame
+        t : float [s]
+        dist : dict[int, float]
+            Measured distances this frame, from :meth:`_distances`.
+
+        Returns
+        -------
+        (neighbours, leader)
+            Followers ranged this frame within ``control.comm_range_m``, alive (liveliness)
+            and with a fresh held state, weights from :func:`agents.topology.edge_weights`;
+            and robot 0's held state if alive and fresh (ranged or not).
+
+        Notes
+        -----
+        The time-varying neighbour set and weights of eqs. (9) and (11), and the pinning
+        c_i0 of eq. (9). The leader (robot 0) follows only its reference (a_0j = 0).
         """
         if self.robot == 0:
-            return []
-        limit = self.scenario.control.comm_range_m
-        ranged = sorted({r.peer for r in frame.robot_ranges if r.range_m <= limit} - self.lost)
-        held = [(j, self.held_state(j, frame.frame)) for j in ranged]
-        return [(j, st) for j, st in held if st is not None]
+            return [], None
+        sc = self.scenario
+        ctl = sc.control
+        stale = ctl.stale_s
+        leader: Peer | None = None
+        cands: list[tuple[int, StateBroadcast, float]] = []
+        for j in sorted(self.held):
+            if j in self.lost:
+                continue
+            st = self.held_state(j, frame.frame)
+            if st is None or t - st.t > stale:
+                continue
+            d = dist.get(j, math.inf)
+            if j == 0:
+                leader = self._shrunk(self._peer(st, t, 0.0, d), st.sigma_x)
+            elif d <= ctl.comm_range_m:
+                cands.append((j, st, d))
+        w = (
+            edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
+            * ctl.neighbour_weight
+        )
+        nb = [self._peer(st, t, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
+        return [p for p in nb if p.weight > 0.0], leader
+
+    def _shrunk(self, leader: Peer, sigma: float) -> Peer:
+        """The leader's held state, soft-thresholded by its own uncertainty.
+
+        Notes
+        -----
+        The pinning term c_i0 (x_i - x_0 - x_di) of eq. (11) needs the leader's position.
+        While the leader tracks its reference, the reference itself (x̄_0 = 0) is the
+        noise-free estimate of it, and the leader's broadcast deviation x̄_0 is mostly its
+        estimation noise; once the leader leaves its reference (obstacle avoidance, §4)
+        the deviation is real and the followers must follow it. The soft threshold
+        ``x̄_0 max(0, 1 - d σ_0 / |x̄_0|)`` (d = ``trigger.deadband_sigmas``, σ_0 the
+        leader's broadcast σ) does both, continuously; v̄_0 is scaled alike.
+        """
+        n = float(np.hypot(*leader.x_bar))
+        thr = self.scenario.trigger.deadband_sigmas * sigma
+        scale = max(0.0, 1.0 - thr / n) if n > 0.0 else 0.0
+        return Peer(
+            robot=leader.robot,
+            x_bar=leader.x_bar * scale,
+            v_bar=leader.v_bar * scale,
+            ref=leader.ref,
+            weight=leader.weight,
+            distance=leader.distance,
+            mode=leader.mode,
+        )
+
+    def _peer(self, st: StateBroadcast, t: float, weight: float, d: float) -> Peer:
+        return Peer(
+            robot=st.robot,
+            x_bar=np.asarray(st.x_bar, dtype=np.float64),
+            v_bar=np.asarray(st.v_bar, dtype=np.float64),
+            ref=self._ref(st.robot, t).position,
+            weight=weight,
+            distance=d,
+            mode=st.mode,
+        )
+
+    def _situation(
+        self,
+        t: float,
+        x_bar: FloatArray,
+        dist: dict[int, float],
+        leader: Peer | None,
+        neighbours: list[Peer],
+    ) -> Situation:
+        """Composite information for the supervisor (§3)."""
+        sc = self.scenario
+        held0 = self.held.get(0)
+        # Never heard from: count the silence from this robot's first frame.
+        since = held0[1].t if held0 is not None else (self._t0 if self._t0 is not None else t)
+        age = t - since
+        err = x_bar - leader.x_bar if leader is not None else x_bar
+        alive = [d for j, d in dist.items() if j not in self.lost]
+        modes = {p.robot: p.mode for p in neighbours}
+        if leader is not None:
+            modes[0] = leader.mode
+        return Situation(
+            t=t,
+            is_leader=self.robot == 0,
+            obstacle_distance=self.obstacle.distance if self.obstacle else math.inf,
+            leader_lost=0 in self.lost,
+            leader_age=max(age, 0.0),
+            leader_distance=dist.get(0, math.inf),
+            formation_error=float(np.hypot(err[0], err[1])),
+            nearest_robot=min(alive, default=math.inf),
+            neighbour_modes=modes,
+            comm_range=sc.control.comm_range_m,
+            heartbeat_s=sc.trigger.heartbeat_s,
+        )
+
+    def _control(
+        self,
+        ref: Reference,
+        x_bar: FloatArray,
+        v_bar: FloatArray,
+        neighbours: list[Peer],
+        leader: Peer | None,
+    ) -> Output:
+        """Run the formation algorithm(s) of the current mode (§3).
+
+        Notes
+        -----
+        Leader: ``leader_follower`` is its task (the virtual structure's point at the
+        reference, eq. (11) with c_00 = pinning and no neighbours); ``behaviour`` adds
+        the §4 obstacle avoidance to it. Followers: ``leader_follower`` runs
+        ``control.follower_law`` (eq. (11), l-φ or l-l) pinned to the leader;
+        ``behaviour`` blends goal, formation keeping and collision avoidance;
+        ``virtual_structure`` tracks the reference without the leader; ``new_leader``
+        pins eq. (11) to the lowest-id robot held (itself: the reference).
+        """
+        sc = self.scenario
+        ctl, av = sc.control, sc.avoidance
+        mode = self.mode
+        pin: Peer | None = leader
+        nb = neighbours
+        if mode == "virtual_structure":
+            pin = None
+        elif mode == "new_leader":
+            ids = [p.robot for p in neighbours]
+            new = min([self.robot, *ids])
+            pin = next((p for p in neighbours if p.robot == new), None)
+            nb = [p for p in neighbours if p.robot != new]
+        ctx = Context(
+            x_bar=x_bar,
+            v_bar=v_bar,
+            ref=np.asarray(ref.position, dtype=np.float64),
+            v_ref=np.asarray(ref.velocity, dtype=np.float64),
+            a_ref=np.asarray(ref.acceleration, dtype=np.float64),
+            heading=float(ref.heading),
+            neighbours=tuple(nb),
+            pin=pin,
+            pinning=ctl.pinning,
+            k1=ctl.k1,
+            k2=ctl.k2,
+            obstacle=self.obstacle,
+            safety_distance=av.safety_distance_m,
+            avoid_gain=av.gain,
+            tangential_gain=av.tangential_gain,
+            robot_safety=av.robot_safety_m,
+            robot_gain=av.robot_gain,
+            weights=np.array(
+                [ctl.goal_weight, ctl.formation_weight, ctl.obstacle_weight, ctl.collision_weight]
+            ),
+        )
+        if mode == "behaviour":
+            return BehaviourBased().control(ctx)
+        if self.robot == 0 or mode == "virtual_structure":
+            return VirtualStructure().control(ctx)
+        if mode == "new_leader":
+            return ConsensusLaw().control(ctx)
+        return self.law.control(ctx)

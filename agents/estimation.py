@@ -4,7 +4,9 @@ DESIGN.md, "How good is one two-module fix?": a single two-module fix has a good
 and a poor bearing, so formation error must not be driven by raw range noise. The filter
 state is ``[x, y, vx, vy]`` in the world frame; it predicts with the commanded
 acceleration (eq. (8)), corrects with the odometry velocity, and with every range from
-each of the robot's own modules to a fixed anchor. Ranges whose innovation is implausible
+each of the robot's own modules to a fixed anchor, and with the ranges between its
+modules and its neighbours' modules, the neighbour placed at the position its last
+broadcast implies (:meth:`RangeEkf.update_peers`). Ranges whose innovation is implausible
 (NLOS bias, outliers) are gated out and counted. Its covariance feeds the trigger's
 dead-band.
 
@@ -78,22 +80,27 @@ class RangeEkf:
 
     @property
     def position(self) -> FloatArray:
-        """(2,) [m, world]"""
+        """(2,) [m, world]: the estimate of x_i of eq. (8)."""
         return self.x[:2]
 
     @property
     def velocity(self) -> FloatArray:
-        """(2,) [m/s, world]"""
+        """(2,) [m/s, world]: the estimate of v_i of eq. (8)."""
         return self.x[2:]
 
     @property
     def sigma_position(self) -> float:
-        """1-σ of the position estimate [m]: the root of the largest eigenvalue."""
+        """1-σ of the position estimate [m]: the root of the largest eigenvalue.
+
+        Notes
+        -----
+        Feeds the guarded trigger's dead-band (eqs. (12)-(14)).
+        """
         return float(np.sqrt(max(np.linalg.eigvalsh(self.P[:2, :2]).max(), 0.0)))
 
     @property
     def sigma_velocity(self) -> float:
-        """1-σ of the velocity estimate [m/s]."""
+        """1-σ of the velocity estimate [m/s]; the dead-band of eq. (13)'s guarded form."""
         return float(np.sqrt(max(np.linalg.eigvalsh(self.P[2:, 2:]).max(), 0.0)))
 
     def predict(self, u: FloatArray, h: float) -> None:
@@ -129,6 +136,11 @@ class RangeEkf:
         offsets : (M, 2) [m, world]
             Offset from the robot centre of the own module that measured each range.
         odom_v : (2,) [m/s, world] or None
+
+        Notes
+        -----
+        Section 2 of the paper (cooperative positioning with >= 3 anchors/modules) as
+        filter updates, each range gated on its innovation (rejections counted).
         """
         ok = np.isfinite(ranges)
         anchors, ranges, offsets = anchors[ok], ranges[ok], offsets[ok]
@@ -140,6 +152,89 @@ class RangeEkf:
             H = np.zeros((2, 4))
             H[0, 2] = H[1, 3] = 1.0
             self._correct(np.asarray(odom_v) - self.x[2:], H, np.eye(2) * self.odom_sigma**2)
+
+    def start_at(self, position: FloatArray, sigma: float) -> None:
+        """Initialise from a prior instead of an anchor fix (a scenario without anchors).
+
+        Parameters
+        ----------
+        position : (2,) [m, world]
+            Prior mean of the robot centre D (the robot's deployment slot).
+        sigma : float [m]
+            Prior 1-σ per axis.
+
+        Notes
+        -----
+        Section 2 / Fig. 2 of the paper without a positioning system. DESIGN.md, "Who
+        knows where the path is?": without anchors the absolute position
+        is not observable; ranges to neighbours (:meth:`update_peers`) and odometry then
+        keep the formation's shape, and the whole formation drifts with the odometry.
+        """
+        self.x = np.concatenate([np.asarray(position, dtype=np.float64), np.zeros(2)])
+        self.P = np.diag([sigma**2, sigma**2, 1.0, 1.0])
+        self.initialised = True
+        self.restarts += 1
+
+    def update_peers(
+        self,
+        peers: FloatArray,
+        ranges: FloatArray,
+        offsets: FloatArray,
+        peer_offsets: FloatArray,
+        peer_var: FloatArray,
+    ) -> int:
+        """Correct with inter-robot ranges, the other end at a neighbour's implied position.
+
+        Parameters
+        ----------
+        peers : (M, 2) [m, world]
+            Centre of the robot at the other end of each range: its held broadcast in
+            error coordinates plus its scenario reference, ``x̄_j(t_k) + x_0(t) + x_dj``
+            (eq. (15) inverted).
+        ranges : (M,) [m]
+            Module-to-module ranges (four per robot pair: A/B to A/B).
+        offsets : (M, 2) [m, world]
+            Offset of the own module that measured each range from the own centre.
+        peer_offsets : (M, 2) [m, world]
+            Offset of the other robot's module from its centre.
+        peer_var : (M,) [m²]
+            Variance of the other end's position along the line of sight (its held
+            estimate's σ² plus the hold error the trigger allows), added to the range
+            variance.
+
+        Returns
+        -------
+        int
+            Ranges used (after the innovation gate).
+
+        Notes
+        -----
+        Section 2 of the paper, cooperative positioning with >= 3 modules, as filter
+        updates: the range from own module m to peer module n predicts
+        ``|x_i + o_m - (x_j + q_n)|``. Gated like anchor ranges; rejections are counted in
+        :attr:`rejected`. The peer's estimate is taken as known (a Schmidt-style
+        consider update would be exact; inflating the variance by ``peer_var`` keeps the
+        filter from becoming over-confident through shared information).
+        """
+        if not self.initialised or len(ranges) == 0:
+            return 0
+        ok = np.isfinite(ranges) & np.all(np.isfinite(peers), axis=1)
+        if not ok.any():
+            return 0
+        targets = peers[ok] + peer_offsets[ok]
+        diff = self.x[:2] + offsets[ok] - targets
+        pred = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+        H = np.zeros((int(ok.sum()), 4))
+        H[:, :2] = diff / pred[:, None]
+        innov = ranges[ok] - pred
+        var = self.range_sigma**2 + np.asarray(peer_var, dtype=np.float64)[ok]
+        s = np.einsum("ij,jk,ik->i", H[:, :2], self.P[:2, :2], H[:, :2]) + var
+        good = np.abs(innov) <= self.gate_sigmas * np.sqrt(s)
+        self.rejected += int((~good).sum())
+        if not good.any():
+            return 0
+        self._correct(innov[good], H[good], np.diag(var[good]))
+        return int(good.sum())
 
     def _start(self, anchors: FloatArray, ranges: FloatArray, offsets: FloatArray) -> bool:
         """Initialise from a least-squares fix of the robot centre."""

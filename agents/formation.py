@@ -8,7 +8,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["consensus_errors", "formation_input"]
+__all__ = [
+    "consensus_errors",
+    "delayed_feedback",
+    "error_dynamics_matrix",
+    "formation_input",
+    "sampled_spectral_radius",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -89,3 +95,101 @@ def formation_input(
     if norm > max_accel:
         u = u * (max_accel / norm)
     return np.asarray(u, dtype=np.float64)
+
+
+def delayed_feedback(current: FloatArray, previous: FloatArray, tau: float, h: float) -> FloatArray:
+    """The feedback of eq. (11) evaluated τ seconds in the past, 0 <= τ <= h.
+
+    Parameters
+    ----------
+    current, previous : (2,)
+        Feedback (``-k1 δ_ix - k2 δ_iv``) at this frame t_k and at the previous one t_k - h.
+    tau : float [s]
+        Delay, ``0 <= tau <= h``.
+    h : float [s]
+        Frame period (UWB refresh).
+
+    Returns
+    -------
+    (2,)
+        Linear interpolation ``(1 - τ/h) current + (τ/h) previous``: the sample at
+        t_k - τ of the piecewise-linear signal through the frames.
+
+    Notes
+    -----
+    The delay τ (0 <= τ <= h) of eq. (11) of the paper. Since the feedback of eq. (11)
+    is linear in δ, delaying it is the same as evaluating δ_ix, δ_iv at t_k - τ.
+    """
+    if not 0.0 <= tau <= h + 1e-12:
+        raise ValueError(f"delay τ must satisfy 0 <= τ <= h = {h}, got {tau}")
+    r = tau / h if h > 0 else 0.0
+    return np.asarray((1.0 - r) * current + r * previous, dtype=np.float64)
+
+
+def error_dynamics_matrix(H: FloatArray, k1: float, k2: float) -> FloatArray:
+    """The closed-loop error dynamics of eq. (16) with τ = 0 and no trigger error.
+
+    Parameters
+    ----------
+    H : (N, N)
+        ``L + C``, the pinned Laplacian of the followers (:func:`agents.topology.
+        pinned_laplacian`).
+    k1, k2 : float
+        Gains of eq. (11).
+
+    Returns
+    -------
+    (2N, 2N)
+        ``M`` with ``d/dt [x̄; v̄] = M [x̄; v̄]``, ``M = [[0, I], [-k1 H, -k2 H]]`` (per
+        axis: the two axes decouple).
+
+    Notes
+    -----
+    Eqs. (15)-(16) of the paper. For each eigenvalue μ of H the characteristic
+    polynomial is ``λ² + k2 μ λ + k1 μ``: the loop is stable iff every μ has a positive
+    real part (for symmetric A: the followers are connected to the leader) and
+    k1, k2 > 0; every real μ > 0 gives roots with real part ``<= -min(k2 μ, k1/k2) / 2``.
+    """
+    h = np.asarray(H, dtype=np.float64)
+    n = h.shape[0]
+    top = np.hstack([np.zeros((n, n)), np.eye(n)])
+    bot = np.hstack([-k1 * h, -k2 * h])
+    return np.vstack([top, bot])
+
+
+def sampled_spectral_radius(mu: float, k1: float, k2: float, h: float, tau: float) -> float:
+    """Spectral radius of the sampled error loop of one mode μ of H, with delay τ.
+
+    Parameters
+    ----------
+    mu : float
+        An eigenvalue of ``H = L + C``.
+    k1, k2 : float
+        Gains of eq. (11).
+    h : float [s]
+        Frame period; the input is held over each frame (the sim's ZOH).
+    tau : float [s]
+        Delay of the feedback, ``0 <= tau <= h`` (:func:`delayed_feedback`).
+
+    Returns
+    -------
+    float
+        < 1 iff the sampled, delayed closed loop of eq. (16) is stable for this mode.
+
+    Notes
+    -----
+    Eqs. (11) and (16) of the paper as implemented: with state
+    ``z_k = [x̄_k, v̄_k, x̄_{k-1}, v̄_{k-1}]`` and
+    ``u_k = -(1 - τ/h) μ (k1 x̄_k + k2 v̄_k) - (τ/h) μ (k1 x̄_{k-1} + k2 v̄_{k-1})``,
+    ``x̄_{k+1} = x̄_k + h v̄_k + h²/2 u_k``, ``v̄_{k+1} = v̄_k + h u_k``.
+    """
+    r = tau / h
+    g0 = -(1.0 - r) * mu * np.array([k1, k2])
+    g1 = -r * mu * np.array([k1, k2])
+    b = np.array([0.5 * h * h, h])
+    a = np.array([[1.0, h], [0.0, 1.0]])
+    m = np.zeros((4, 4))
+    m[:2, :2] = a + np.outer(b, g0)
+    m[:2, 2:] = np.outer(b, g1)
+    m[2:, :2] = np.eye(2)
+    return float(np.max(np.abs(np.linalg.eigvals(m))))

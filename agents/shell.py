@@ -41,6 +41,8 @@ def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> Ag
         dropped_messages=dropped,
         final=final,
         sources=brain.sources,
+        rejected_ranges=brain.rejected_ranges,
+        switch_log=brain.switch_log,
     )
 
 
@@ -86,6 +88,8 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
                         brain.receive(msg)
                     case SensorFrame(robot=r) if r == robot:
                         step = brain.step(msg)
+                        if step.switch is not None:
+                            log.info("robot %d: mode %s", robot, step.switch)
                         if step.broadcast is not None:
                             bus.publish(state_key, encode(step.broadcast))
                         bus.publish(cmd_key, encode(step.command))

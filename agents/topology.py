@@ -29,6 +29,7 @@ __all__ = [
     "Weight",
     "adjacency",
     "convex_laplacian",
+    "edge_weights",
     "is_connected_to_leader",
     "laplacian",
     "neighbour_lists",
@@ -247,6 +248,50 @@ def adjacency(
         a[i, j] = w
         a[j, i] = w
     return a
+
+
+def edge_weights(
+    distances: ArrayLike,
+    comm_range: float,
+    weight: Weight = "binary",
+    *,
+    inner_fraction: float = 0.5,
+) -> NDArray[np.float64]:
+    """Weights ``a_ij(t)`` of one robot's links from the ranges it measured.
+
+    Parameters
+    ----------
+    distances : (K,) [m]
+        Distance to each candidate neighbour (e.g. the mean of the four module ranges).
+    comm_range : float [m]
+        Links beyond this get weight 0.
+    weight : {"binary", "distance"}
+        As in :func:`adjacency`.
+    inner_fraction : float
+        Full-weight fraction of the range for ``"distance"``, in ``[0, 1)``.
+
+    Returns
+    -------
+    (K,) float64
+        ``a_ij`` in ``[0, 1]``; one row of :func:`adjacency`, computed locally by robot i
+        from its own ranging (no positions needed).
+
+    Notes
+    -----
+    The time-varying weights ``a_ij(t)`` of eq. (9) of the paper, as the brain of one
+    robot computes them for eq. (11).
+    """
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    r = _comm_range(comm_range)
+    if weight not in ("binary", "distance"):
+        raise ValueError(f"unknown weight {weight!r}; expected 'binary' or 'distance'")
+    inner = float(inner_fraction)
+    if not 0.0 <= inner < 1.0:
+        raise ValueError(f"inner_fraction must be in [0, 1), got {inner_fraction!r}")
+    out = np.zeros_like(d)
+    inside = np.isfinite(d) & (d <= r)
+    out[inside] = _weights(d[inside], r, weight, inner)
+    return out
 
 
 def neighbour_lists(

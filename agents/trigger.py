@@ -52,9 +52,10 @@ TIME_EPS_S: Final[float] = 1e-9
 """[s] Slack in time comparisons, so frames at multiples of ``h`` are not missed by
 float rounding (``0.1 * 3 < 0.3``)."""
 
-FiringReason = Literal["first", "threshold", "heartbeat", "periodic"]
+FiringReason = Literal["first", "threshold", "heartbeat", "periodic", "mode"]
 """Why a trigger fired: the first evaluation, its threshold condition, the maximum
-silence, or the periodic baseline."""
+silence, the periodic baseline, or a forced broadcast (:meth:`Trigger.force`) because the
+robot's supervisor switched mode (§3: neighbours switch on each other's modes)."""
 
 _REASONS: Final[tuple[str, ...]] = get_args(FiringReason)
 
@@ -206,6 +207,15 @@ class Trigger(Protocol):
         """
         ...
 
+    def force(self, inp: TriggerInput, reason: FiringReason = "mode") -> Firing:
+        """Record a broadcast the rule did not ask for (a supervisor mode switch).
+
+        Notes
+        -----
+        An extra trigger instant of eq. (14) of the paper (§3).
+        """
+        ...
+
 
 class _Base:
     """Shared bookkeeping: counts, the last broadcast, time checks."""
@@ -230,6 +240,28 @@ class _Base:
         self._t_prev = inp.t
         self.frames += 1
         return prev
+
+    def force(self, inp: TriggerInput, reason: FiringReason = "mode") -> Firing:
+        """Record a broadcast sent for a reason outside the rule (a mode switch).
+
+        Parameters
+        ----------
+        inp : TriggerInput
+            This frame's signals, already passed to :meth:`decide` at this frame (which
+            returned None); they become the last broadcast ``t_k``.
+        reason : FiringReason
+            Counted under this reason (default ``"mode"``).
+
+        Returns
+        -------
+        Firing
+
+        Notes
+        -----
+        A trigger instant of eq. (14) of the paper that the supervisor (§3) adds: the
+        hold errors restart from it exactly as after a threshold firing.
+        """
+        return self._fire(inp, reason)
 
     def _fire(self, inp: TriggerInput, reason: FiringReason) -> Firing:
         self.last = inp
@@ -563,6 +595,17 @@ class DynamicTrigger(_Base):
         ex = _norm(inp.state_x - last.state_x)
         ev = _norm(inp.state_v - last.state_v)
         return np.array([thr_x * thr_x - ex * ex, thr_v * thr_v - ev * ev], dtype=np.float64)
+
+    def force(self, inp: TriggerInput, reason: FiringReason = "mode") -> Firing:
+        """Record a forced broadcast (see :meth:`Trigger.force`); η's input restarts too.
+
+        Notes
+        -----
+        A trigger instant of eq. (14) of the paper added by the supervisor (§3).
+        """
+        fired = self._fire(inp, reason)
+        self._w_prev = self._w(inp, inp)
+        return fired
 
     def decide(self, inp: TriggerInput) -> Firing | None:
         """Update η over the frame step and apply the rule (see the class docstring).

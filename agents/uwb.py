@@ -594,9 +594,10 @@ def resolve_mirror_by_range(
     Notes
     -----
     Section 2 of the paper: with >= 3 modules the position is determined ("cooperative
-    positioning"); this is the minimal use of the third range. The two predicted ranges
-    differ by at most ``2 |x| · |module_x| / range``, so a third module near the
-    baseline's line or a C near it gives ``ambiguous = True``.
+    positioning"); this is the minimal use of the third range. For candidates
+    ``(±x, y)`` and a module at ``(m_x, m_y)`` the predicted ranges differ by
+    ``4 |x · m_x| / (r_front + r_back)``, so a third module near the baseline's line
+    (m_x ≈ 0) or a C near it (x ≈ 0) gives ``ambiguous = True``.
     """
     if not (math.isfinite(sigma) and sigma > 0.0 and math.isfinite(margin) and margin > 0.0):
         raise ValueError("sigma and margin must be finite and > 0")
@@ -646,8 +647,9 @@ def resolve_mirror_by_history(
     Notes
     -----
     Section 2 of the paper (eqs. (1)-(7) give C only up to the mirror). For mirror
-    candidates ``(±x, y)`` the distance difference is about ``2 x x_prev / distance``,
-    so the history decides only while C is clearly off the baseline's line.
+    candidates ``(±x, y)`` the distances differ by ``4 |x · x_prev| / (d_front + d_back)``
+    (≈ 2 |x_prev| when ``previous`` is near a candidate), so the history decides only
+    while C stays clearly off the baseline's line.
     """
     if not (math.isfinite(tolerance) and tolerance >= 0.0):
         raise ValueError("tolerance must be finite and >= 0")
@@ -673,7 +675,7 @@ class PositionFix:
     ----------
     position : ndarray (2,) [m, world]
         Estimate; always finite. When not ``ok``: the best finite guess available (the
-        Gauss-Newton iterate if finite, else ``initial``, else the centroid of the
+        lowest-cost Gauss-Newton iterate, else ``initial``, else the centroid of the
         finite points, else the origin).
     covariance : ndarray (2, 2) [m^2]
         ``(Jᵀ W J)⁻¹`` at the solution, W = diag(1/σ²); ``BAD_FIX_VARIANCE · I`` when
@@ -770,6 +772,7 @@ def _solve(
     n11 = n12 = n22 = 0.0
     cost_prev = math.inf
     px = py = step_x = step_y = 0.0
+    best_x, best_y = ux, uy  # lowest-cost point evaluated: the answer if not converged
     for _ in range(iterations):
         dx = ux - qx
         dy = uy - qy
@@ -787,6 +790,7 @@ def _solve(
             uy = py + step_y
             continue
         cost_prev = cost
+        best_x, best_y = ux, uy
         jx = dx / dist
         jy = dy / dist
         wjx = w * jx
@@ -813,13 +817,13 @@ def _solve(
             converged = True
             break
 
-    position = np.array([ux + centre[0], uy + centre[1]])
-    if not np.all(np.isfinite(position)):
-        position = _fallback(points, initial)
-        return _bad_fix(position, _rms(points, ranges, position))
-    rms = _rms(points, ranges, position)
     if not converged:
-        return _bad_fix(position, rms)
+        position = np.array([best_x + centre[0], best_y + centre[1]])
+        if not np.all(np.isfinite(position)):
+            position = _fallback(points, initial)
+        return _bad_fix(position, _rms(points, ranges, position))
+    position = np.array([ux + centre[0], uy + centre[1]])
+    rms = _rms(points, ranges, position)
     # Information matrix from the last iterate: the final step was negligible, so the
     # Jacobian there equals the one at the solution to well within the noise.
     det_n = n11 * n22 - n12 * n12

@@ -117,7 +117,8 @@ class StateBroadcast(_Wire, frozen=True, tag="state"):
     v_bar: Vec2  #: [m/s, world]
     sigma_x: Sigma  #: 1-σ of the position estimate [m]
     mode: str  #: formation algorithm in use (supervisor mode)
-    reason: str  #: what fired: "first", "threshold", "heartbeat", "periodic"
+    reason: str  #: what fired: "first", "threshold", "heartbeat", "periodic", "mode"
+    heading: Real = 0.0  #: heading of the sender's module baseline [rad, world] (its UWB geometry)
 
 
 class Truth(_Wire, frozen=True, tag="truth"):
@@ -164,6 +165,8 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     dropped_messages: Count  #: payloads this process rejected
     final: bool = False
     sources: list[str] = []  #: sensing sources used: "anchors", "robots", "odometry", "lidar"
+    rejected_ranges: Count = 0  #: UWB ranges the estimator's innovation gate rejected
+    switch_log: list[str] = []  #: latest supervisor switches, "t from->to: reason" (bounded)
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

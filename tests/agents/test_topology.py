@@ -445,3 +445,17 @@ def test_neighbours() -> None:
     assert neighbours(a, 0).dtype == np.int64
     with pytest.raises(ValueError, match="out of range"):
         neighbours(a, 3)
+
+
+def test_edge_weights_one_row_of_the_adjacency_eq_9() -> None:
+    """eq. (9): a robot's own a_ij(t) from its measured ranges equal the adjacency's row."""
+    from agents.topology import edge_weights
+
+    pos = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 7.0], [12.0, 0.0]])
+    for weight in ("binary", "distance"):
+        a = adjacency(pos, 10.0, weight=weight)  # type: ignore[arg-type]
+        d = np.linalg.norm(pos[1:] - pos[0], axis=1)
+        np.testing.assert_allclose(edge_weights(d, 10.0, weight), a[0, 1:])  # type: ignore[arg-type]
+    assert edge_weights(np.array([np.nan, np.inf]), 10.0).tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="unknown weight"):
+        edge_weights(np.ones(1), 1.0, "x")  # type: ignore[arg-type]

@@ -513,3 +513,15 @@ def test_firing_rejects_unknown_reason() -> None:
 
 def test_time_eps_is_small() -> None:
     assert 0.0 < TIME_EPS_S < 1e-6
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_forced_mode_broadcast_is_a_trigger_instant(rule: str) -> None:
+    """eq. (14) + §3: a supervisor switch broadcasts; the hold error restarts from it."""
+    trig = make_trigger(rule)
+    trig.decide(inp(0.0, x=(0.0, 0.0)))
+    moved = inp(0.1, x=(0.001, 0.0), sx=0.01, sv=0.01)
+    if trig.decide(moved) is None:
+        f = trig.force(moved)
+        assert f.reason == "mode" and trig.counts["mode"] == 1
+    assert trig.last is not None and trig.last.t == 0.1

@@ -291,6 +291,22 @@ def test_projection_is_continuous_across_the_boundary() -> None:
             assert near.x == pytest.approx(inside.x, abs=1e-4)  # sqrt(eps) near the line
 
 
+def test_extreme_and_non_finite_ranges() -> None:
+    # Finite inputs of any magnitude: finite outputs (scaled internally, no overflow).
+    for a, b, l0 in ((1e300, 1e300, 1.0), (1e308, 1e308, 1e308), (0.0, 5e-324, 1.0)):
+        fix = relative_position_checked(a, b, l0)
+        fb = paper_feedback(a, b, l0)
+        values = (fix.x, fix.y, fb.alpha, fb.beta, fb.l, fb.l2, fb.theta)
+        assert all(math.isfinite(float(v)) for v in values)
+    assert relative_position_checked(1e300, 1e300, 1.0).x == pytest.approx(1e300)
+    # Non-finite: NaN in every field, quietly (warnings are errors in this suite).
+    for bad in (math.nan, math.inf, -math.inf):
+        fb = paper_feedback(bad, 1.0, 0.3)
+        assert all(math.isnan(float(v)) for v in (fb.alpha, fb.beta, fb.l, fb.l2, fb.theta))
+        assert math.isnan(bearing_from_centre(1.0, bad, 0.3))
+        assert not relative_position_checked(bad, 1.0, 0.3).valid
+
+
 def test_exactly_collinear_consistent_ranges_are_not_flagged() -> None:
     l0 = 0.3
     for y in (0.0, 0.1, 0.15, 2.0, -5.0):
@@ -447,6 +463,22 @@ def test_multilaterate_not_ok_cases() -> None:
     # Shape errors are programming errors.
     with pytest.raises(ValueError):
         multilaterate(square, r[:3], 0.1)
+
+
+def test_multilaterate_recovers_from_a_poor_initial_guess() -> None:
+    square = np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]])
+    target = np.array([3.0, 4.0])
+    r = true_ranges(square, target)
+    fix = multilaterate(square, r, 0.1, initial=[400.0, -300.0], iterations=40)
+    assert fix.ok
+    np.testing.assert_allclose(fix.position, target, atol=1e-6)
+    # Outside the anchors' hull, weaker geometry: still exact, with a larger covariance.
+    far = np.array([30.0, -12.0])
+    fix_far = multilaterate(square, true_ranges(square, far), 0.1)
+    assert fix_far.ok
+    np.testing.assert_allclose(fix_far.position, far, atol=1e-6)
+    inside = multilaterate(square, r, 0.1)
+    assert np.trace(fix_far.covariance) > 3 * np.trace(inside.covariance)
 
 
 def test_multilaterate_covariance_matches_monte_carlo() -> None:

@@ -1,0 +1,225 @@
+"""Brain-level closed-loop tests: Fig. 2 (ranging → estimation → formation feedback →
+trigger), the supervisor of §3 in the loop (leader lost), and the leader's obstacle
+avoidance of §4 with a synthetic lidar."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from agents.brain import Brain
+from protocol.paths import formation_reference
+
+
+def test_fig2_loop_holds_the_formation_with_few_broadcasts(loop: Any, scen: Any) -> None:
+    """Fig. 2 and eqs. (12)-(14) in the loop: ranges → EKF → eq. (11) → trigger."""
+    lp = loop(scen(), seed=1)
+    errs = []
+    for _ in range(300):
+        lp.step()
+        if lp.t > 10.0:
+            errs.append(lp.errors())
+    rmse = np.sqrt(np.mean(np.square(errs), axis=0))
+    assert rmse[1:].max() < 0.05
+    assert lp.broadcasts.sum() < 0.15 * 300 * 4  # far fewer than periodic
+    assert all(b.sources == ["anchors", "robots", "odometry"] for b in lp.brains[1:])
+    assert lp.brains[0].sources == ["anchors", "odometry"]
+
+
+def test_broadcast_is_in_error_coordinates_eq_15(loop: Any, scen: Any) -> None:
+    """eq. (15): x̄_i = x_i - x_0(t) - x_di, v̄_i = v_i - v_0(t), plus heading and mode."""
+    lp = loop(scen(trigger={"rule": "periodic"}), seed=1)
+    lp.run(3.0)
+    b = lp.brains[2]
+    st = lp.steps[-1][2].broadcast
+    ref = formation_reference(lp.sc, 2, st.t)
+    np.testing.assert_allclose(st.x_bar, b.ekf.position - ref.position, atol=1e-12)
+    np.testing.assert_allclose(st.v_bar, b.ekf.velocity - ref.velocity, atol=1e-12)
+    assert st.mode == "leader_follower" and st.heading == 0.0
+    assert st.sigma_x == pytest.approx(b.ekf.sigma_position)  # what the dead-band uses
+
+
+def test_lockstep_is_deterministic_for_a_seed(loop: Any, scen: Any) -> None:
+    """Fig. 2: a pure brain: the same inputs give the same commands and broadcasts."""
+    runs = []
+    for _ in range(2):
+        lp = loop(scen(), seed=7)
+        lp.run(8.0)
+        runs.append((lp.broadcasts.tolist(), [s.command.u for s in lp.steps[-1] if s]))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("law", ["consensus", "l-phi", "l-l"])
+def test_each_follower_law_holds_the_formation_section_3(loop: Any, scen: Any, law: str) -> None:
+    """§3 leader-follower (eq. (11), l-φ, l-l) in the loop, each alone."""
+    lp = loop(scen(control={"follower_law": law}), seed=3)
+    lp.run(25.0)
+    # l-l holds distances only: the weakly conditioned direction wanders more under noise.
+    assert lp.errors()[1:].max() < (0.2 if law == "l-l" else 0.1)
+
+
+def test_leader_lost_followers_go_leaderless_and_keep_tracking_section_3(
+    loop: Any, scen: Any
+) -> None:
+    """§3: the leader is lost → followers switch to the virtual structure, not stall."""
+    lp = loop(scen(), seed=2)
+    lp.run(12.0)
+    assert all(b.mode == "leader_follower" for b in lp.brains)
+    lp.lose(0)
+    lp.run(20.0)
+    for b in lp.brains[1:]:
+        assert b.mode == "virtual_structure"
+        assert b.mode_switches == 1
+        assert "liveliness" in b.switch_log[-1]
+    assert lp.errors()[1:].max() < 0.1
+    v_ref = formation_reference(lp.sc, 1, lp.t).velocity
+    for i in (1, 2, 3):  # moving along the path at the reference speed: not stalled
+        assert np.linalg.norm(lp.v[i] - v_ref) < 0.05
+        assert np.linalg.norm(lp.v[i]) > 0.15
+
+
+def test_leader_lost_new_leader_option_section_3(loop: Any, scen: Any) -> None:
+    """§3: leaderless alternative: the lowest id left leads; the formation holds."""
+    lp = loop(scen(supervisor={"leaderless": "new_leader"}), seed=2)
+    lp.run(10.0)
+    lp.lose(0)
+    lp.run(20.0)
+    assert all(b.mode == "new_leader" for b in lp.brains[1:])
+    assert lp.errors()[1:].max() < 0.1
+
+
+def _obstacle_run(loop: Any, scen: Any, seconds: float = 50.0) -> tuple[Any, float]:
+    sc = scen(
+        path={"kind": "line", "center": (-4.0, 0.0), "phase": 0.0, "speed": 0.2},
+        duration_s=60.0,
+    )
+    obstacle = ((0.0, 0.0), 0.5)
+    lp = loop(sc, seed=1, obstacles=[obstacle])
+    clearance = np.inf
+    for _ in range(round(seconds / sc.period_s)):
+        lp.step()
+        clearance = min(clearance, float(np.linalg.norm(lp.p[0])) - 0.5)
+    return lp, clearance
+
+
+def test_leader_enters_and_leaves_avoidance_with_bounded_switches_section_4(
+    loop: Any, scen: Any
+) -> None:
+    """§4 (Fig. 4) and §3: an obstacle on the leader's path: it enters behaviour-based
+    avoidance, passes without touching it, leaves it and returns to its unchanged task;
+    the followers switch with it on its broadcast mode; every count is bounded."""
+    lp, clearance = _obstacle_run(loop, scen)
+    lead = lp.brains[0]
+    hist = lead.supervisor.history
+    assert [w.new for w in hist][:2] == ["behaviour", "leader_follower"]
+    assert 2 <= lead.mode_switches <= 4
+    assert lead.mode == "leader_follower"
+    assert clearance > 0.3  # never closer than 30 cm to the obstacle's surface
+    peak = max(float(np.linalg.norm(s[0].x_bar)) for s in lp.steps if s[0] is not None)
+    assert peak > 0.5  # it did leave the path to go round
+    assert lp.errors()[0] < 0.1  # and came back to the same task
+    for b in lp.brains[1:]:
+        assert "behaviour" in [w.new for w in b.supervisor.history]
+        assert b.mode_switches <= 4 and b.mode == "leader_follower"
+    # Every switch was broadcast at once, carrying the new mode.
+    for w in hist:
+        k = round(w.t / lp.sc.period_s)
+        st = lp.steps[k][0].broadcast
+        assert st is not None and st.mode == w.new
+
+
+def test_followers_hold_the_shape_round_the_obstacle_section_4(loop: Any, scen: Any) -> None:
+    """§4: "maintain the team shape": relative to the leader the formation stays tight."""
+    lp, _ = _obstacle_run(loop, scen, seconds=45.0)
+    worst = max(float(lp_err) for lp_err in lp.shape_errors()[1:])
+    assert worst < 0.15
+
+
+def test_no_anchors_formation_error_relative_to_the_leader_is_bounded(loop: Any, scen: Any) -> None:
+    """§2 / Fig. 2 without anchors: neighbour ranges + odometry keep the shape."""
+    lp = loop(scen(arena={"anchors": []}), seed=4)
+    lp.run(30.0)
+    assert lp.shape_errors()[1:].max() < 0.2
+    assert all("anchors" not in b.sources for b in lp.brains)
+    assert all("robots" in b.sources for b in lp.brains[1:])
+
+
+def test_delayed_control_still_tracks_eq_11(loop: Any, scen: Any) -> None:
+    """eq. (11) with τ = h: the formation holds."""
+    lp = loop(scen(control={"delay_s": 0.1}), seed=5)
+    lp.run(20.0)
+    assert lp.errors()[1:].max() < 0.1
+
+
+def test_paper_sampling_holds_delta_between_own_triggers_eq_11(loop: Any, scen: Any) -> None:
+    """eq. (11) literally: δ held from the robot's own last trigger t_k^i (periodic here)."""
+    lp = loop(scen(control={"sample": "trigger"}, trigger={"rule": "periodic"}), seed=5)
+    lp.run(20.0)
+    assert lp.errors()[1:].max() < 0.1
+
+
+def test_brain_rejects_bad_robot_ids(scen: Any) -> None:
+    """Fig. 2: one brain per robot 0..N-1."""
+    with pytest.raises(ValueError, match="outside"):
+        Brain(scen(), 4)
+
+
+def test_agents_never_read_ground_truth() -> None:
+    """DESIGN.md: agents never read ground truth, nor import the sim."""
+    root = Path(__file__).resolve().parents[2] / "agents"
+    for path in root.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                assert not (node.module or "").startswith("sim"), path
+                assert all(a.name != "Truth" for a in node.names), path
+            if isinstance(node, ast.Import):
+                assert all(not a.name.startswith("sim") for a in node.names), path
+
+
+BRAIN_MODULES = [
+    "agents.brain",
+    "agents.estimation",
+    "agents.formation",
+    "agents.algorithms",
+    "agents.supervisor",
+    "agents.avoidance",
+    "agents.topology",
+    "agents.trigger",
+    "agents.uwb",
+]
+CITES = ("eq.", "eqs.", "Eq.", "Eqs.", "§", "Section", "section", "Fig.")
+
+
+def _public_callables(modname: str) -> list[tuple[str, Callable[..., Any]]]:
+    mod = importlib.import_module(modname)
+    out: list[tuple[str, Callable[..., Any]]] = []
+    for name in getattr(mod, "__all__", []):
+        obj = getattr(mod, name)
+        if inspect.isfunction(obj):
+            out.append((f"{modname}.{name}", obj))
+        elif inspect.isclass(obj) and obj.__module__ == modname:
+            for mname, m in vars(obj).items():
+                if mname.startswith("_"):
+                    continue
+                f = m.fget if isinstance(m, property) else m
+                if inspect.isfunction(f):
+                    out.append((f"{modname}.{name}.{mname}", f))
+    return out
+
+
+@pytest.mark.parametrize("modname", BRAIN_MODULES)
+def test_every_public_function_cites_the_paper(modname: str) -> None:
+    """Every row: each public function of the brain has a docstring citing its equation or
+    section (numpydoc; the test checks the citation)."""
+    missing = [
+        n for n, f in _public_callables(modname) if not any(c in (f.__doc__ or "") for c in CITES)
+    ]
+    assert not missing, missing

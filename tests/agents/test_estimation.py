@@ -1,0 +1,99 @@
+"""Tests of agents.estimation: the EKF of Fig. 2 (ranging → estimate), eq. (8) and §2's
+cooperative positioning with >= 3 modules as filter updates (anchors and neighbours)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.estimation import RangeEkf, module_offsets
+
+ANCHORS = np.array([[-8.0, -8.0], [8.0, -8.0], [8.0, 8.0], [-8.0, 8.0]])
+L0 = 0.3
+
+
+def _anchor_update(ekf: RangeEkf, p: np.ndarray, rng: np.random.Generator, sigma: float) -> None:
+    offs = module_offsets(0.0, L0)
+    pts = np.repeat(ANCHORS, 2, axis=0)
+    o = np.tile(offs, (len(ANCHORS), 1))
+    r = np.linalg.norm(p + o - pts, axis=1) + rng.normal(0.0, sigma, len(pts))
+    ekf.update(pts, r, o, np.zeros(2))
+
+
+def test_predict_is_the_exact_double_integrator_eq_8() -> None:
+    """eq. (8): x' = v, v' = u, discretised exactly over h."""
+    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf.start_at(np.array([1.0, 2.0]), 0.1)
+    ekf.x[2:] = [0.3, -0.1]
+    u, h = np.array([0.5, 1.0]), 0.2
+    ekf.predict(u, h)
+    expected = [1.0 + 0.3 * h + 0.25 * h * h, 2.0 - 0.1 * h + 0.5 * h * h]
+    np.testing.assert_allclose(ekf.position, expected)
+    np.testing.assert_allclose(ekf.velocity, [0.3 + 0.5 * h, -0.1 + 1.0 * h])
+
+
+def test_anchor_fusion_over_time_beats_one_fix() -> None:
+    """>=3 modules (§2) fused over time (Fig. 2): far below the single-range noise."""
+    rng = np.random.default_rng(3)
+    ekf = RangeEkf(0.1, 0.02, 0.1)
+    p = np.array([1.5, -2.0])
+    for _ in range(100):
+        ekf.predict(np.zeros(2), 0.1)
+        _anchor_update(ekf, p, rng, 0.1)
+    assert ekf.initialised
+    assert np.linalg.norm(ekf.position - p) < 0.03
+    assert ekf.sigma_position < 0.02  # the covariance the trigger's dead-band uses
+
+
+def test_neighbour_ranges_locate_the_robot_without_anchors() -> None:
+    """>=3 modules (§2): four module ranges to each of three neighbours fix the position."""
+    rng = np.random.default_rng(4)
+    truth = np.array([0.0, 0.0])
+    peers = np.array([[1.2, 0.0], [-0.6, 1.04], [-0.6, -1.04]])
+    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf.start_at(truth + np.array([0.3, -0.25]), 0.3)
+    offs = module_offsets(0.0, L0)
+    for _ in range(100):
+        ekf.predict(np.zeros(2), 0.1)
+        rows = [(j, a, b) for j in range(3) for a in range(2) for b in range(2)]
+        own = np.array([offs[a] for _, a, _ in rows])
+        peer_o = np.array([offs[b] for _, _, b in rows])
+        ends = np.array([peers[j] for j, _, _ in rows])
+        r = np.linalg.norm(truth + own - ends - peer_o, axis=1) + rng.normal(0, 0.1, len(rows))
+        used = ekf.update_peers(ends, r, own, peer_o, np.full(len(rows), 1e-4))
+        assert used == len(rows)
+        ekf.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(2))
+    assert np.linalg.norm(ekf.position - truth) < 0.05
+
+
+def test_outliers_are_gated_and_counted() -> None:
+    """§2 ranging with NLOS/outliers: the innovation gate rejects and counts them."""
+    rng = np.random.default_rng(5)
+    ekf = RangeEkf(0.1, 0.02, 0.1)
+    p = np.array([0.5, 0.5])
+    for _ in range(50):
+        ekf.predict(np.zeros(2), 0.1)
+        _anchor_update(ekf, p, rng, 0.1)
+    before = ekf.position.copy()
+    assert ekf.rejected == 0
+    offs = module_offsets(0.0, L0)
+    ekf.update(ANCHORS[:1], np.array([40.0]), offs[:1], None)  # a wild range
+    assert ekf.rejected == 1
+    np.testing.assert_allclose(ekf.position, before)
+    # Inter-robot outliers are gated too.
+    n = ekf.update_peers(
+        np.array([[2.0, 0.5]]), np.array([9.0]), offs[:1], offs[:1], np.array([1e-4])
+    )
+    assert n == 0 and ekf.rejected == 2
+
+
+def test_no_anchor_prior_and_non_finite_ranges() -> None:
+    """Fig. 2 without anchors: a prior start; NaN ranges are skipped, not fused."""
+    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(2))
+    assert not ekf.initialised
+    ekf.start_at(np.array([3.0, 4.0]), 0.2)
+    assert ekf.initialised and abs(ekf.sigma_position - 0.2) < 1e-9
+    offs = module_offsets(0.0, L0)
+    n = ekf.update_peers(np.array([[4.0, 4.0]]), np.array([np.nan]), offs[:1], offs[:1], np.ones(1))
+    assert n == 0
+    np.testing.assert_allclose(ekf.position, [3.0, 4.0])
