@@ -21,6 +21,9 @@ __all__ = ["Reference", "formation_reference", "path_reference"]
 
 FloatArray = NDArray[np.float64]
 
+#: length of Gerono's lemniscate x = sin φ, y = sin φ cos φ over one loop (a = 1)
+_GERONO_LENGTH = 6.097223470104916
+
 
 class Reference(NamedTuple):
     """A reference trajectory sampled at times ``t`` (shape ``(T,)`` or scalar).
@@ -52,7 +55,17 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
     -----
     x_0(t) is the leader's trajectory of eq. (8); v_0 and a_0 are its exact derivatives
     (a feed-forward for the formation law, eq. (11), whose error dynamics eq. (16) assume
-    the reference is tracked).
+    the reference is tracked). With c = ``center``, s = ``speed``, φ = ``phase``:
+
+    - circle: c + R (cos θ, sin θ), θ = φ ± (s/R) t (+ when ``ccw``); experiment 1 of §5.
+    - sine: c + (s t, A (sin(k s t + φ) - sin φ)), k = 2π/λ: the paper's sin x
+      (experiment 2), starting at c and advancing at s along x (faster on the slopes).
+    - line: c + s t (cos φ, sin φ).
+    - figure8: Gerono's lemniscate c + a (sin θ, sin θ cos θ), θ = φ ± ω t, with ω chosen
+      so that the mean speed over a loop is s (the speed varies along the loop).
+    - waypoints: straight segments at constant speed s; velocity jumps at the corners
+      (acceleration 0 on the segments); without ``loop`` the robot stops at the last
+      point, keeping the last segment's heading.
     """
     tt = np.asarray(t, dtype=np.float64)
     zero = np.zeros_like(tt)
@@ -66,21 +79,25 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
         vel = _stack(-r * w * s, r * w * c)
         acc = _stack(-r * w * w * c, -r * w * w * s)
     elif path.kind == "sine":
-        # The paper's sin(x): y = A sin(2π x / λ), advancing at a constant speed along x.
+        # The paper's sin(x): y = A sin(2π x / λ + φ), advancing at a constant speed along x
+        # (wavelength 2π and amplitude 1 give y = sin x exactly).
         k = 2.0 * np.pi / path.wavelength
         x = path.speed * tt
-        pos = _stack(cx + x, cy + path.amplitude * np.sin(k * x))
-        vel = _stack(zero + path.speed, path.amplitude * k * path.speed * np.cos(k * x))
-        acc = _stack(zero, -path.amplitude * (k * path.speed) ** 2 * np.sin(k * x))
+        arg = k * x + path.phase
+        pos = _stack(cx + x, cy + path.amplitude * (np.sin(arg) - np.sin(path.phase)))
+        vel = _stack(zero + path.speed, path.amplitude * k * path.speed * np.cos(arg))
+        acc = _stack(zero, -path.amplitude * (k * path.speed) ** 2 * np.sin(arg))
     elif path.kind == "line":
         d = np.array([np.cos(path.phase), np.sin(path.phase)])
         pos = np.asarray(path.center) + (path.speed * tt)[..., None] * d
         vel = np.broadcast_to(path.speed * d, pos.shape).copy()
         acc = np.zeros_like(pos)
     elif path.kind == "figure8":
-        # Lemniscate of Gerono, one loop every 2π/ω; ω from the mean speed over a loop.
+        # Lemniscate of Gerono, x = a sin φ, y = a sin φ cos φ, one loop every 2π/ω. Its
+        # length is a ∫₀^2π sqrt(cos²φ + cos²2φ) dφ = 6.0972 a, so the mean speed over a
+        # loop is ω · 6.0972 a / 2π = 0.97040 a ω: ω follows from path.speed.
         a = path.radius
-        w = path.speed / (2.43 * a)  # loop length of Gerono's lemniscate ≈ 6.1 a per 2π
+        w = path.speed / (_GERONO_LENGTH / (2.0 * np.pi) * a) * (1.0 if path.ccw else -1.0)
         ph = w * tt + path.phase
         pos = _stack(cx + a * np.sin(ph), cy + a * np.sin(ph) * np.cos(ph))
         vel = _stack(a * w * np.cos(ph), a * w * np.cos(2 * ph))
@@ -90,8 +107,29 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
         acc = np.zeros_like(pos)
     else:  # pragma: no cover - the scenario decoder refuses other kinds
         raise ValueError(f"unknown path kind {path.kind!r}")
-    heading = np.arctan2(vel[..., 1], vel[..., 0])
+    if path.kind == "waypoints":
+        heading = _waypoint_heading(path, tt)
+    else:
+        heading = np.arctan2(vel[..., 1], vel[..., 0])
     return Reference(pos, vel, acc, heading)
+
+
+def _waypoint_segments(path: PathSpec) -> tuple[FloatArray, FloatArray, FloatArray]:
+    pts = np.asarray(path.points, dtype=np.float64)
+    if path.loop:
+        pts = np.vstack([pts, pts[:1]])
+    seg = np.diff(pts, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+    return pts, seg, cum
+
+
+def _waypoint_heading(path: PathSpec, tt: FloatArray) -> FloatArray:
+    """Direction of the current segment (the last one's once a path without loop ends)."""
+    _, seg, cum = _waypoint_segments(path)
+    s = path.speed * tt
+    s = np.mod(s, cum[-1]) if path.loop else np.clip(s, 0.0, cum[-1])
+    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    return np.asarray(np.arctan2(seg[idx, 1], seg[idx, 0]), dtype=np.float64)
 
 
 def _waypoints(path: PathSpec, tt: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -40,6 +40,18 @@ class _Spec(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
     pass
 
 
+def _check_finite(spec: msgspec.Struct) -> None:
+    """Refuse NaN and infinities in any field (msgspec lets them through plain floats)."""
+    for name in spec.__struct_fields__:
+        stack: list[object] = [getattr(spec, name)]
+        while stack:
+            x = stack.pop()
+            if isinstance(x, (list, tuple)):
+                stack.extend(x)
+            elif isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"{name}: must be finite (no nan or inf)")
+
+
 class ArenaSpec(_Spec, frozen=True):
     """The arena: bounds and fixed UWB anchors (DESIGN.md "Who knows where the path is?")."""
 
@@ -48,35 +60,88 @@ class ArenaSpec(_Spec, frozen=True):
         -8.0,
         8.0,
         8.0,
-    )  #: x_min y_min x_max y_max [m]
+    )  #: x_min y_min x_max y_max [m, world]; frames the plots, robots are not confined
     anchors: list[Point] = []  #: fixed UWB anchor positions [m, world]
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         x0, y0, x1, y1 = self.bounds
         if not (x1 > x0 and y1 > y0):
             raise ValueError("bounds must be [x_min, y_min, x_max, y_max] with max > min")
 
 
-class PathSpec(_Spec, frozen=True):
-    """The leader's reference path x_0(t)."""
+class ObstacleSpec(_Spec, frozen=True):
+    """A static obstacle: a circle (center, radius) or a simple polygon (points, any order).
 
-    kind: Literal["circle", "sine", "line", "figure8", "waypoints"] = "circle"
-    center: Point = (0.0, 0.0)  #: circle/figure8 centre; sine/line start [m]
-    radius: Pos = 4.0  #: circle radius, figure8 half-width [m]
-    speed: Pos = 0.2  #: [m/s] along the path (sine: along x)
-    phase: float = 0.0  #: circle/figure8 start angle; line heading [rad]
-    ccw: bool = True  #: circle direction
+    Obstacles block lidar rays and make a UWB range whose line of sight crosses them NLOS.
+    """
+
+    kind: Literal["circle", "polygon"] = "circle"  #: shape
+    center: Point = (0.0, 0.0)  #: circle centre [m, world] (ignored for polygons)
+    radius: Pos = 0.5  #: circle radius [m] (ignored for polygons)
+    points: list[Point] = []  #: polygon vertices in order, >= 3 [m, world] (circles: empty)
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        if self.kind == "polygon":
+            if len(self.points) < 3:
+                raise ValueError("points: a polygon obstacle needs at least 3 vertices")
+            ring = [*self.points, self.points[0]]
+            if any(ring[k] == ring[k + 1] for k in range(len(ring) - 1)):
+                raise ValueError("points: consecutive polygon vertices must differ")
+        elif self.points:
+            raise ValueError("points: only a polygon obstacle has points (this is a circle)")
+
+
+class LidarSpec(_Spec, frozen=True):
+    """Planar lidar on the robots that carry one (the leader by default, as in §4).
+
+    Ray k points at ``angle_min + k * angle_step`` in the body frame: a full turn
+    (``fov_rad`` = 2π) starts at -π with step 2π/rays; a narrower field of view is centred
+    on the body x axis with its first and last rays on its edges. Rays see obstacles only.
+    """
+
+    #: robot ids carrying a lidar (ids >= robots are ignored)
+    carriers: list[int] = msgspec.field(default_factory=lambda: [0])
+    rays: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 180  #: rays per scan
+    max_range_m: Pos = 8.0  #: a ray that hits nothing reads this [m]
+    sigma_m: NonNeg = 0.02  #: range noise 1-σ on a hit [m]
+    #: field of view, centred on the body x axis; 2π = a full turn [rad]
+    fov_rad: Annotated[float, msgspec.Meta(gt=0.0, le=2 * math.pi)] = 2 * math.pi
+    dropout_probability: Prob = 0.0  #: chance a ray returns nothing (reads max_range_m)
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        if any(c < 0 for c in self.carriers):
+            raise ValueError("carriers: robot ids must be >= 0")
+        if len(set(self.carriers)) != len(self.carriers):
+            raise ValueError("carriers: robot ids must not repeat")
+
+
+class PathSpec(_Spec, frozen=True):
+    """The leader's reference path x_0(t) (see :mod:`protocol.paths` for the formulas)."""
+
+    kind: Literal["circle", "sine", "line", "figure8", "waypoints"] = "circle"  #: shape
+    center: Point = (0.0, 0.0)  #: circle/figure8 centre; sine/line start point [m, world]
+    radius: Pos = 4.0  #: circle radius; figure8 half-width along x [m]
+    speed: Pos = 0.2  #: circle/line/waypoints: along the path; sine: along x; figure8: mean [m/s]
+    phase: float = 0.0  #: circle/figure8 start angle; line heading; sine phase of sin [rad]
+    ccw: bool = True  #: circle/figure8 direction (counter-clockwise)
     amplitude: NonNeg = 1.0  #: sine amplitude [m]
-    wavelength: Pos = 6.0  #: sine wavelength [m]
-    points: list[Point] = []  #: waypoints [m]
+    wavelength: Pos = 6.0  #: sine wavelength along x [m] (2π gives the paper's sin x)
+    points: list[Point] = []  #: waypoints [m, world]
     loop: bool = False  #: waypoints: return to the first point and repeat
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         if self.kind == "waypoints":
             if len(self.points) < 2:
-                raise ValueError("a waypoints path needs at least 2 points")
-            if any(a == b for a, b in zip(self.points, self.points[1:], strict=False)):
-                raise ValueError("consecutive waypoints must differ")
+                raise ValueError("points: a waypoints path needs at least 2 points")
+            pts = [*self.points, self.points[0]] if self.loop else list(self.points)
+            if any(pts[k] == pts[k + 1] for k in range(len(pts) - 1)):
+                raise ValueError(
+                    "points: consecutive waypoints must differ (with loop, the last and first too)"
+                )
 
 
 class FormationSpec(_Spec, frozen=True):
@@ -97,30 +162,61 @@ class FormationSpec(_Spec, frozen=True):
 
 
 class UwbSpec(_Spec, frozen=True):
-    """UWB modules and their two-way ranging (DW1000-class defaults)."""
+    """UWB modules and their two-way ranging every h (DW1000-class defaults).
+
+    Each robot carries two modules, A at body (0, +l0/2) and B at (0, -l0/2) (Fig. 1).
+    Every module ranges every module of every other robot within ``max_range_m`` and
+    every anchor within it. One measured range of a module pair is
+    ``|true + N(0, σ²) + NLOS bias|``, or a uniform outlier, or nothing (dropout).
+    """
 
     sigma_m: NonNeg = 0.10  #: range noise 1-σ [m]
     baseline_m: Pos = 0.3  #: l0, distance between a robot's modules A and B [m]
-    max_range_m: Pos = 30.0  #: no range beyond this [m]
-    nlos_probability: Prob = 0.0  #: chance a range is non-line-of-sight (positive bias)
+    max_range_m: Pos = 30.0  #: no range beyond this (true module distance) [m]
+    nlos_probability: Prob = 0.0  #: chance a line-of-sight range is NLOS anyway (positive bias)
     nlos_bias_m: NonNeg = 0.3  #: mean of the exponential NLOS bias [m]
-    outlier_probability: Prob = 0.0  #: chance a range is a uniform outlier in [0, max]
+    obstacle_nlos: bool = True  #: a range whose line of sight crosses an obstacle is NLOS
+    outlier_probability: Prob = 0.0  #: chance a range is a uniform outlier in [0, max_range_m]
     dropout_probability: Prob = 0.0  #: chance a range is not delivered
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
 
 
 class OdometrySpec(_Spec, frozen=True):
-    """Wheel odometry and heading sensing."""
+    """Wheel odometry and heading sensing (the IMU heading rotates odometry into the world)."""
 
-    sigma_v: NonNeg = 0.02  #: velocity noise 1-σ per axis [m/s]
+    sigma_v: NonNeg = 0.02  #: velocity noise 1-σ per axis [m/s, world]
     heading_sigma_rad: NonNeg = 0.0  #: heading noise 1-σ [rad]
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
 
 
 class DynamicsSpec(_Spec, frozen=True):
-    """Robot motion model, eq. (8)."""
+    """Robot motion model: the double integrator of eq. (8) or the paper's omni robot (§5).
 
-    model: Literal["double_integrator"] = "double_integrator"
+    Either way the agent commands an acceleration u [m/s², world]. The ``omni`` model is
+    the 3-wheel omnidirectional robot: u is integrated into a velocity set-point that its
+    wheel controllers track with a first-order lag, wheel speed and acceleration limits.
+    """
+
+    model: Literal["double_integrator", "omni"] = "double_integrator"  #: motion model
     max_accel: Pos = 2.0  #: |u| limit [m/s²]
     max_speed: Pos = 1.5  #: |v| limit [m/s]
+    wheel_radius_m: Pos = 0.03  #: omni: wheel radius r [m]
+    wheel_base_m: Pos = 0.10  #: omni: centre-to-wheel distance L [m]
+    wheel_angle_rad: float = 0.0  #: omni: body angle of wheel 0; the others at +120°, +240° [rad]
+    max_wheel_speed_rad_s: Pos = 60.0  #: omni: wheel speed limit [rad/s]
+    max_wheel_accel_rad_s2: Pos = 100.0  #: omni: wheel acceleration limit [rad/s²]
+    motor_time_constant_s: Pos = 0.05  #: omni: first-order motor lag τ [s]
+    heading_mode: Literal["hold", "travel"] = "hold"  #: omni: keep the heading, or face travel
+    initial_heading_rad: float = 0.0  #: every robot's heading at t = 0 [rad, world]
+    yaw_gain: Pos = 2.0  #: omni: heading controller gain [1/s]
+    max_yaw_rate_rad_s: Pos = 2.0  #: omni: yaw-rate set-point limit [rad/s]
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
 
 
 class ControlSpec(_Spec, frozen=True):
@@ -131,6 +227,15 @@ class ControlSpec(_Spec, frozen=True):
     pinning: NonNeg = 1.0  #: c_i0, weight of the reference (pinning) term
     neighbour_weight: NonNeg = 0.25  #: a_ij for neighbours within comm range
     comm_range_m: Pos = 30.0  #: neighbours N_i(t): robots within this distance [m]
+    weighting: Literal["binary", "distance"] = "binary"  #: a_ij(t): constant, or tapered by range
+    delay_s: NonNeg = 0.0  #: τ of eq. (11), 0 <= τ <= period_s: a simulated control delay [s]
+    sample: Literal["frame", "trigger"] = "frame"  #: δ every frame, or held from t_k (eq. 11)
+    follower_law: Literal["consensus", "l-phi", "l-l"] = "consensus"  #: leader-follower variant
+    goal_weight: NonNeg = 0.25  #: behaviour-based: go to the own reference slot
+    formation_weight: NonNeg = 1.0  #: behaviour-based: keep the formation (eq. (11))
+    obstacle_weight: NonNeg = 1.0  #: behaviour-based: obstacle avoidance (lidar carriers)
+    collision_weight: NonNeg = 1.0  #: behaviour-based: robot-robot collision avoidance
+    stale_s: Pos = 25.0  #: a neighbour's held state older than this is not used [s]
 
 
 class TriggerSpec(_Spec, frozen=True):
@@ -151,16 +256,50 @@ class TriggerSpec(_Spec, frozen=True):
 class EstimatorSpec(_Spec, frozen=True):
     """The agent's range + odometry filter."""
 
-    process_accel_sigma: Pos = 0.5  #: unmodelled acceleration 1-σ [m/s²]
+    process_accel_sigma: Pos = 0.1  #: unmodelled acceleration 1-σ [m/s²] (u is known)
     use_robot_ranges: bool = True  #: fuse inter-robot ranges with neighbours' held states
+    gate_sigmas: Pos = 5.0  #: innovation gate: reject ranges beyond this many σ (counted)
+
+
+class SupervisorSpec(_Spec, frozen=True):
+    """The state-switching supervisor of §3 (which formation algorithm runs when)."""
+
+    min_dwell_s: NonNeg = 2.0  #: never switch again sooner than this [s]
+    enabled: bool = True  #: False: every robot stays in its nominal mode
+    leaderless: Literal["virtual_structure", "new_leader"] = "virtual_structure"  #: leader lost
+    leader_timeout_s: Pos = 25.0  #: leader's held state older than this counts as lost [s]
+    error_enter_m: Pos = 0.6  #: formation error above this: behaviour-based recovery [m]
+    error_exit_m: Pos = 0.3  #: ... and back below this to leave it [m]
+    release_factor: Annotated[float, msgspec.Meta(ge=1.0)] = 1.3  #: leave avoidance beyond
+    follow_leader_mode: bool = True  #: followers go behaviour-based while the leader avoids
+    log_size: Annotated[int, msgspec.Meta(ge=0, le=1024)] = 32  #: switches kept in the log
+
+
+class AvoidanceSpec(_Spec, frozen=True):
+    """The leader's obstacle avoidance of §4."""
+
+    safety_distance_m: Pos = 1.5  #: inside this, add a control away from the obstacle [m]
+    gain: NonNeg = 1.0  #: strength of the repulsive control [m/s²]
+    tangential_gain: NonNeg = 0.5  #: sideways share of the push (slides round, no dead end)
+    robot_safety_m: Pos = 0.6  #: robot-robot collision avoidance distance [m]
+    robot_gain: NonNeg = 1.0  #: strength of the robot-robot repulsion [m/s²]
 
 
 class ClockSpec(_Spec, frozen=True):
-    """Time model (DESIGN.md "Time")."""
+    """Time model (DESIGN.md "Time").
 
-    mode: Literal["lockstep", "realtime"] = "lockstep"
+    lockstep: the sim waits up to ``deadline_s`` (wall clock) for each frame's commands;
+    realtime: frames leave every h on the wall clock and a command later than
+    min(``deadline_s``, h) after its frame counts as a miss (it still applies if it
+    arrives within the frame). Missed robots keep their last command.
+    """
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"  #: time model
     deadline_s: Pos = 5.0  #: wall-clock wait for each command before it counts as missed [s]
     start_timeout_s: Pos = 60.0  #: wait for every agent's liveliness token before frame 0 [s]
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
 
 
 class Scenario(_Spec, frozen=True):
@@ -183,6 +322,10 @@ class Scenario(_Spec, frozen=True):
     trigger: TriggerSpec = TriggerSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     clock: ClockSpec = ClockSpec()
+    obstacles: list[ObstacleSpec] = []
+    lidar: LidarSpec = LidarSpec()
+    supervisor: SupervisorSpec = SupervisorSpec()
+    avoidance: AvoidanceSpec = AvoidanceSpec()
 
     def __post_init__(self) -> None:
         if len(self.formation.offsets) < self.robots:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import textwrap
 
 import msgspec
 
@@ -13,19 +14,28 @@ from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
+from sim.params import format_params
 from sim.shell import SimError, run_sim
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sim",
-        description=(
-            "The swarm simulator: integrates the robots (eq. (8) double integrator), "
-            "publishes every h each robot's UWB ranges (two modules, to the other robots' "
-            "modules and to fixed anchors) and odometry, takes their commands and publishes "
-            "ground truth. All physical parameters come from the scenario file "
-            "(docs/scenario.md). Normally started by `swarm run`."
+        description=textwrap.fill(
+            "The swarm simulator: moves the robots (the paper's 3-wheel omni robot with wheel "
+            "limits and motor lag, or the eq. (8) double integrator), and every h publishes "
+            "to each robot its UWB ranges (two modules per robot, to the other robots' "
+            "modules and to fixed anchors within range; noise, NLOS bias, outliers, "
+            "dropouts; a line of sight through an obstacle is NLOS), its odometry and, for "
+            "lidar carriers, a lidar scan of the obstacles; takes their commands (lockstep: "
+            "waits up to clock.deadline_s, realtime: applies them as they arrive; misses "
+            "are counted) and publishes ground truth. Every physical parameter comes from "
+            "the scenario file; all of them are listed below, and docs/scenario.md explains "
+            "each. Normally started by `swarm run`.",
+            88,
         ),
+        epilog="scenario parameters (name = default (type): meaning [unit]):\n\n" + format_params(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", required=True, help="built-in scenario name or .toml/.json path")
     p.add_argument(

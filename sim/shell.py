@@ -5,7 +5,13 @@ for frame k (or the wall-clock deadline, after which the last command is held an
 counted), then integrate [t_k, t_k + h]. Deterministic for a seed, faster than real time.
 
 Realtime: frames leave on the wall clock every h; a command applies from the moment it
-arrives (the world is integrated piecewise), and its delay τ is measured, not assumed.
+arrives (the world is integrated piecewise), and its delay τ is measured, not assumed. A
+command later than min(``clock.deadline_s``, h) after its frame, or none within the
+frame, counts as a miss.
+
+Misses per robot, lost robots, rejected commands and τ go into the :class:`SimReport`
+published at the end. Obstacles and lidar scans come from the world (:mod:`sim.world`);
+lidar carriers get their scan in their :class:`SensorFrame`.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from protocol.keys import Keys, robot_of
 from protocol.messages import (
     AnchorRange,
     Command,
+    LidarScan,
     RobotRange,
     SensorFrame,
     SimEvent,
@@ -43,33 +50,50 @@ class SimError(RuntimeError):
 
 
 def sensor_frames(batch: SensorBatch, frame: int, robots: list[int]) -> dict[int, SensorFrame]:
-    """Per-robot wire messages for one frame of sensing."""
+    """Per-robot wire messages for one frame of sensing.
+
+    Parameters
+    ----------
+    batch : SensorBatch
+        What :meth:`sim.world.World.sense` measured.
+    frame : int
+    robots : list of int
+        The robots to build messages for (the live ones).
+
+    Returns
+    -------
+    dict robot -> SensorFrame
+        With its UWB ranges (to robots and anchors), odometry, heading, and for lidar
+        carriers their scan (body frame).
+    """
     out: dict[int, SensorFrame] = {}
-    src_m, dst, dst_m, rr = (
-        batch.src_module.tolist(),
-        batch.dst.tolist(),
-        batch.dst_module.tolist(),
-        batch.ranges.tolist(),
-    )
-    offs = batch.offsets.tolist()
-    n_anchor = batch.anchor_ranges.shape[2]
+    scans = {int(c): k for k, c in enumerate(batch.lidar_robots.tolist())}
+    odom = batch.odom_v.tolist()
+    heading = batch.heading.tolist()
     for i in robots:
-        lo, hi = offs[i], offs[i + 1]
-        ranges = [RobotRange(src_m[k], dst[k], dst_m[k], rr[k]) for k in range(lo, hi)]
-        anchors = [
-            AnchorRange(m, a, float(batch.anchor_ranges[i, m, a]))
-            for m in range(2)
-            for a in range(n_anchor)
-            if np.isfinite(batch.anchor_ranges[i, m, a])
+        mod, peer, peer_mod, rr = (a.tolist() for a in batch.robot_ranges_of(i))
+        ranges = [
+            RobotRange(m, j, pm, r) for m, j, pm, r in zip(mod, peer, peer_mod, rr, strict=True)
         ]
+        amod, anc, ar = (a.tolist() for a in batch.anchor_ranges_of(i))
+        anchors = [AnchorRange(m, a, r) for m, a, r in zip(amod, anc, ar, strict=True)]
+        lidar = None
+        if i in scans:
+            lidar = LidarScan(
+                angle_min=batch.lidar_angle_min,
+                angle_step=batch.lidar_angle_step,
+                max_range=batch.lidar_max_range,
+                ranges=batch.lidar[scans[i]].tolist(),
+            )
         out[i] = SensorFrame(
             robot=i,
             frame=frame,
             t=batch.t,
             robot_ranges=ranges,
             anchor_ranges=anchors,
-            odom_v=(float(batch.odom_v[i, 0]), float(batch.odom_v[i, 1])),
-            heading=float(batch.heading[i]),
+            odom_v=(odom[i][0], odom[i][1]),
+            heading=heading[i],
+            lidar=lidar,
         )
     return out
 
@@ -154,9 +178,13 @@ async def run_sim(
             for i, msg in sensor_frames(batch, k, sorted(live)).items():
                 bus.publish(keys.sensors(i), encode(msg))
             waiting = set(live)
+            late: set[int] = set()
             if realtime:
                 frame_end = started + (k + 1) * h
-                tau = await _collect_realtime(cmds, waiting, k, u, world, h, sent, frame_end)
+                deadline = sent + min(scenario.clock.deadline_s, h)
+                tau, late = await _collect_realtime(
+                    cmds, waiting, k, u, world, h, sent, frame_end, deadline
+                )
                 delay_max = max(delay_max, tau)
             else:
                 await _collect_lockstep(
@@ -169,7 +197,9 @@ async def run_sim(
                     live,
                 )
                 world.step(u, h)
-            for i in waiting:
+            # Missed: no command for this frame by its deadline (the last one was held), or
+            # (realtime) one that came after the deadline and applied late.
+            for i in waiting | late:
                 misses[i] += 1
             if on_frame is not None:
                 on_frame(k)
@@ -235,11 +265,17 @@ async def _collect_realtime(
     h: float,
     sent: float,
     frame_end: float,
-) -> float:
-    """Integrate frame k on the wall clock, switching each robot's input on arrival."""
+    deadline: float,
+) -> tuple[float, set[int]]:
+    """Integrate frame k on the wall clock, switching each robot's input on arrival.
+
+    Returns the largest command delay τ measured [s] and the robots whose command came
+    after ``deadline`` (it still applied, from its arrival on).
+    """
     n = u.shape[0]
     last = time.monotonic()
     tau_max = 0.0
+    late: set[int] = set()
     while True:
         remaining = frame_end - time.monotonic()
         if remaining <= 0:
@@ -254,5 +290,7 @@ async def _collect_realtime(
         for _, cmd in batch:
             if _apply(cmd, k, waiting, u, n):
                 tau_max = max(tau_max, now - sent)
+                if now > deadline:
+                    late.add(cmd.robot)
     world.step(u, min(max(frame_end - last, 0.0), h))
-    return tau_max
+    return tau_max, late

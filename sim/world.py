@@ -2,6 +2,10 @@
 
 Pure: time, parameters and a ``np.random.Generator`` come in as arguments; no clocks, no
 sockets, no global random state. The shell (:mod:`sim.shell`) owns those.
+
+* motion: :mod:`sim.kinematics` (eq. (8) double integrator, or the 3-wheel omni robot);
+* UWB: :mod:`sim.uwb` (two modules per robot, robot-robot and anchor ranges, NLOS);
+* lidar: :mod:`sim.lidar` on the carriers, against :mod:`sim.obstacles`.
 """
 
 from __future__ import annotations
@@ -14,6 +18,16 @@ from scipy.spatial import cKDTree
 
 from protocol.paths import formation_reference
 from protocol.scenario import Scenario
+from sim.kinematics import (
+    OmniState,
+    clip_norm,
+    double_integrator_step,
+    omni_step,
+    wheel_matrix,
+)
+from sim.lidar import ray_angles, scan
+from sim.obstacles import Obstacles
+from sim.uwb import AnchorRanges, RobotRanges, near_obstacles, range_anchors, range_robots
 
 __all__ = ["SensorBatch", "World", "module_positions"]
 
@@ -45,35 +59,104 @@ def module_positions(p: FloatArray, heading: FloatArray, l0: float) -> FloatArra
     return np.stack([p + left, p - left], axis=1)
 
 
+def _csr_by(keys: IntArray, n: int) -> tuple[IntArray, IntArray]:
+    """Stable order of ``keys`` and the offsets of each key's block (a counting sort)."""
+    # numpy's stable argsort is a linear-time radix sort on 16-bit keys.
+    small = keys.astype(np.uint16) if n <= np.iinfo(np.uint16).max else keys
+    order = np.argsort(small, kind="stable").astype(np.int64)
+    off = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys, minlength=n), out=off[1:])
+    return order, off
+
+
 @dataclass(frozen=True)
 class SensorBatch:
     """Everything sensed in one frame, for all robots.
 
-    Robot-robot ranges are listed once per direction: entry ``k`` is what robot
-    ``src[k]``'s module ``src_module[k]`` measured to robot ``dst[k]``'s module
-    ``dst_module[k]``, sorted by ``src``; ``offsets[i]:offsets[i+1]`` are robot i's.
+    Robot-robot ranges are stored once per pair (one two-way exchange, shared by both
+    robots) in ``robot``; ``order[offsets[i]:offsets[i+1]]`` lists robot i's entries:
+    ``q < P`` is pair q with robot i as ``robot.i``, ``q >= P`` is pair ``q - P`` with robot
+    i as ``robot.j``. Use :meth:`robot_ranges_of` for one robot's view.
     """
 
     t: float  #: [s]
-    src: IntArray  #: (R,)
-    src_module: IntArray  #: (R,)
-    dst: IntArray  #: (R,)
-    dst_module: IntArray  #: (R,)
-    ranges: FloatArray  #: (R,) [m]
+    robot: RobotRanges
+    order: IntArray  #: (2P,)
     offsets: IntArray  #: (N + 1,)
-    anchor_ranges: FloatArray  #: (N, 2, M) [m]; NaN = no measurement
+    anchors: AnchorRanges
+    anchor_offsets: IntArray  #: (N + 1,): robot i's anchor rows
     odom_v: FloatArray  #: (N, 2) [m/s, world]
-    heading: FloatArray  #: (N,) [rad]
+    heading: FloatArray  #: (N,) [rad, world]
+    lidar_robots: IntArray  #: (C,) carriers that scanned
+    lidar: FloatArray  #: (C, rays) [m]
+    lidar_angle_min: float  #: [rad, body]
+    lidar_angle_step: float  #: [rad]
+    lidar_max_range: float  #: [m]
+
+    @property
+    def n(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    def robot_ranges_of(self, i: int) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+        """Robot i's measured ranges to other robots' modules.
+
+        Returns
+        -------
+        module, peer, peer_module : (K,) int
+            Own module (0 = A, 1 = B), the other robot, its module.
+        range_m : (K,) [m]
+            Only delivered ranges (no NaN).
+        """
+        q = self.order[self.offsets[i] : self.offsets[i + 1]]
+        npair = self.robot.i.shape[0]
+        fwd = q < npair
+        pair = np.where(fwd, q, q - npair)
+        peer = np.where(fwd, self.robot.j[pair], self.robot.i[pair])
+        r = np.moveaxis(self.robot.ranges[:, :, pair], 2, 0)  # (K, 2, 2): [mod of i, mod of j]
+        # Own module first: transpose the reversed entries.
+        r = np.where(fwd[:, None, None], r, np.swapaxes(r, 1, 2)).reshape(-1, 4)
+        own = np.tile(np.repeat([0, 1], 2), q.shape[0])
+        other = np.tile([0, 1], 2 * q.shape[0])
+        peer4 = np.repeat(peer, 4)
+        flat = r.reshape(-1)
+        ok = np.isfinite(flat)
+        return own[ok], peer4[ok], other[ok], flat[ok]
+
+    def anchor_ranges_of(self, i: int) -> tuple[IntArray, IntArray, FloatArray]:
+        """Robot i's measured anchor ranges: ``(module, anchor, range_m)``, no NaN."""
+        lo, hi = self.anchor_offsets[i], self.anchor_offsets[i + 1]
+        r = self.anchors.ranges[lo:hi]
+        module = np.tile([0, 1], hi - lo)
+        anchor = np.repeat(self.anchors.anchor[lo:hi], 2)
+        flat = r.reshape(-1)
+        ok = np.isfinite(flat)
+        return module[ok], anchor[ok], flat[ok]
+
+    def dense_anchor_ranges(self, anchors: int) -> FloatArray:
+        """Anchor ranges as an ``(N, 2, anchors)`` array [m]; NaN = no measurement."""
+        out = np.full((self.n, 2, anchors), np.nan)
+        a = self.anchors
+        out[a.robot, 0, a.anchor] = a.ranges[:, 0]
+        out[a.robot, 1, a.anchor] = a.ranges[:, 1]
+        return out
 
 
 class World:
-    """Robots as double integrators (eq. (8)) with UWB ranging and odometry.
+    """Robots (double integrators of eq. (8) or omni robots) with UWB, lidar and odometry.
 
     Parameters
     ----------
     scenario : Scenario
     rng : np.random.Generator
         The only source of randomness (initial scatter and sensor noise).
+
+    Attributes
+    ----------
+    p : (N, 2) [m, world]
+    v : (N, 2) [m/s, world]
+    heading : (N,) [rad, world]
+    active : (N,) bool
+        Robots still in the world (lost ones stop and are not ranged).
     """
 
     def __init__(self, scenario: Scenario, rng: np.random.Generator) -> None:
@@ -81,112 +164,124 @@ class World:
         self.rng = rng
         n = scenario.robots
         ref = [formation_reference(scenario, i, 0.0) for i in range(n)]
-        self.p: FloatArray = np.array([r.position for r in ref], dtype=np.float64)
+        self.p: FloatArray = np.array([r.position for r in ref], dtype=np.float64).reshape(n, 2)
         self.p += rng.normal(0.0, scenario.formation.initial_error_m, size=(n, 2))
         self.v: FloatArray = np.zeros((n, 2))
-        self.heading: FloatArray = np.zeros(n)
+        dyn = scenario.dynamics
+        self.heading: FloatArray = np.full(n, dyn.initial_heading_rad, dtype=np.float64)
         self.anchors: FloatArray = np.asarray(scenario.arena.anchors, dtype=np.float64).reshape(
             -1, 2
         )
-        #: robots removed from the world (lost): they stop and are not ranged
+        self._anchor_tree = cKDTree(self.anchors) if len(self.anchors) else None
+        self.obstacles = Obstacles(scenario.obstacles)
         self.active = np.ones(n, dtype=bool)
+        self.omni = OmniState.zeros(n, self.heading)
+        self._jac = wheel_matrix(dyn.wheel_radius_m, dyn.wheel_base_m, dyn.wheel_angle_rad)
+        self._jac_inv: FloatArray = np.asarray(np.linalg.inv(self._jac), dtype=np.float64)
+        carriers = sorted(c for c in scenario.lidar.carriers if c < n)
+        self._carriers = np.asarray(carriers, dtype=np.int64)
 
     @property
     def n(self) -> int:
         return int(self.p.shape[0])
 
     def step(self, u: FloatArray, h: float) -> None:
-        """Integrate eq. (8) over one period with a zero-order-held input.
+        """Advance every robot over one period with a zero-order-held input.
 
         Parameters
         ----------
         u : (N, 2) [m/s², world]
-            Commanded accelerations; clipped to ``dynamics.max_accel``.
+            Commanded accelerations (eq. (8)); non-finite entries count as 0, and the
+            norm is clipped to ``dynamics.max_accel``.
         h : float [s]
 
         Notes
         -----
-        Exact ZOH discretisation of ẋ = v, v̇ = u; speed is then limited to
-        ``dynamics.max_speed``. Inactive robots hold still.
+        ``double_integrator``: exact ZOH discretisation of ẋ = v, v̇ = u, then |v| is
+        limited to ``dynamics.max_speed``. ``omni``: :func:`sim.kinematics.omni_step`.
+        Inactive robots hold still.
         """
         dyn = self.scenario.dynamics
-        u = _clip_norm(np.where(np.isfinite(u), u, 0.0), dyn.max_accel)
-        u[~self.active] = 0.0
-        self.p += self.v * h + 0.5 * u * h * h
-        self.v = _clip_norm(self.v + u * h, dyn.max_speed)
-        self.v[~self.active] = 0.0
+        u = clip_norm(np.where(np.isfinite(u), u, 0.0), dyn.max_accel)
+        lost = not bool(self.active.all())
+        if lost:
+            u[~self.active] = 0.0
+            hold_p, hold_psi = self.p[~self.active].copy(), self.heading[~self.active].copy()
+        if dyn.model == "omni":
+            omni_step(self.p, self.v, self.heading, self.omni, u, h, dyn, self._jac, self._jac_inv)
+        else:
+            double_integrator_step(self.p, self.v, u, h, dyn)
+        if lost:
+            self.p[~self.active], self.heading[~self.active] = hold_p, hold_psi
+            self.v[~self.active] = 0.0
+            self.omni.wheels[~self.active] = 0.0
+            self.omni.setpoint[~self.active] = 0.0
 
     def deactivate(self, i: int) -> None:
-        """Robot i was lost: it stops where it is and stops ranging."""
+        """Robot i was lost: it stops where it is and stops ranging and scanning."""
         self.active[i] = False
         self.v[i] = 0.0
+        self.omni.wheels[i] = 0.0
+        self.omni.setpoint[i] = 0.0
 
     def sense(self, t: float) -> SensorBatch:
-        """All robots' UWB ranges (to robots and anchors) and odometry at time ``t``.
+        """All robots' UWB ranges (to robots and anchors), odometry and lidar at time ``t``.
 
         Notes
         -----
-        Two-way ranging between every pair of modules of robots within
-        ``uwb.max_range_m`` (pairs from a KD-tree, so cost grows ~linearly in N), and from
-        every module to every anchor in range; Gaussian noise ``uwb.sigma_m``, an
-        exponential NLOS bias with probability ``nlos_probability``, uniform outliers and
-        dropouts. These are the ranges a, b of eqs. (1)-(7).
+        Two-way ranging between every pair of modules of active robots within
+        ``uwb.max_range_m`` and from every module to every anchor in range
+        (:mod:`sim.uwb`: noise, NLOS bias, outliers, dropouts; a line of sight through an
+        obstacle is NLOS). These are the ranges a, b of eqs. (1)-(7). Odometry is the true
+        velocity plus N(0, ``odometry.sigma_v``²) per axis, heading plus
+        N(0, ``odometry.heading_sigma_rad``²); lidar carriers scan the obstacles (§4).
         """
         sc = self.scenario
         uw = sc.uwb
         rng = self.rng
-        mods = module_positions(self.p, self.heading, uw.baseline_m)
-        idx = np.flatnonzero(self.active)
-        pairs = cKDTree(self.p[idx]).query_pairs(uw.max_range_m, output_type="ndarray")
-        pi, pj = idx[pairs[:, 0]], idx[pairs[:, 1]]
-        # All four module combinations of each pair.
-        mi = np.tile(np.repeat([0, 1], 2), len(pi))
-        mj = np.tile([0, 1, 0, 1], len(pi))
-        ri, rj = np.repeat(pi, 4), np.repeat(pj, 4)
-        true_r = np.linalg.norm(mods[ri, mi] - mods[rj, mj], axis=-1)
-        meas = self._corrupt(true_r)
-        keep = np.isfinite(meas)
-        src = np.concatenate([ri[keep], rj[keep]])
-        dst = np.concatenate([rj[keep], ri[keep]])
-        srcm = np.concatenate([mi[keep], mj[keep]])
-        dstm = np.concatenate([mj[keep], mi[keep]])
-        rr = np.concatenate([meas[keep], meas[keep]])
-        order = np.argsort(src, kind="stable")
-        src, dst, srcm, dstm, rr = src[order], dst[order], srcm[order], dstm[order], rr[order]
-        offsets = np.searchsorted(src, np.arange(self.n + 1)).astype(np.int64)
-
-        if len(self.anchors):
-            d = np.linalg.norm(mods[:, :, None, :] - self.anchors[None, None], axis=-1)
-            ar = self._corrupt(d.reshape(-1)).reshape(d.shape)
-            ar[~self.active] = np.nan
+        n = self.n
+        idx = np.flatnonzero(self.active).astype(np.int64)
+        tree = cKDTree(self.p[idx]) if idx.shape[0] else None
+        obst = self.obstacles if len(self.obstacles) and uw.obstacle_nlos else None
+        near = None
+        if obst is not None:
+            # The robots' tree indexes p itself when nobody is lost: reuse it.
+            whole = tree if idx.shape[0] == n else None
+            near = near_obstacles(self.p, self.obstacles, uw, whole)
+        if tree is not None:
+            rr = range_robots(self.p, self.heading, idx, uw, rng, obst, near, tree)
         else:
-            ar = np.zeros((self.n, 2, 0))
+            e = np.zeros(0, dtype=np.int64)
+            rr = RobotRanges(e, e, np.zeros((0, 2, 2)), np.zeros((0, 2, 2), dtype=bool))
+        order, offsets = _csr_by(np.concatenate([rr.i, rr.j]), n)
+        ar = range_anchors(
+            self.p, self.heading, idx, self.anchors, self._anchor_tree, uw, rng, obst, near, tree
+        )
+        anchor_off = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(ar.robot, minlength=n), out=anchor_off[1:])
 
         od = sc.odometry
         odom = self.v + rng.normal(0.0, od.sigma_v, size=self.v.shape)
-        heading = self.heading + rng.normal(0.0, od.heading_sigma_rad, size=self.n)
-        return SensorBatch(t, src, srcm, dst, dstm, rr, offsets, ar, odom, heading)
+        heading = self.heading.copy()
+        if od.heading_sigma_rad > 0:
+            heading += rng.normal(0.0, od.heading_sigma_rad, size=n)
 
-    def _corrupt(self, true_r: FloatArray) -> FloatArray:
-        """Noise, NLOS bias, outliers, dropouts (NaN) and the maximum range (NaN)."""
-        uw = self.scenario.uwb
-        rng = self.rng
-        n = true_r.shape[0]
-        r = true_r + rng.normal(0.0, uw.sigma_m, size=n)
-        if uw.nlos_probability > 0:
-            nlos = rng.random(n) < uw.nlos_probability
-            r = r + nlos * rng.exponential(uw.nlos_bias_m, size=n)
-        if uw.outlier_probability > 0:
-            out = rng.random(n) < uw.outlier_probability
-            r = np.where(out, rng.uniform(0.0, uw.max_range_m, size=n), r)
-        r = np.abs(r)  # a two-way range is never negative
-        lost = true_r > uw.max_range_m
-        if uw.dropout_probability > 0:
-            lost |= rng.random(n) < uw.dropout_probability
-        return np.where(lost, np.nan, r)
-
-
-def _clip_norm(x: FloatArray, limit: float) -> FloatArray:
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    scale = np.minimum(1.0, limit / np.maximum(norm, 1e-12))
-    return np.asarray(x * scale, dtype=np.float64)
+        li = sc.lidar
+        carriers = self._carriers[self.active[self._carriers]]
+        scans = scan(self.p, self.heading, carriers, self.obstacles, li, rng)
+        amin, astep = ray_angles(li)
+        return SensorBatch(
+            t=t,
+            robot=rr,
+            order=order,
+            offsets=offsets,
+            anchors=ar,
+            anchor_offsets=anchor_off,
+            odom_v=odom,
+            heading=heading,
+            lidar_robots=carriers,
+            lidar=scans,
+            lidar_angle_min=amin,
+            lidar_angle_step=astep,
+            lidar_max_range=li.max_range_m,
+        )

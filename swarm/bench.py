@@ -7,16 +7,18 @@ every carrier) plus :meth:`sim.world.World.step` (the omni robots' wheel dynamic
 Building the per-robot wire messages and publishing them is not part of it.
 
 The workload (:func:`bench_scenario`) is a realistic dense swarm: robots on a square grid
-1.5 m apart, UWB max range 6 m (about 48 neighbours each, 2 modules per robot, so ~100
-module ranges per robot per frame), noise with NLOS, outliers and dropouts, anchors on a
-9 m grid, one obstacle (alternately a circle and a square) per 15 m x 15 m cell, every
-10th robot carrying a 180-ray lidar with 8 m range, and the omni model. Times are the
+1.5 m apart, UWB max range 6 m (about 48 neighbours each: with 2 modules per robot, ~96
+two-way module ranges per robot per frame, each serving both robots), noise with NLOS,
+outliers and dropouts, anchors on a 9 m grid, one obstacle (alternately a circle of radius
+0.4 m and a 0.8 m square) per 15 m x 15 m of the swarm's extent, every 10th robot
+carrying a 180-ray lidar with 8 m range, and the omni model. Times are the
 median of repeated steps after a warm-up, all measured in one run, so the ratios between
 sizes compare like with like.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import statistics
@@ -39,7 +41,14 @@ from protocol.scenario import (
 )
 from sim.world import World
 
-__all__ = ["DEFAULT_SIZES", "bench_scenario", "format_table", "run_bench", "time_world"]
+__all__ = [
+    "DEFAULT_SIZES",
+    "bench_scenario",
+    "check_targets",
+    "format_table",
+    "run_bench",
+    "time_world",
+]
 
 DEFAULT_SIZES = (10, 100, 1_000, 10_000)
 SPACING_M = 1.5  #: grid spacing of the robots [m]
@@ -63,12 +72,14 @@ def bench_scenario(robots: int) -> Scenario:
         for ay in range(na)
     ]
     obstacles: list[ObstacleSpec] = []
-    cells = max(1, math.ceil(extent / OBSTACLE_CELL_M))
-    for cx in range(cells):
-        for cy in range(cells):
-            # Between grid points, so that no robot starts inside one.
-            x = cx * OBSTACLE_CELL_M + 0.75 * SPACING_M + 6 * SPACING_M
-            y = cy * OBSTACLE_CELL_M + 0.75 * SPACING_M + 4 * SPACING_M
+    # Obstacle centres on a 15 m grid inside the swarm's extent (so the density is the
+    # same at every size), offset half a spacing so that no robot starts inside one.
+    ticks = np.arange(
+        0.5 * OBSTACLE_CELL_M, max(extent, 0.5 * OBSTACLE_CELL_M + 1e-9), OBSTACLE_CELL_M
+    )
+    for cx, x0 in enumerate(ticks):
+        for cy, y0 in enumerate(ticks):
+            x, y = float(x0) + 0.5 * SPACING_M, float(y0) + 0.5 * SPACING_M
             if (cx + cy) % 2 == 0:
                 obstacles.append(ObstacleSpec(kind="circle", center=(x, y), radius=0.4))
             else:
@@ -169,12 +180,38 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+#: issue 4's targets: step time per size [ms], and the most a 10x in robots may cost
+TARGET_MS = {1_000: 5.0, 10_000: 60.0}
+TARGET_RATIO_PER_10X = 12.0
+
+
+def check_targets(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per target that the measured rows allow to check: met or not."""
+    out = []
+    by_n = {r["robots"]: r["step_ms"] for r in rows}
+    for n, limit in TARGET_MS.items():
+        if n in by_n:
+            ok = "met" if by_n[n] < limit else "MISSED"
+            out.append(f"target {n:>6} robots < {limit:g} ms: {by_n[n]:.2f} ms, {ok}")
+    for a, b in itertools.pairwise(rows):
+        if b["robots"] == 10 * a["robots"]:
+            ratio = b["step_ms"] / a["step_ms"]
+            ok = "met" if ratio <= TARGET_RATIO_PER_10X else "MISSED"
+            out.append(
+                f"target {a['robots']}->{b['robots']} costs <= {TARGET_RATIO_PER_10X:g}x: "
+                f"{ratio:.2f}x, {ok}"
+            )
+    return out
+
+
 def run_bench(sizes: list[int], out_dir: Path | None, *, min_time_s: float = 1.0) -> Path | None:
     """Time every size, print the table, write ``out_dir/sim.json``; returns its path."""
     rows = []
     for n in sizes:
         rows.append(time_world(n, min_time_s=min_time_s))
     print(format_table(rows))
+    for line in check_targets(rows):
+        print(line)
     if out_dir is None:
         return None
     out_dir.mkdir(parents=True, exist_ok=True)

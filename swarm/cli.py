@@ -107,6 +107,42 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
 
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks: `swarm bench sim` times one world step from 10 to 10,000 robots",
+        description="Benchmarks, measured in one run so that the ratios compare like with like.",
+    )
+    bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    bench_sim = bench_sub.add_parser(
+        "sim",
+        help="world step time (physics and all sensors) against the number of robots",
+        description="Time one simulator frame, World.sense() + World.step(): omni wheel "
+        "dynamics, UWB ranges between the modules of every robot pair within 6 m and to the "
+        "anchors in range with the NLOS line-of-sight test against obstacles, odometry, and a "
+        "180-ray lidar on every 10th robot; robots on a 1.5 m grid. Prints the median step "
+        "time per size with the ratio to the previous size, and writes DIR/sim.json "
+        '({"rows": [{"robots": N, "step_ms": t, ...}, ...]}).',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    bench_sim.add_argument(
+        "--out", type=Path, default=Path("runs/bench"), metavar="DIR", help="output directory"
+    )
+    bench_sim.add_argument(
+        "--sizes",
+        type=_positive_int,
+        nargs="+",
+        default=[10, 100, 1_000, 10_000],
+        metavar="N",
+        help="robot counts to time",
+    )
+    bench_sim.add_argument(
+        "--min-time",
+        type=_positive_float,
+        default=1.0,
+        metavar="S",
+        help="time each size for at least this long [s] (and at least 10 steps)",
+    )
+
     router = sub.add_parser(
         "router",
         help="run a zenoh router that swarms on several hosts join with --connect",
@@ -212,6 +248,12 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_run(args)
     if args.command == "scenarios":
         return cmd_scenarios(args)
+    if args.command == "bench":
+        from swarm.bench import run_bench
+
+        path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
+        print(f"bench: {path}")
+        return 0
     if args.command == "router":
         return cmd_router(args)
     raise AssertionError(args.command)

@@ -19,7 +19,7 @@ SCHEMA = "swarm.summary/1"
 
 
 def _num(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), 6)
+    return None if not math.isfinite(x) else round(float(x), 6)
 
 
 def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float) -> dict[str, Any]:
@@ -40,7 +40,8 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
     periodic = 0
     for i in range(n):
         st = tap.status.get(i)
-        alive_frames = frames if lost_at[i] is None else round(lost_at[i] / scenario.period_s)
+        lost = lost_at[i]
+        alive_frames = frames if lost is None else round(lost / scenario.period_s)
         periodic += alive_frames
         robots.append(
             {
@@ -58,10 +59,12 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 "lost_at_s": lost_at[i],
                 "final_status": bool(st and st.final),
                 "sources": list(st.sources) if st else [],
+                "rejected_ranges": st.rejected_ranges if st else None,
+                "switch_log": list(st.switch_log) if st else [],
             }
         )
     total_msgs = int(tap.state_messages.sum())
-    follower_rmse = [r["rmse_m"] for r in robots[1:] if r["rmse_m"] is not None]
+    follower_rmse = [float(x) for x in te.rmse_m[1:] if np.isfinite(x)]
     return {
         "schema": SCHEMA,
         "scenario": scenario.name,

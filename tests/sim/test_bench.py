@@ -1,0 +1,44 @@
+"""`swarm bench sim` (a smoke test: the timings themselves are not asserted)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.world import World
+from swarm.bench import bench_scenario, check_targets
+from swarm.cli import main
+
+
+def test_bench_sim_writes_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(
+        ["bench", "sim", "--sizes", "10", "100", "--min-time", "0.05", "--out", str(tmp_path)]
+    )
+    assert rc == 0
+    doc = json.loads((tmp_path / "sim.json").read_text())
+    assert [r["robots"] for r in doc["rows"]] == [10, 100]
+    assert all(r["step_ms"] > 0 for r in doc["rows"])
+    out = capsys.readouterr().out
+    assert "ratio" in out and "10->100" in out
+
+
+def test_bench_world_is_dense_and_uses_every_sensor() -> None:
+    sc = bench_scenario(400)
+    w = World(sc, np.random.default_rng(0))
+    b = w.sense(0.0)
+    assert sc.dynamics.model == "omni" and sc.uwb.max_range_m == 6.0
+    per_robot = b.robot.i.size * 2 / 400  # each pair serves both robots
+    assert 25 < per_robot < 50  # ~48 neighbours inside, fewer at the edges
+    assert b.anchors.robot.size > 0 and b.lidar.shape == (40, 180)
+    assert b.robot.nlos.any()  # some lines of sight cross the obstacles
+    assert (b.lidar < sc.lidar.max_range_m).any()
+
+
+def test_check_targets() -> None:
+    rows = [{"robots": 1000, "step_ms": 4.0}, {"robots": 10000, "step_ms": 70.0}]
+    lines = check_targets(rows)
+    assert any("1000 robots < 5 ms: 4.00 ms, met" in s for s in lines)
+    assert any("MISSED" in s for s in lines)
