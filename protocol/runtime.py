@@ -14,7 +14,8 @@ import contextlib
 import os
 import signal
 import sys
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
+from typing import Any
 
 from protocol.bus import Bus, BusError
 
@@ -49,7 +50,7 @@ async def _watch_parent(parent: int) -> None:
 
 
 async def _serve(
-    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Awaitable[int]]
+    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Coroutine[Any, Any, int]]
 ) -> int:
     loop = asyncio.get_running_loop()
     task = asyncio.current_task()
@@ -86,7 +87,7 @@ async def _serve(
 
 
 def run_participant(
-    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Awaitable[int]]
+    open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Coroutine[Any, Any, int]]
 ) -> int:
     """Run ``main(bus)`` to completion, Ctrl-C or SIGTERM; return the exit code."""
     try:

@@ -335,6 +335,14 @@ class Scenario(_Spec, frozen=True):
             )
         if self.warmup_s >= self.duration_s:
             raise ValueError("warmup_s must be shorter than duration_s")
+        if self.control.delay_s > self.period_s:
+            raise ValueError(
+                f"control.delay_s = {self.control.delay_s} exceeds period_s = {self.period_s}: "
+                "eq. (11) assumes 0 <= τ <= h"
+            )
+        bad = [i for i in self.lidar.carriers if not 0 <= i < self.robots]
+        if bad:
+            raise ValueError(f"lidar.carriers names robots {bad}, outside 0..{self.robots - 1}")
 
     @property
     def frames(self) -> int:

@@ -51,6 +51,8 @@ def test_unknown_field_is_refused_with_file_and_field(tmp_path: Path) -> None:
         ('name = "x"\nrobots = 9\n', "formation.offsets"),
         ('name = "x"\n[path]\nkind = "waypoints"\npoints = [[0.0, 0.0]]\n', "waypoints"),
         ('name = "x"\n[arena]\nbounds = [1.0, 1.0, 0.0, 0.0]\n', "bounds"),
+        ('name = "x"\n[control]\ndelay_s = 0.5\n', "control.delay_s"),
+        ('name = "x"\n[lidar]\ncarriers = [0, 4]\n', "lidar.carriers"),
     ],
 )
 def test_bad_values_are_refused_naming_the_field(tmp_path: Path, text: str, field: str) -> None:
