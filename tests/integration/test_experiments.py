@@ -1,0 +1,70 @@
+"""The paper's strategy in whole runs over zenoh: obstacle avoidance and leader loss (§3, §4)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+from harness import SWARM, new_swarm_id, processes_with, run_swarm
+
+
+def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Path) -> None:
+    s = run_swarm(tmp_path, "obstacle")
+    leader = s["robots"][0]
+    log = leader["switch_log"]
+    assert any("->behaviour" in e and "obstacle" in e for e in log), log
+    assert "behaviour->" in log[-1], log  # and it left avoidance again
+    for r in s["robots"]:
+        assert 1 <= r["mode_switches"] <= 4, r
+        assert r["rmse_m"] < 0.5, r
+        assert r["state_messages"] == r["triggers"]
+    assert s["totals"]["message_ratio"] < 0.5
+
+
+def test_followers_go_leaderless_when_the_leader_is_lost(tmp_path: Path) -> None:
+    sid = new_swarm_id()
+    proc = subprocess.Popen(
+        [
+            *SWARM,
+            "run",
+            "circle",
+            "--duration",
+            "10",
+            "--clock",
+            "realtime",
+            "--swarm-id",
+            sid,
+            "--out",
+            str(tmp_path),
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if line.startswith("progress:  20%"):
+                break
+        leader = [pid for pid, cmd in processes_with(sid) if "--id 0 " in cmd + " "]
+        assert len(leader) == 1
+        os.kill(leader[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        s = json.loads((tmp_path / "summary.json").read_text())
+        assert s["robots"][0]["lost_at_s"] is not None
+        for r in s["robots"][1:]:
+            assert r["lost_at_s"] is None and r["final_status"], r
+            assert any(
+                "leader" in e and ("virtual_structure" in e or "new_leader" in e)
+                for e in r["switch_log"]
+            ), r["switch_log"]
+            # They kept tracking the reference instead of stalling.
+            assert r["rmse_m"] < 0.5, r
+    finally:
+        proc.kill()
+        proc.communicate()
