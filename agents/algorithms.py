@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.avoidance import Obstacle, collision_control, obstacle_control
-from agents.formation import consensus_errors
+from agents.formation import consensus_errors, formation_input
 
 __all__ = [
     "ALGORITHMS",
@@ -177,6 +177,11 @@ def _pin_state(ctx: Context) -> tuple[FloatArray, FloatArray]:
     return ctx.pin.x_bar, ctx.pin.v_bar
 
 
+def _eq11(ctx: Context, dx: FloatArray, dv: FloatArray) -> Output:
+    """``u = a_ref - k1 δx - k2 δv`` (eq. (11) with the feed-forward), unsaturated."""
+    return Output(formation_input(dx, dv, ctx.k1, ctx.k2, ctx.a_ref), dx, dv)
+
+
 def _consensus(ctx: Context) -> tuple[FloatArray, FloatArray]:
     """δ_ix, δ_iv of eq. (11) relative to the pinning node (in error coordinates)."""
     px, pv = _pin_state(ctx)
@@ -204,7 +209,7 @@ class ConsensusLaw:
     def control(self, ctx: Context) -> Output:
         """Eq. (11) with the reference acceleration fed forward (see formation_input)."""
         dx, dv = _consensus(ctx)
-        return Output(ctx.a_ref - ctx.k1 * dx - ctx.k2 * dv, dx, dv)
+        return _eq11(ctx, dx, dv)
 
 
 class VirtualStructure:
@@ -228,7 +233,7 @@ class VirtualStructure:
         vs = np.array([p.v_bar for p in nb]).reshape(-1, 2)
         w = np.array([p.weight for p in nb], dtype=np.float64)
         dx, dv = consensus_errors(ctx.x_bar, ctx.v_bar, xs, vs, w, max(ctx.pinning, 1e-9))
-        return Output(ctx.a_ref - ctx.k1 * dx - ctx.k2 * dv, dx, dv)
+        return _eq11(ctx, dx, dv)
 
 
 def _wrap(a: float) -> float:
@@ -272,7 +277,7 @@ class LeaderFollowerLPhi:
         c = max(ctx.pinning, 1e-9)
         dx = c * e
         dv = c * (ctx.v_bar - pv)
-        return Output(ctx.a_ref - ctx.k1 * dx - ctx.k2 * dv, dx, dv)
+        return _eq11(ctx, dx, dv)
 
 
 class LeaderFollowerLL:
@@ -296,7 +301,7 @@ class LeaderFollowerLL:
         """l-l control of robot i (§3)."""
         cands = [*([] if ctx.pin is None else [ctx.pin]), *ctx.neighbours]
         if len(cands) < 2:
-            return LeaderFollowerLPhi().control(ctx)
+            return _LPHI.control(ctx)
         cands.sort(key=lambda q: (float(np.hypot(*(ctx.ref - q.ref))), q.robot))
         two = cands[:2]
         own = ctx.x_bar + ctx.ref
@@ -308,7 +313,10 @@ class LeaderFollowerLL:
             if d > 1e-9:
                 e += (d - dd) * p / d
         dv = ctx.v_bar - np.mean([q.v_bar for q in two], axis=0)
-        return Output(ctx.a_ref - ctx.k1 * e - ctx.k2 * dv, e, dv)
+        return _eq11(ctx, e, dv)
+
+
+_LPHI = LeaderFollowerLPhi()
 
 
 class BehaviourBased:
@@ -349,7 +357,7 @@ class BehaviourBased:
             w_g, total = 1.0, 1.0
         dx = (w_g * goal_dx + w_f * f_dx) / total
         dv = (w_g * goal_dv + w_f * f_dv) / total
-        u = ctx.a_ref - ctx.k1 * dx - ctx.k2 * dv
+        u = _eq11(ctx, dx, dv).u
         if ctx.obstacle is not None and w_o > 0.0:
             u = u + w_o * obstacle_control(
                 ctx.obstacle,

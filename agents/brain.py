@@ -16,7 +16,13 @@ no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
    l-φ, l-l, behaviour-based with the §4 avoidance, virtual structure) gives u_i, with
    the delay τ <= h of eq. (11) if the scenario asks for one;
 5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)); a
-   mode switch is broadcast at once (neighbours switch on each other's modes).
+   mode switch is broadcast at once (neighbours switch on each other's modes), whatever
+   ``trigger.min_interval_s``.
+
+Odd but well-formed input never raises: a sensor frame not newer than the last one
+processed is dropped (:attr:`Brain.stale_frames`), a broadcast from an unknown robot or
+dated beyond ``control.stale_s`` ahead of the own clock is refused
+(:attr:`Brain.rejected_states`).
 
 Without anchors the absolute position is not observable: each filter starts from the
 robot's deployment slot (the scenario reference at the first frame, σ = the scenario's
@@ -44,18 +50,24 @@ from agents.algorithms import (
     make_algorithm,
 )
 from agents.avoidance import Obstacle, lidar_obstacle
-from agents.estimation import RangeEkf, module_offsets
-from agents.formation import delayed_feedback
+from agents.estimation import RangeEkf
+from agents.formation import delayed_feedback, saturate
 from agents.supervisor import Situation, Supervisor, Switch
 from agents.topology import edge_weights
 from agents.trigger import TriggerInput, make_trigger
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import Reference, formation_reference
+from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
 __all__ = ["Brain", "Step"]
 
 FloatArray = NDArray[np.float64]
+
+# Stateless algorithms the modes share (the follower law is per brain).
+_BEHAVIOUR = BehaviourBased()
+_VIRTUAL = VirtualStructure()
+_CONSENSUS = ConsensusLaw()
 
 
 @dataclass(frozen=True)
@@ -99,6 +111,12 @@ class Brain:
         The state-switching mechanism of §3.
     sources : list of str
         Sensing sources used so far ("anchors", "robots", "odometry", "lidar").
+    stale_frames : int
+        Sensor frames dropped because their frame number or time was not newer than
+        the last one processed (a duplicate or reordered frame).
+    rejected_states : int
+        Broadcasts refused: from a robot id outside the scenario, or dated more than
+        ``control.stale_s`` ahead of this robot's clock.
 
     Raises
     ------
@@ -147,8 +165,16 @@ class Brain:
         self._fb_hold = np.zeros(2)
         self._t: float | None = None
         self._t0: float | None = None
+        self._frame: int | None = None
         self._used: set[str] = {"odometry"}
         self.obstacle: Obstacle | None = None
+        self.stale_frames = 0
+        self.rejected_states = 0
+        #: formation references of this frame, by robot (evaluated once per frame)
+        self._refs: dict[int, Reference] = {}
+        self._weights = np.array(
+            [ctl.goal_weight, ctl.formation_weight, ctl.obstacle_weight, ctl.collision_weight]
+        )
 
     # ------------------------------------------------------------------ shell interface
 
@@ -188,12 +214,17 @@ class Brain:
         return self.ekf.rejected
 
     @property
+    def dropped(self) -> int:
+        """Input dropped here: stale sensor frames plus refused broadcasts (Fig. 2 inputs)."""
+        return self.stale_frames + self.rejected_states
+
+    @property
     def sources(self) -> list[str]:
         """Sensing sources used so far, in a fixed order (Fig. 2 of the paper)."""
         return [s for s in ("anchors", "robots", "odometry", "lidar") if s in self._used]
 
     def receive(self, msg: StateBroadcast) -> None:
-        """Hold a neighbour's broadcast (newest sequence number wins).
+        """Hold a neighbour's broadcast if it is newer than the one held.
 
         Parameters
         ----------
@@ -201,15 +232,28 @@ class Brain:
 
         Notes
         -----
-        The zero-order hold between trigger instants of eq. (14) of the paper.
+        The zero-order hold between trigger instants of eq. (14) of the paper. Newer
+        means a higher sequence number *or* a later frame: a restarted agent numbers its
+        broadcasts from 1 again, and one broadcast with an absurd sequence number must
+        not silence its robot for good. The own broadcasts (echoed by the subscription)
+        are ignored; one from a robot outside the scenario, or dated more than
+        ``control.stale_s`` ahead of this robot's clock, is refused and counted in
+        :attr:`rejected_states`.
         """
-        if msg.robot == self.robot or msg.robot >= self.scenario.robots:
+        j = msg.robot
+        if j == self.robot:
             return
-        old = self.held.get(msg.robot)
+        if j >= self.scenario.robots or self._future(msg):
+            self.rejected_states += 1
+            return
+        old = self.held.get(j)
         if old is None:
-            self.held[msg.robot] = (None, msg)
-        elif msg.seq > old[1].seq:
-            self.held[msg.robot] = (old[1], msg)
+            self.held[j] = (None, msg)
+        elif msg.seq > old[1].seq or msg.frame > old[1].frame:
+            self.held[j] = (old[1], msg)
+
+    def _future(self, msg: StateBroadcast) -> bool:
+        return self._t is not None and msg.t > self._t + self.scenario.control.stale_s
 
     def held_state(self, robot: int, frame: int) -> StateBroadcast | None:
         """Neighbour ``robot``'s newest broadcast from before ``frame``.
@@ -228,15 +272,17 @@ class Brain:
         The held x̄_j(t_k^j) of eqs. (11) and (14). A neighbour's broadcast for frame k
         may arrive before this robot's own frame k (it raced the sim's sensor frame);
         using only broadcasts of earlier frames keeps lockstep runs identical on every
-        transport.
+        transport. Of the two broadcasts held, the one of the latest such frame is used
+        (the last received on a tie).
         """
         pair = self.held.get(robot)
         if pair is None:
             return None
-        prev, last = pair
-        if last.frame < frame:
-            return last
-        return prev if prev is not None and prev.frame < frame else None
+        best: StateBroadcast | None = None
+        for st in pair:
+            if st is not None and st.frame < frame and (best is None or st.frame >= best.frame):
+                best = st
+        return best
 
     def mark_lost(self, robot: int) -> None:
         """A neighbour's liveliness token went away: stop using its held state.
@@ -252,12 +298,32 @@ class Brain:
         """
         self.lost.add(robot)
 
+    def mark_alive(self, robot: int) -> None:
+        """A lost neighbour's liveliness token is back: use its broadcasts again.
+
+        Parameters
+        ----------
+        robot : int
+
+        Notes
+        -----
+        The neighbour sets N_i(t) of eqs. (9) and (11) are time-varying: a robot may
+        rejoin (e.g. its agent restarted; its broadcasts are accepted again by
+        :meth:`receive`).
+        """
+        self.lost.discard(robot)
+
     # ------------------------------------------------------------------------ the loop
 
-    def _ref(self, robot: int, t: float) -> Reference:
-        return formation_reference(self.scenario, robot, t)
+    def _ref(self, robot: int) -> Reference:
+        """Robot ``robot``'s formation reference at this frame (cached for the frame)."""
+        ref = self._refs.get(robot)
+        if ref is None:
+            assert self._t is not None
+            ref = self._refs[robot] = formation_reference(self.scenario, robot, self._t)
+        return ref
 
-    def step(self, frame: SensorFrame) -> Step:
+    def step(self, frame: SensorFrame) -> Step | None:
         """Process one sensor frame; return the command and, if the trigger fired, a state.
 
         Parameters
@@ -267,7 +333,9 @@ class Brain:
 
         Returns
         -------
-        Step
+        Step or None
+            None: the frame was not newer (frame number and time) than the last one
+            processed; it is dropped and counted in :attr:`stale_frames`.
 
         Notes
         -----
@@ -279,12 +347,17 @@ class Brain:
         ctl = sc.control
         t = frame.t
         h = sc.period_s
-        if self._t is not None:
+        if self._t is not None and self._frame is not None:
+            if frame.frame <= self._frame or not t > self._t:
+                self.stale_frames += 1
+                return None
             self.ekf.predict(self._u, t - self._t)
-        self._t = t
+        self._t, self._frame = t, frame.frame
+        self._refs = {}
         if self._t0 is None:
             self._t0 = t
-        ref = self._ref(self.robot, t)
+            self._drop_future()
+        ref = self._ref(self.robot)
 
         # 1. estimation --------------------------------------------------------------
         self._estimate(frame, ref)
@@ -308,7 +381,8 @@ class Brain:
             return Step(Command(self.robot, frame.frame, (0.0, 0.0), self.seq), None, x_bar)
 
         # 3. supervisor ----------------------------------------------------------------
-        switch = self.supervisor.update(self._situation(t, x_bar, dist, leader, neighbours))
+        situation = self._situation(frame.frame, t, x_bar, dist, leader, neighbours)
+        switch = self.supervisor.update(situation)
 
         # 4. formation algorithm ---------------------------------------------------------
         out = self._control(ref, x_bar, v_bar, neighbours, leader)
@@ -316,17 +390,19 @@ class Brain:
 
         # 5. trigger -------------------------------------------------------------------
         broadcast = None
+        sigma_x = self.ekf.sigma_position
         inp = TriggerInput(
             t=t,
             delta_x=out.delta_x,
             delta_v=out.delta_v,
             state_x=x_bar,
             state_v=v_bar,
-            sigma_x=self.ekf.sigma_position,
+            sigma_x=sigma_x,
             sigma_v=self.ekf.sigma_velocity,
         )
         firing = self.trigger.decide(inp)
         if firing is None and switch is not None:
+            # Always at once, whatever min_interval_s: neighbours switch on our mode.
             firing = self.trigger.force(inp, "mode")
         if firing is not None:
             self._fb_hold = fb
@@ -338,7 +414,7 @@ class Brain:
                 t=t,
                 x_bar=(float(x_bar[0]), float(x_bar[1])),
                 v_bar=(float(v_bar[0]), float(v_bar[1])),
-                sigma_x=self.ekf.sigma_position,
+                sigma_x=sigma_x,
                 mode=self.mode,
                 reason=firing.reason,
                 heading=float(frame.heading),
@@ -347,13 +423,20 @@ class Brain:
             fb = self._fb_hold
         fb_now = delayed_feedback(fb, self._fb_prev, ctl.delay_s, h)
         self._fb_prev = fb
-        u = ref.acceleration + fb_now
-        norm = float(np.hypot(u[0], u[1]))
-        if norm > sc.dynamics.max_accel:
-            u = u * (sc.dynamics.max_accel / norm)
-        self._u = np.asarray(u, dtype=np.float64)
+        u = saturate(ref.acceleration + fb_now, sc.dynamics.max_accel)
+        self._u = u
         command = Command(self.robot, frame.frame, (float(u[0]), float(u[1])), self.seq)
         return Step(command, broadcast, x_bar, switch)
+
+    def _drop_future(self) -> None:
+        """Refuse broadcasts held from before the first frame that are dated too far ahead."""
+        for j, pair in list(self.held.items()):
+            kept = [st for st in pair if st is not None and not self._future(st)]
+            self.rejected_states += sum(st is not None for st in pair) - len(kept)
+            if not kept:
+                del self.held[j]
+            else:
+                self.held[j] = (kept[0] if len(kept) == 2 else None, kept[-1])
 
     def _estimate(self, frame: SensorFrame, ref: Reference) -> None:
         """Fuse this frame's anchor ranges, odometry and inter-robot ranges (§2, Fig. 2).
@@ -387,22 +470,38 @@ class Brain:
             return
         peers, rngs, own_o, peer_o, var = [], [], [], [], []
         d2 = sc.trigger.deadband_sigmas**2
+        # Each held neighbour once per frame: implied centre, module offsets, variance.
+        where: dict[int, tuple[FloatArray, FloatArray, float] | None] = {}
         for r in frame.robot_ranges:
-            if r.peer in self.lost or r.module >= 2 or r.peer_module >= 2:
+            if r.module >= 2 or r.peer_module >= 2:
                 continue
-            st = self.held_state(r.peer, frame.frame)
-            if st is None or frame.t - st.t > sc.control.stale_s:
+            if r.peer not in where:
+                where[r.peer] = self._held_peer(r.peer, frame, d2)
+            held = where[r.peer]
+            if held is None:
                 continue
-            ref_j = self._ref(r.peer, frame.t).position
-            peers.append(np.asarray(st.x_bar) + ref_j)
+            peers.append(held[0])
             rngs.append(r.range_m)
             own_o.append(offs[r.module])
-            peer_o.append(module_offsets(st.heading, sc.uwb.baseline_m)[r.peer_module])
-            var.append(st.sigma_x**2 * (1.0 + d2 / 4.0))
+            peer_o.append(held[1][r.peer_module])
+            var.append(held[2])
         if peers and self.ekf.update_peers(
             np.array(peers), np.array(rngs), np.array(own_o), np.array(peer_o), np.array(var)
         ):
             self._used.add("robots")
+
+    def _held_peer(
+        self, j: int, frame: SensorFrame, d2: float
+    ) -> tuple[FloatArray, FloatArray, float] | None:
+        """Neighbour j's implied centre, module offsets and position variance, or None."""
+        if j in self.lost:
+            return None
+        st = self.held_state(j, frame.frame)
+        if st is None or frame.t - st.t > self.scenario.control.stale_s:
+            return None
+        centre = np.asarray(st.x_bar) + self._ref(j).position
+        offs = module_offsets(st.heading, self.scenario.uwb.baseline_m)
+        return centre, offs, st.sigma_x**2 * (1.0 + d2 / 4.0)
 
     def _distances(self, ranges: list[RobotRange]) -> dict[int, float]:
         """Measured centre distance to each ranged robot: the mean of its module ranges.
@@ -457,14 +556,14 @@ class Brain:
                 continue
             d = dist.get(j, math.inf)
             if j == 0:
-                leader = self._shrunk(self._peer(st, t, 0.0, d), st.sigma_x)
+                leader = self._shrunk(self._peer(st, 0.0, d), st.sigma_x)
             elif d <= ctl.comm_range_m:
                 cands.append((j, st, d))
         w = (
             edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
             * ctl.neighbour_weight
         )
-        nb = [self._peer(st, t, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
+        nb = [self._peer(st, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
         return [p for p in nb if p.weight > 0.0], leader
 
     def _shrunk(self, leader: Peer, sigma: float) -> Peer:
@@ -493,12 +592,12 @@ class Brain:
             mode=leader.mode,
         )
 
-    def _peer(self, st: StateBroadcast, t: float, weight: float, d: float) -> Peer:
+    def _peer(self, st: StateBroadcast, weight: float, d: float) -> Peer:
         return Peer(
             robot=st.robot,
             x_bar=np.asarray(st.x_bar, dtype=np.float64),
             v_bar=np.asarray(st.v_bar, dtype=np.float64),
-            ref=self._ref(st.robot, t).position,
+            ref=self._ref(st.robot).position,
             weight=weight,
             distance=d,
             mode=st.mode,
@@ -506,6 +605,7 @@ class Brain:
 
     def _situation(
         self,
+        frame: int,
         t: float,
         x_bar: FloatArray,
         dist: dict[int, float],
@@ -514,9 +614,9 @@ class Brain:
     ) -> Situation:
         """Composite information for the supervisor (§3)."""
         sc = self.scenario
-        held0 = self.held.get(0)
+        held0 = self.held_state(0, frame)
         # Never heard from: count the silence from this robot's first frame.
-        since = held0[1].t if held0 is not None else (self._t0 if self._t0 is not None else t)
+        since = held0.t if held0 is not None else (self._t0 if self._t0 is not None else t)
         age = t - since
         err = x_bar - leader.x_bar if leader is not None else x_bar
         alive = [d for j, d in dist.items() if j not in self.lost]
@@ -587,14 +687,12 @@ class Brain:
             tangential_gain=av.tangential_gain,
             robot_safety=av.robot_safety_m,
             robot_gain=av.robot_gain,
-            weights=np.array(
-                [ctl.goal_weight, ctl.formation_weight, ctl.obstacle_weight, ctl.collision_weight]
-            ),
+            weights=self._weights,
         )
         if mode == "behaviour":
-            return BehaviourBased().control(ctx)
+            return _BEHAVIOUR.control(ctx)
         if self.robot == 0 or mode == "virtual_structure":
-            return VirtualStructure().control(ctx)
+            return _VIRTUAL.control(ctx)
         if mode == "new_leader":
-            return ConsensusLaw().control(ctx)
+            return _CONSENSUS.control(ctx)
         return self.law.control(ctx)

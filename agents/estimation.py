@@ -20,32 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.uwb import multilaterate_modules
+from agents.uwb import multilaterate
 
-__all__ = ["RangeEkf", "module_offsets"]
+__all__ = ["RangeEkf"]
 
 FloatArray = NDArray[np.float64]
-
-
-def module_offsets(heading: float, l0: float) -> FloatArray:
-    """Offsets of modules A and B from the robot centre D.
-
-    Parameters
-    ----------
-    heading : float [rad, world]
-    l0 : float [m] baseline
-
-    Returns
-    -------
-    (2, 2) [m, world]
-        Row 0 is A at body (0, +l0/2), row 1 is B at body (0, -l0/2).
-
-    Notes
-    -----
-    The module layout of Fig. 1 of the paper.
-    """
-    left = np.array([-np.sin(heading), np.cos(heading)]) * (l0 / 2.0)
-    return np.stack([left, -left])
 
 
 @dataclass
@@ -75,8 +54,6 @@ class RangeEkf:
         self.initialised = False
         #: ranges rejected by the innovation gate
         self.rejected = 0
-        #: frames in which the filter had to be (re)started from a fresh fix
-        self.restarts = 0
 
     @property
     def position(self) -> FloatArray:
@@ -173,7 +150,6 @@ class RangeEkf:
         self.x = np.concatenate([np.asarray(position, dtype=np.float64), np.zeros(2)])
         self.P = np.diag([sigma**2, sigma**2, 1.0, 1.0])
         self.initialised = True
-        self.restarts += 1
 
     def update_peers(
         self,
@@ -237,21 +213,19 @@ class RangeEkf:
         return int(good.sum())
 
     def _start(self, anchors: FloatArray, ranges: FloatArray, offsets: FloatArray) -> bool:
-        """Initialise from a least-squares fix of the robot centre."""
+        """Initialise from a least-squares fix of the robot centre.
+
+        A range from the own module at offset ``o`` to anchor ``a`` is a range from the
+        centre to ``a - o``: one multilateration of the centre uses every range.
+        """
         if len(ranges) < 3:
             return False
-        # Group ranges by module: multilaterate_modules takes a (K, M) table.
-        uniq, inv = np.unique(offsets, axis=0, return_inverse=True)
-        pts, idx_a = np.unique(anchors, axis=0, return_inverse=True)
-        table = np.full((len(uniq), len(pts)), np.nan)
-        table[inv.reshape(-1), idx_a.reshape(-1)] = ranges
-        fix = multilaterate_modules(pts, table, uniq, self.range_sigma)
+        fix = multilaterate(anchors - offsets, ranges, self.range_sigma)
         if not fix.ok:
             return False
         self.x = np.concatenate([fix.position, np.zeros(2)])
         self.P = np.diag([*np.diag(fix.covariance), 1.0, 1.0])
         self.initialised = True
-        self.restarts += 1
         return True
 
     def _update_ranges(self, anchors: FloatArray, ranges: FloatArray, offsets: FloatArray) -> None:

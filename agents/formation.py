@@ -5,6 +5,8 @@ Pure numpy; no clock, no I/O.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -14,6 +16,7 @@ __all__ = [
     "error_dynamics_matrix",
     "formation_input",
     "sampled_spectral_radius",
+    "saturate",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -65,7 +68,7 @@ def formation_input(
     k1: float,
     k2: float,
     a_ref: FloatArray,
-    max_accel: float,
+    max_accel: float = math.inf,
 ) -> FloatArray:
     """Control input u_i of eq. (11) with the reference acceleration fed forward.
 
@@ -78,7 +81,7 @@ def formation_input(
     a_ref : (2,) [m/s², world]
         Acceleration of robot i's reference x_0(t) + x_di(t).
     max_accel : float [m/s²]
-        Saturation of |u|.
+        Saturation of |u| (:func:`saturate`); ``math.inf`` (default): none.
 
     Returns
     -------
@@ -90,7 +93,25 @@ def formation_input(
     the derivative of v̄_i = v_i - v_0, which needs v̇_i = v̇_0 + u_i: the feed-forward
     term a_ref makes the implemented closed loop exactly eq. (16).
     """
-    u = a_ref - k1 * delta_x - k2 * delta_v
+    return saturate(a_ref - k1 * delta_x - k2 * delta_v, max_accel)
+
+
+def saturate(u: FloatArray, max_accel: float) -> FloatArray:
+    """``u`` scaled down to ``|u| <= max_accel``, direction kept.
+
+    Parameters
+    ----------
+    u : (2,) [m/s², world]
+    max_accel : float [m/s²]
+
+    Returns
+    -------
+    (2,) [m/s², world]
+
+    Notes
+    -----
+    The actuator limit on the input u_i of eqs. (8) and (11).
+    """
     norm = float(np.hypot(u[0], u[1]))
     if norm > max_accel:
         u = u * (max_accel / norm)

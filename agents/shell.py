@@ -4,12 +4,18 @@ One subscription carries, in arrival order, the robot's sensor frames, every rob
 state broadcasts and the sim's clock events: processing them in that order is what makes
 lockstep deterministic (a neighbour's broadcast for frame k-1 is routed before the frame
 k that the sim sends only after every command for k-1). Liveliness tokens tell it which
-neighbours are lost, and when the sim is gone.
+neighbours are lost (and back), and when the sim is gone.
+
+Dropped and counted (``AgentStatus.dropped_messages``): undecodable or invalid payloads,
+a state broadcast whose robot id is not the one in its key, a sensor frame for another
+robot, and what the brain refuses (:attr:`Brain.dropped`: stale frames, broadcasts from
+unknown robots or dated ahead).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 
 from agents.brain import Brain
@@ -58,6 +64,10 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
     token = bus.declare_token(keys.alive(robot))
     state_key, cmd_key, status_key = keys.state(robot), keys.cmd(robot), keys.status(robot)
     frame_no, t, next_status = 0, 0.0, STATUS_PERIOD_S
+    rejected = 0  # well-formed messages refused here (robot id not the key's, wrong robot)
+
+    def dropped() -> int:
+        return sub.dropped + rejected + brain.dropped
 
     async def watch_sim() -> None:
         # The sim's token going away ends the run: wake the main loop by closing its inbox.
@@ -75,19 +85,28 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
     watcher = asyncio.create_task(watch_sim())
     try:
         while True:
-            for ev in peers.poll():
-                j = robot_of(ev.key)
-                if j is not None and j != robot and not ev.alive:
-                    brain.mark_lost(j)
             batch = await sub.batch()
             if not batch:
                 break
-            for _, msg in batch:
+            # Liveliness after the wait: what changed while this batch was queued counts.
+            for ev in peers.poll():
+                j = robot_of(ev.key)
+                if j is not None and j != robot:
+                    if ev.alive:
+                        brain.mark_alive(j)
+                    else:
+                        brain.mark_lost(j)
+            for key, msg in batch:
                 match msg:
                     case StateBroadcast():
-                        brain.receive(msg)
+                        if robot_of(key) != msg.robot:
+                            rejected += 1  # claims to be another robot than its key
+                        else:
+                            brain.receive(msg)
                     case SensorFrame(robot=r) if r == robot:
                         step = brain.step(msg)
+                        if step is None:
+                            continue  # duplicate or older frame: dropped (counted)
                         if step.switch is not None:
                             log.info("robot %d: mode %s", robot, step.switch)
                         if step.broadcast is not None:
@@ -95,21 +114,25 @@ async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> Age
                         bus.publish(cmd_key, encode(step.command))
                         frame_no, t = msg.frame, msg.t
                         if t >= next_status:
-                            next_status += STATUS_PERIOD_S
+                            next_status = t + STATUS_PERIOD_S
                             bus.publish(
-                                status_key, encode(_status(brain, frame_no, t, sub.dropped, False))
+                                status_key, encode(_status(brain, frame_no, t, dropped(), False))
                             )
+                    case SensorFrame():
+                        rejected += 1  # another robot's frame on this robot's key
                     case SimEvent(kind="end"):
-                        final = _status(brain, msg.frame, msg.t, sub.dropped, True)
+                        final = _status(brain, msg.frame, msg.t, dropped(), True)
                         bus.publish(status_key, encode(final))
                         return final
                     case _:
                         pass
-        final = _status(brain, frame_no, t, sub.dropped, True)
+        final = _status(brain, frame_no, t, dropped(), True)
         bus.publish(status_key, encode(final))
         return final
     finally:
         watcher.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await watcher
         token.undeclare()
         sub.close()
         peers.close()

@@ -124,9 +124,7 @@ class Supervisor:
     switches : int
         Switches so far.
     log : deque of Switch
-        The latest ``spec.log_size`` switches.
-    history : list of Switch
-        Every switch (for tests and reports; small: switches are rare).
+        The latest ``spec.log_size`` switches (all of them: :attr:`switches`).
     """
 
     def __init__(self, spec: SupervisorSpec, avoidance: AvoidanceSpec) -> None:
@@ -135,7 +133,6 @@ class Supervisor:
         self.mode = "leader_follower"
         self.switches = 0
         self.log: deque[Switch] = deque(maxlen=spec.log_size)
-        self.history: list[Switch] = []
         self._since = -math.inf
 
     def _leader_gone(self, s: Situation) -> str | None:
@@ -229,5 +226,4 @@ class Supervisor:
         self._since = s.t
         self.switches += 1
         self.log.append(sw)
-        self.history.append(sw)
         return sw

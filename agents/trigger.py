@@ -212,7 +212,9 @@ class Trigger(Protocol):
 
         Notes
         -----
-        An extra trigger instant of eq. (14) of the paper (§3).
+        An extra trigger instant of eq. (14) of the paper (§3). Not subject to
+        ``min_interval_s``: a mode change is always broadcast at once (the supervisor's
+        dwell time bounds how often it happens).
         """
         ...
 
@@ -293,6 +295,62 @@ def _silence_limits(heartbeat_s: float, min_interval_s: float) -> tuple[float, f
     return hb, mi
 
 
+@dataclass(frozen=True)
+class _GuardParams:
+    """The validated parameters shared by the guarded and dynamic rules."""
+
+    alpha: float
+    beta: float
+    deadband_sigmas: float
+    heartbeat_s: float
+    min_interval_s: float
+
+    @classmethod
+    def check(
+        cls,
+        alpha: float,
+        beta: float,
+        deadband_sigmas: float,
+        heartbeat_s: float,
+        min_interval_s: float,
+    ) -> _GuardParams:
+        a = _nonneg(alpha, "alpha", "1")
+        b = _nonneg(beta, "beta", "1")
+        d = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
+        return cls(a, b, d, *_silence_limits(heartbeat_s, min_interval_s))
+
+
+def _dynamic_params(lam: float, theta: float, eta0: float) -> tuple[float, float, float]:
+    return (
+        _positive(lam, "dynamic_lambda"),
+        _positive(theta, "dynamic_theta"),
+        _nonneg(eta0, "eta0", "m²"),
+    )
+
+
+class _Guarded(_Base):
+    """Shared by GuardedTrigger and DynamicTrigger: parameters, thresholds, hold errors."""
+
+    def __init__(self, p: _GuardParams) -> None:
+        super().__init__()
+        self.alpha = p.alpha
+        self.beta = p.beta
+        self.deadband_sigmas = p.deadband_sigmas
+        self.heartbeat_s = p.heartbeat_s
+        self.min_interval_s = p.min_interval_s
+
+    def _limits(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
+        """``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)`` with ``t_k`` = ``last``."""
+        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
+        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
+        return thr_x, thr_v
+
+    @staticmethod
+    def _hold_errors(inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
+        """``(‖x̄_i(t) - x̄_i(t_k)‖, ‖v̄_i(t) - v̄_i(t_k)‖)``."""
+        return _norm(inp.state_x - last.state_x), _norm(inp.state_v - last.state_v)
+
+
 class PaperTrigger(_Base):
     """The paper's trigger, eqs. (12)-(14), exactly as written.
 
@@ -364,7 +422,7 @@ class PaperTrigger(_Base):
         return None
 
 
-class GuardedTrigger(_Base):
+class GuardedTrigger(_Guarded):
     """The paper's relative threshold on the broadcast state, with dead-band and heartbeat.
 
     At each frame ``t`` with last broadcast ``t_k`` and silence ``s = t - t_k``:
@@ -425,11 +483,9 @@ class GuardedTrigger(_Base):
         heartbeat_s: float = 10.0,
         min_interval_s: float = 0.0,
     ) -> None:
-        super().__init__()
-        self.alpha = _nonneg(alpha, "alpha", "1")
-        self.beta = _nonneg(beta, "beta", "1")
-        self.deadband_sigmas = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
-        self.heartbeat_s, self.min_interval_s = _silence_limits(heartbeat_s, min_interval_s)
+        super().__init__(
+            _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
+        )
 
     def thresholds(self, inp: TriggerInput) -> tuple[float, float] | None:
         """The hold-error thresholds at this frame.
@@ -452,9 +508,7 @@ class GuardedTrigger(_Base):
         last = self.last
         if last is None:
             return None
-        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
-        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
-        return thr_x, thr_v
+        return self._limits(inp, last)
 
     def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
         """Hold errors minus :meth:`thresholds`, without recording anything.
@@ -476,13 +530,11 @@ class GuardedTrigger(_Base):
         The guarded counterpart of ``f_ix``, ``f_iv`` of eqs. (12)-(13) of the paper.
         """
         last = self.last
-        thr = self.thresholds(inp)
-        if last is None or thr is None:
+        if last is None:
             return None
-        return (
-            _norm(inp.state_x - last.state_x) - thr[0],
-            _norm(inp.state_v - last.state_v) - thr[1],
-        )
+        thr = self._limits(inp, last)
+        err = self._hold_errors(inp, last)
+        return err[0] - thr[0], err[1] - thr[1]
 
     def decide(self, inp: TriggerInput) -> Firing | None:
         """Apply the rule at this frame (see the class docstring).
@@ -506,7 +558,7 @@ class GuardedTrigger(_Base):
         return None
 
 
-class DynamicTrigger(_Base):
+class DynamicTrigger(_Guarded):
     """Girard's dynamic event trigger on the guarded rule's quantities.
 
     Per channel, with the hold error of the broadcast state and the guarded rule's
@@ -568,14 +620,12 @@ class DynamicTrigger(_Base):
         dynamic_theta: float = 1.0,
         eta0: float = 0.0,
     ) -> None:
-        super().__init__()
-        self.alpha = _nonneg(alpha, "alpha", "1")
-        self.beta = _nonneg(beta, "beta", "1")
-        self.deadband_sigmas = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
-        self.heartbeat_s, self.min_interval_s = _silence_limits(heartbeat_s, min_interval_s)
-        self.dynamic_lambda = _positive(dynamic_lambda, "dynamic_lambda")
-        self.dynamic_theta = _positive(dynamic_theta, "dynamic_theta")
-        e0 = _nonneg(eta0, "eta0", "m²")
+        super().__init__(
+            _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
+        )
+        self.dynamic_lambda, self.dynamic_theta, e0 = _dynamic_params(
+            dynamic_lambda, dynamic_theta, eta0
+        )
         self._eta = np.array([e0, e0], dtype=np.float64)
         self._w_prev = np.zeros(2, dtype=np.float64)
 
@@ -590,10 +640,8 @@ class DynamicTrigger(_Base):
         return float(self._eta[0]), float(self._eta[1])
 
     def _w(self, inp: TriggerInput, last: TriggerInput) -> NDArray[np.float64]:
-        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
-        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
-        ex = _norm(inp.state_x - last.state_x)
-        ev = _norm(inp.state_v - last.state_v)
+        thr_x, thr_v = self._limits(inp, last)
+        ex, ev = self._hold_errors(inp, last)
         return np.array([thr_x * thr_x - ex * ex, thr_v * thr_v - ev * ev], dtype=np.float64)
 
     def force(self, inp: TriggerInput, reason: FiringReason = "mode") -> Firing:
@@ -710,22 +758,14 @@ def make_trigger(
     """
     if rule not in RULES:
         raise ValueError(f"unknown trigger rule {rule!r}; expected one of {RULES}")
-    # Validate everything up front, whatever the rule.
-    guarded = GuardedTrigger(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
-    dynamic = DynamicTrigger(
-        alpha,
-        beta,
-        deadband_sigmas,
-        heartbeat_s,
-        min_interval_s,
-        dynamic_lambda,
-        dynamic_theta,
-        dynamic_eta0,
-    )
+    # Validate everything up front, whatever the rule (without building the others).
+    guard = _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
+    lam, theta, eta0 = _dynamic_params(dynamic_lambda, dynamic_theta, dynamic_eta0)
     if rule == "paper":
         return PaperTrigger(alpha, beta)
+    g = (guard.alpha, guard.beta, guard.deadband_sigmas, guard.heartbeat_s, guard.min_interval_s)
     if rule == "guarded":
-        return guarded
+        return GuardedTrigger(*g)
     if rule == "dynamic":
-        return dynamic
+        return DynamicTrigger(*g, lam, theta, eta0)
     return PeriodicTrigger()

@@ -78,13 +78,14 @@ class Keys:
 
 
 def robot_of(key: str) -> int | None:
-    """Robot id in a ``.../robot/<i>/...`` key, or None."""
-    parts = key.split("/")
-    try:
-        k = parts.index("robot")
-        return int(parts[k + 1])
-    except (ValueError, IndexError):
+    """Robot id in a ``swarm/v1/<id>/robot/<i>/...`` key, or None.
+
+    Read at its fixed position, so a swarm id that happens to be "robot" cannot confuse it.
+    """
+    parts = key.split("/", 5)
+    if len(parts) < 5 or parts[3] != "robot" or not parts[4].isdigit():
         return None
+    return int(parts[4])
 
 
 @lru_cache(maxsize=4096)

@@ -35,6 +35,25 @@ class MemoryHub:
     routes: list[_Route] = field(default_factory=list)
     watches: list[_Watch] = field(default_factory=list)
     tokens: dict[str, int] = field(default_factory=dict)
+    #: concrete key -> the routes it reaches; cleared whenever the routes change
+    _fanout: dict[str, list[_Route]] = field(default_factory=dict)
+
+    def add_route(self, route: _Route) -> None:
+        self.routes.append(route)
+        self._fanout.clear()
+
+    def remove_route(self, route: _Route) -> None:
+        if route in self.routes:
+            self.routes.remove(route)
+            self._fanout.clear()
+
+    def fanout(self, key: str) -> list[_Route]:
+        """The routes a publication on ``key`` reaches (matched once per key)."""
+        routes = self._fanout.get(key)
+        if routes is None:
+            routes = [r for r in self.routes if any(intersects(e, key) for e in r.exprs)]
+            self._fanout[key] = routes
+        return routes
 
     def bus(self) -> MemoryBus:
         """A new participant."""
@@ -81,21 +100,15 @@ class MemoryBus(Bus):
     def publish(self, key: str, payload: bytes) -> None:
         self._check()
         sample = Sample(key, bytes(payload))
-        for r in self._hub.routes:
-            if any(intersects(e, key) for e in r.exprs):
-                r.inbox.push(sample)
+        for r in self._hub.fanout(key):
+            r.inbox.push(sample)
 
     def subscribe(self, *exprs: str, capacity: int = 65536) -> Subscription[Sample]:
         self._check()
         route = _Route(exprs, Inbox(asyncio.get_running_loop(), capacity))
-        self._hub.routes.append(route)
+        self._hub.add_route(route)
         self._routes.append(route)
-
-        def undeclare() -> None:
-            if route in self._hub.routes:
-                self._hub.routes.remove(route)
-
-        return Subscription(route.inbox, undeclare)
+        return Subscription(route.inbox, lambda: self._hub.remove_route(route))
 
     def declare_token(self, key: str) -> Token:
         self._check()
@@ -126,8 +139,7 @@ class MemoryBus(Bus):
             tok.undeclare()
         for r in self._routes:
             r.inbox.close()
-            if r in self._hub.routes:
-                self._hub.routes.remove(r)
+            self._hub.remove_route(r)
         for w in self._watches:
             w.inbox.close()
             if w in self._hub.watches:

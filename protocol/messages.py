@@ -150,6 +150,7 @@ class SimReport(_Wire, frozen=True, tag="simreport"):
     dropped_messages: Count  #: commands the sim rejected (malformed, out of range)
     wall_s: Sigma  #: wall-clock duration of the stepping loop [s]
     delay_max_s: Sigma = 0.0  #: realtime clock: largest command delay τ measured [s]
+    behind_max_s: Sigma = 0.0  #: realtime clock: furthest the sim fell behind the wall clock [s]
 
 
 class AgentStatus(_Wire, frozen=True, tag="status"):

@@ -103,36 +103,19 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
         vel = _stack(a * w * np.cos(ph), a * w * np.cos(2 * ph))
         acc = _stack(-a * w * w * np.sin(ph), -2 * a * w * w * np.sin(2 * ph))
     elif path.kind == "waypoints":
-        pos, vel = _waypoints(path, tt)
-        acc = np.zeros_like(pos)
+        pos, vel, heading = _waypoints(path, tt)
+        return Reference(pos, vel, np.zeros_like(pos), heading)
     else:  # pragma: no cover - the scenario decoder refuses other kinds
         raise ValueError(f"unknown path kind {path.kind!r}")
-    if path.kind == "waypoints":
-        heading = _waypoint_heading(path, tt)
-    else:
-        heading = np.arctan2(vel[..., 1], vel[..., 0])
-    return Reference(pos, vel, acc, heading)
+    return Reference(pos, vel, acc, np.arctan2(vel[..., 1], vel[..., 0]))
 
 
-def _waypoint_segments(path: PathSpec) -> tuple[FloatArray, FloatArray, FloatArray]:
-    pts = np.asarray(path.points, dtype=np.float64)
-    if path.loop:
-        pts = np.vstack([pts, pts[:1]])
-    seg = np.diff(pts, axis=0)
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
-    return pts, seg, cum
+def _waypoints(path: PathSpec, tt: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Position, velocity and heading on the waypoint segments at times ``tt``.
 
-
-def _waypoint_heading(path: PathSpec, tt: FloatArray) -> FloatArray:
-    """Direction of the current segment (the last one's once a path without loop ends)."""
-    _, seg, cum = _waypoint_segments(path)
-    s = path.speed * tt
-    s = np.mod(s, cum[-1]) if path.loop else np.clip(s, 0.0, cum[-1])
-    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
-    return np.asarray(np.arctan2(seg[idx, 1], seg[idx, 0]), dtype=np.float64)
-
-
-def _waypoints(path: PathSpec, tt: FloatArray) -> tuple[FloatArray, FloatArray]:
+    The heading is the current segment's direction (the last one's once a path without
+    loop has ended and the velocity is zero).
+    """
     pts = np.asarray(path.points, dtype=np.float64)
     if path.loop:
         pts = np.vstack([pts, pts[:1]])
@@ -148,7 +131,14 @@ def _waypoints(path: PathSpec, tt: FloatArray) -> tuple[FloatArray, FloatArray]:
     vel = seg[idx] / lengths[idx][..., None] * path.speed
     if not path.loop:
         vel = np.where((path.speed * tt >= total)[..., None], 0.0, vel)
-    return pos, vel
+    heading = np.asarray(np.arctan2(seg[idx, 1], seg[idx, 0]), dtype=np.float64)
+    return pos, vel, heading
+
+
+def _turn_rate(v: FloatArray, a: FloatArray) -> FloatArray:
+    """ψ' of the direction of travel: (v × a) / |v|² (0 where the reference stands still)."""
+    speed2 = np.maximum(np.sum(v * v, axis=-1), 1e-12)
+    return np.asarray((v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / speed2)
 
 
 def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -> Reference:
@@ -177,18 +167,13 @@ def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -
     rd = _stack(c * d[0] - s * d[1], s * d[0] + c * d[1])
     jrd = _stack(-rd[..., 1], rd[..., 0])
     v, a = ref.velocity, ref.acceleration
-    speed2 = np.maximum(np.sum(v * v, axis=-1), 1e-12)
-    dpsi = (v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / speed2
+    dpsi = _turn_rate(v, a)
     # ψ'' by a central difference of ψ': exact enough for the smooth built-in paths.
     eps = 1e-3
-    vp, ap = path_reference(scenario.path, np.asarray(t) + eps)[1:3]
-    vm, am = path_reference(scenario.path, np.asarray(t) - eps)[1:3]
-    dpsi_p = (vp[..., 0] * ap[..., 1] - vp[..., 1] * ap[..., 0]) / np.maximum(
-        np.sum(vp * vp, axis=-1), 1e-12
-    )
-    dpsi_m = (vm[..., 0] * am[..., 1] - vm[..., 1] * am[..., 0]) / np.maximum(
-        np.sum(vm * vm, axis=-1), 1e-12
-    )
+    plus = path_reference(scenario.path, np.asarray(t) + eps)
+    minus = path_reference(scenario.path, np.asarray(t) - eps)
+    dpsi_p = _turn_rate(plus.velocity, plus.acceleration)
+    dpsi_m = _turn_rate(minus.velocity, minus.acceleration)
     ddpsi = (dpsi_p - dpsi_m) / (2 * eps)
     pos = ref.position + rd
     vel = v + dpsi[..., None] * jrd

@@ -101,7 +101,7 @@ class LidarSpec(_Spec, frozen=True):
     on the body x axis with its first and last rays on its edges. Rays see obstacles only.
     """
 
-    #: robot ids carrying a lidar (ids >= robots are ignored)
+    #: robot ids carrying a lidar (each < robots: others are refused)
     carriers: list[int] = msgspec.field(default_factory=lambda: [0])
     rays: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 180  #: rays per scan
     max_range_m: Pos = 8.0  #: a ray that hits nothing reads this [m]
@@ -155,6 +155,7 @@ class FormationSpec(_Spec, frozen=True):
     initial_error_m: NonNeg = 0.2  #: 1-σ scatter of the start positions around the reference
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         if not self.offsets:
             raise ValueError("at least one offset (the leader's) is needed")
         if self.offsets[0] != (0.0, 0.0):
@@ -186,7 +187,7 @@ class UwbSpec(_Spec, frozen=True):
 class OdometrySpec(_Spec, frozen=True):
     """Wheel odometry and heading sensing (the IMU heading rotates odometry into the world)."""
 
-    sigma_v: NonNeg = 0.02  #: velocity noise 1-σ per axis [m/s, world]
+    sigma_v: NonNeg = 0.02  #: velocity noise 1-σ per axis, before rotation [m/s, body]
     heading_sigma_rad: NonNeg = 0.0  #: heading noise 1-σ [rad]
 
     def __post_init__(self) -> None:
@@ -237,20 +238,40 @@ class ControlSpec(_Spec, frozen=True):
     collision_weight: NonNeg = 1.0  #: behaviour-based: robot-robot collision avoidance
     stale_s: Pos = 25.0  #: a neighbour's held state older than this is not used [s]
 
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
 
 class TriggerSpec(_Spec, frozen=True):
-    """When a robot broadcasts its state, eqs. (12)-(14)."""
+    """When a robot broadcasts its state, eqs. (12)-(14).
+
+    Every field is checked whatever the rule (one record can build any rule): the paper's
+    rule needs alpha, beta > 0; min_interval_s <= heartbeat_s. heartbeat_s must be finite
+    (a resolved scenario travels as JSON, which has no infinity): a long one is "none".
+    """
 
     rule: Literal["guarded", "paper", "dynamic", "periodic"] = "guarded"
-    alpha: NonNeg = 0.2  #: eq. (12) relative threshold on δ_ix
-    beta: NonNeg = 0.2  #: eq. (13) relative threshold on δ_iv
+    alpha: NonNeg = 0.2  #: eq. (12) relative threshold on δ_ix (> 0 for rule "paper")
+    beta: NonNeg = 0.2  #: eq. (13) relative threshold on δ_iv (> 0 for rule "paper")
     deadband_sigmas: NonNeg = 3.0  #: absolute dead-band, in σ of the estimate
-    heartbeat_s: Pos = 10.0  #: maximum silence [s]
-    min_interval_s: NonNeg = (
-        0.0  #: never two broadcasts closer than this [s] (frames bound it by h)
-    )
+    heartbeat_s: Pos = 10.0  #: maximum silence [s] (finite; a long one means none)
+    #: never two broadcasts closer than this [s], <= heartbeat_s; mode switches skip it
+    min_interval_s: NonNeg = 0.0
     dynamic_lambda: Pos = 1.0  #: dynamic rule: decay rate of η [1/s]
     dynamic_theta: Pos = 1.0  #: dynamic rule: weight of η in the condition
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        if self.min_interval_s > self.heartbeat_s:
+            raise ValueError(
+                f"min_interval_s ({self.min_interval_s} s) must not exceed heartbeat_s "
+                f"({self.heartbeat_s} s): the heartbeat could never be honoured"
+            )
+        if self.rule == "paper" and not (self.alpha > 0.0 and self.beta > 0.0):
+            raise ValueError(
+                f'rule "paper" needs alpha > 0 and beta > 0 (eqs. (12)-(13)), got '
+                f"alpha = {self.alpha}, beta = {self.beta}"
+            )
 
 
 class EstimatorSpec(_Spec, frozen=True):
@@ -259,6 +280,9 @@ class EstimatorSpec(_Spec, frozen=True):
     process_accel_sigma: Pos = 0.1  #: unmodelled acceleration 1-σ [m/s²] (u is known)
     use_robot_ranges: bool = True  #: fuse inter-robot ranges with neighbours' held states
     gate_sigmas: Pos = 5.0  #: innovation gate: reject ranges beyond this many σ (counted)
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
 
 
 class SupervisorSpec(_Spec, frozen=True):
@@ -274,6 +298,14 @@ class SupervisorSpec(_Spec, frozen=True):
     follow_leader_mode: bool = True  #: followers go behaviour-based while the leader avoids
     log_size: Annotated[int, msgspec.Meta(ge=0, le=1024)] = 32  #: switches kept in the log
 
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        if self.error_exit_m > self.error_enter_m:
+            raise ValueError(
+                f"error_exit_m ({self.error_exit_m} m) must not exceed error_enter_m "
+                f"({self.error_enter_m} m): the hysteresis would be inverted"
+            )
+
 
 class AvoidanceSpec(_Spec, frozen=True):
     """The leader's obstacle avoidance of §4."""
@@ -284,14 +316,18 @@ class AvoidanceSpec(_Spec, frozen=True):
     robot_safety_m: Pos = 0.6  #: robot-robot collision avoidance distance [m]
     robot_gain: NonNeg = 1.0  #: strength of the robot-robot repulsion [m/s²]
 
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
 
 class ClockSpec(_Spec, frozen=True):
     """Time model (DESIGN.md "Time").
 
     lockstep: the sim waits up to ``deadline_s`` (wall clock) for each frame's commands;
     realtime: frames leave every h on the wall clock and a command later than
-    min(``deadline_s``, h) after its frame counts as a miss (it still applies if it
-    arrives within the frame). Missed robots keep their last command.
+    min(``deadline_s``, h) after its frame counts as a miss (it still applies when it
+    arrives, even in a later frame, unless a newer one did). Missed robots keep their last
+    command.
     """
 
     mode: Literal["lockstep", "realtime"] = "lockstep"  #: time model
@@ -308,7 +344,7 @@ class Scenario(_Spec, frozen=True):
     name: str
     description: str = ""
     robots: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 4
-    duration_s: Pos = 60.0
+    duration_s: Annotated[float, msgspec.Meta(gt=0.0, le=1e6)] = 60.0
     period_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.1  #: h, UWB refresh [s]
     warmup_s: NonNeg = 10.0  #: frames before this are left out of RMSE [s]
     seed: int = 1
@@ -328,6 +364,7 @@ class Scenario(_Spec, frozen=True):
     avoidance: AvoidanceSpec = AvoidanceSpec()
 
     def __post_init__(self) -> None:
+        _check_finite(self)
         if len(self.formation.offsets) < self.robots:
             raise ValueError(
                 f"formation.offsets has {len(self.formation.offsets)} entries for "

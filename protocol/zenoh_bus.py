@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import json
 import socket
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -58,6 +59,13 @@ def make_config(
     return conf
 
 
+def _close_quietly(session: Any) -> None:
+    if session is not None:
+        # A close timeout while a queue drains: the process exits anyway.
+        with contextlib.suppress(zenoh.ZError):
+            session.close()
+
+
 class _ZenohToken(Token):
     def __init__(self, token: Any) -> None:
         self._token: Any = token
@@ -89,14 +97,37 @@ class ZenohBus(Bus):
         listen: Sequence[str] = (),
         extra: dict[str, Any] | None = None,
     ) -> ZenohBus:
-        """Open a session (in a worker thread: it may take a while)."""
+        """Open a session (in a worker thread: it may take a while).
+
+        Cancelled while the thread is still opening (Ctrl-C), the session it returns is
+        closed, by the thread itself or here: a session never closed hangs the exit.
+        """
         conf = make_config(mode, connect, listen, extra)
+        lock = threading.Lock()
+        abandoned = False
+
+        def open_session() -> Any:
+            session = zenoh.open(conf)
+            with lock:
+                if not abandoned:
+                    return session
+            _close_quietly(session)
+            return None
+
+        loop = asyncio.get_running_loop()
+        fut = loop.run_in_executor(None, open_session)
         try:
-            session = await asyncio.to_thread(zenoh.open, conf)
+            session = await asyncio.shield(fut)
         except zenoh.ZError as exc:
             where = ", ".join(connect or listen) or "default endpoints"
             raise BusError(f"cannot open a zenoh {mode} session on {where}: {exc}") from exc
-        return cls(session, asyncio.get_running_loop())
+        except asyncio.CancelledError:
+            with lock:
+                abandoned = True
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                _close_quietly(fut.result())
+            raise
+        return cls(session, loop)
 
     def _check(self) -> None:
         if self._closed:
@@ -188,8 +219,6 @@ class ZenohBus(Bus):
             for s in subs + pubs:
                 with contextlib.suppress(zenoh.ZError):
                     s.undeclare()
-            # A close timeout while a queue drains: the process exits anyway.
-            with contextlib.suppress(zenoh.ZError):
-                session.close()
+            _close_quietly(session)
 
         await asyncio.to_thread(shutdown)

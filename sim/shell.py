@@ -4,10 +4,12 @@ Lockstep (default): publish frame k to every robot, wait for every live robot's 
 for frame k (or the wall-clock deadline, after which the last command is held and a miss
 counted), then integrate [t_k, t_k + h]. Deterministic for a seed, faster than real time.
 
-Realtime: frames leave on the wall clock every h; a command applies from the moment it
-arrives (the world is integrated piecewise), and its delay τ is measured, not assumed. A
-command later than min(``clock.deadline_s``, h) after its frame, or none within the
-frame, counts as a miss.
+Realtime: frames leave on the wall clock every h and each integrates exactly h of sim
+time; a command applies from the moment it arrives (the world is integrated piecewise),
+and its delay τ is measured, not assumed. A command later than min(``clock.deadline_s``,
+h) after its frame, or none within the frame, counts as a miss; one that comes in a later
+frame still applies when it arrives (if it is the robot's newest). A sim slower than the
+wall clock still integrates h per frame and reports how far behind it fell.
 
 Misses per robot, lost robots, rejected commands and τ go into the :class:`SimReport`
 published at the end. Obstacles and lidar scans come from the world (:mod:`sim.world`);
@@ -24,7 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from protocol.bus import Bus
+from protocol.bus import Bus, LivelinessEvent, Subscription
 from protocol.codec import TypedSubscription, encode
 from protocol.keys import Keys, robot_of
 from protocol.messages import (
@@ -98,29 +100,32 @@ def sensor_frames(batch: SensorBatch, frame: int, robots: list[int]) -> dict[int
     return out
 
 
-async def _wait_for_agents(bus: Bus, keys: Keys, n: int, timeout: float) -> set[int]:
-    watch = bus.watch_liveliness(keys.alive())
+async def _wait_for_agents(
+    watch: Subscription[LivelinessEvent], n: int, timeout: float
+) -> set[int]:
+    """Robots whose liveliness token is up, once all ``n`` are (or SimError at ``timeout``).
+
+    ``watch`` stays open afterwards: the run keeps reading it, so a robot lost right after
+    it came up is still noticed.
+    """
     alive: set[int] = set()
     deadline = time.monotonic() + timeout
-    try:
-        while len(alive) < n:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                missing = sorted(set(range(n)) - alive)
-                raise SimError(
-                    f"only {len(alive)} of {n} agents came up within {timeout:.0f} s "
-                    f"(missing robots {missing})"
-                )
-            try:
-                events = await asyncio.wait_for(watch.batch(), remaining)
-            except TimeoutError:
-                continue
-            for ev in events:
-                i = robot_of(ev.key)
-                if i is not None and 0 <= i < n:
-                    (alive.add if ev.alive else alive.discard)(i)
-    finally:
-        watch.close()
+    while len(alive) < n:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            missing = sorted(set(range(n)) - alive)
+            raise SimError(
+                f"only {len(alive)} of {n} agents came up within {timeout:.0f} s "
+                f"(missing robots {missing})"
+            )
+        try:
+            events = await asyncio.wait_for(watch.batch(), remaining)
+        except TimeoutError:
+            continue
+        for ev in events:
+            i = robot_of(ev.key)
+            if i is not None and 0 <= i < n:
+                (alive.add if ev.alive else alive.discard)(i)
     return alive
 
 
@@ -137,27 +142,28 @@ async def run_sim(
     world = World(scenario, np.random.default_rng(scenario.seed))
     cmds: TypedSubscription[Command] = TypedSubscription(bus.subscribe(keys.cmd()), Command)
     token = bus.declare_token(keys.sim_alive)
-    live = await _wait_for_agents(bus, keys, n, scenario.clock.start_timeout_s)
+    # One liveliness watch for the whole run, from before the agents come up to the end.
     watch = bus.watch_liveliness(keys.alive())
-    lost_at: list[float | None] = [None] * n
-    misses = [0] * n
-    u = np.zeros((n, 2))
-    delay_max = 0.0
-    started = time.monotonic()
-    bus.publish(keys.clock, encode(SimEvent("start", 0, 0.0, frames=frames)))
-
-    def poll_lost(k: int) -> None:
-        for ev in watch.poll():
-            i = robot_of(ev.key)
-            if i is not None and 0 <= i < n and not ev.alive and i in live:
-                live.discard(i)
-                lost_at[i] = k * h
-                world.deactivate(i)
-                u[i] = 0.0
-                bus.publish(keys.clock, encode(SimEvent("lost", k, k * h, robot=i)))
-                log.warning("robot %d lost at t=%.1f s", i, k * h)
-
     try:
+        live = await _wait_for_agents(watch, n, scenario.clock.start_timeout_s)
+        lost_at: list[float | None] = [None] * n
+        misses = [0] * n
+        u = np.zeros((n, 2))
+        rt = _Realtime(n, frames, h, scenario.clock.deadline_s)
+        started = time.monotonic()
+        bus.publish(keys.clock, encode(SimEvent("start", 0, 0.0, frames=frames)))
+
+        def poll_lost(k: int) -> None:
+            for ev in watch.poll():
+                i = robot_of(ev.key)
+                if i is not None and 0 <= i < n and not ev.alive and i in live:
+                    live.discard(i)
+                    lost_at[i] = k * h
+                    world.deactivate(i)
+                    u[i] = 0.0
+                    bus.publish(keys.clock, encode(SimEvent("lost", k, k * h, robot=i)))
+                    log.warning("robot %d lost at t=%.1f s", i, k * h)
+
         for k in range(frames):
             t = k * h
             poll_lost(k)
@@ -180,12 +186,7 @@ async def run_sim(
             waiting = set(live)
             late: set[int] = set()
             if realtime:
-                frame_end = started + (k + 1) * h
-                deadline = sent + min(scenario.clock.deadline_s, h)
-                tau, late = await _collect_realtime(
-                    cmds, waiting, k, u, world, h, sent, frame_end, deadline
-                )
-                delay_max = max(delay_max, tau)
+                late = await rt.frame(cmds, waiting, k, u, world, started + k * h, sent)
             else:
                 await _collect_lockstep(
                     cmds,
@@ -204,13 +205,21 @@ async def run_sim(
             if on_frame is not None:
                 on_frame(k)
         bus.publish(keys.clock, encode(SimEvent("end", frames, frames * h)))
+        if rt.behind_max > h:
+            log.warning(
+                "realtime: the sim fell up to %.3f s behind the wall clock (%d of %d frames late)",
+                rt.behind_max,
+                rt.behind_frames,
+                frames,
+            )
         report = SimReport(
             frames=frames,
             deadline_misses=misses,
             lost_at=lost_at,
             dropped_messages=cmds.dropped,
             wall_s=time.monotonic() - started,
-            delay_max_s=delay_max,
+            delay_max_s=rt.tau_max,
+            behind_max_s=rt.behind_max,
         )
         bus.publish(keys.clock, encode(report))
         return report
@@ -256,41 +265,92 @@ async def _collect_lockstep(
             _apply(cmd, k, waiting, u, n)
 
 
-async def _collect_realtime(
-    cmds: TypedSubscription[Command],
-    waiting: set[int],
-    k: int,
-    u: np.ndarray,
-    world: World,
-    h: float,
-    sent: float,
-    frame_end: float,
-    deadline: float,
-) -> tuple[float, set[int]]:
-    """Integrate frame k on the wall clock, switching each robot's input on arrival.
+class _Realtime:
+    """The realtime clock: frame k is integrated over exactly h of sim time, on the wall clock.
 
-    Returns the largest command delay τ measured [s] and the robots whose command came
-    after ``deadline`` (it still applied, from its arrival on).
+    Frame k is scheduled to start at ``started + k h`` (wall clock) and covers sim time
+    [k h, (k + 1) h]. A command arriving at wall time a applies from sim time
+    k h + clip(a - start, 0, h): the frame is integrated piecewise between arrivals, the
+    pieces summing to h. If the sim falls behind the schedule (sensing or stepping slower
+    than h), it still integrates h per frame, and does not wait for the wall clock until it
+    has caught up; how far behind it fell is kept in ``behind_max`` (``behind_frames``
+    counts the frames that started over one period late).
+
+    A command for an earlier frame (it missed that frame's deadline, which was counted)
+    applies when it arrives if it is newer than the robot's last applied command. Its delay
+    τ is measured from when its own frame was sent.
     """
-    n = u.shape[0]
-    last = time.monotonic()
-    tau_max = 0.0
-    late: set[int] = set()
-    while True:
-        remaining = frame_end - time.monotonic()
-        if remaining <= 0:
-            break
-        try:
-            batch = await asyncio.wait_for(cmds.batch(), remaining)
-        except TimeoutError:
-            break
-        now = time.monotonic()
-        world.step(u, min(max(now - last, 0.0), h))
-        last = now
-        for _, cmd in batch:
-            if _apply(cmd, k, waiting, u, n):
-                tau_max = max(tau_max, now - sent)
-                if now > deadline:
+
+    def __init__(self, n: int, frames: int, h: float, deadline_s: float) -> None:
+        self.h = h
+        self.deadline = min(deadline_s, h)
+        self.sent = np.full(frames, np.nan)  #: wall time each frame's sensors left
+        self.applied = np.full(n, -1, dtype=np.int64)  #: frame of each robot's command in u
+        self.tau_max = 0.0
+        self.behind_max = 0.0
+        self.behind_frames = 0
+
+    def _take(
+        self, cmd: Command, k: int, waiting: set[int], u: np.ndarray, world: World, now: float
+    ) -> bool:
+        """Apply ``cmd`` if it is for frame <= k, newer than the robot's last one, and the
+        robot is still in the world; stale, future or unknown commands are ignored (False).
+        """
+        i, f = cmd.robot, cmd.frame
+        if i >= u.shape[0] or f > k or f <= self.applied[i] or not world.active[i]:
+            return False
+        u[i] = cmd.u
+        self.applied[i] = f
+        if f == k:
+            waiting.discard(i)
+        self.tau_max = max(self.tau_max, now - float(self.sent[f]))
+        return True
+
+    async def frame(
+        self,
+        cmds: TypedSubscription[Command],
+        waiting: set[int],
+        k: int,
+        u: np.ndarray,
+        world: World,
+        start: float,
+        sent: float,
+    ) -> set[int]:
+        """Integrate frame k (scheduled to start at wall time ``start``; sent at ``sent``).
+
+        Removes from ``waiting`` the robots whose command for frame k arrived within the
+        frame and returns those of them that came after the deadline (a miss).
+        """
+        h = self.h
+        self.sent[k] = sent
+        behind = max(sent - start, 0.0)
+        self.behind_max = max(self.behind_max, behind)
+        if behind > h:
+            self.behind_frames += 1
+        frame_end = start + h
+        deadline = sent + self.deadline
+        late: set[int] = set()
+        done = 0.0  # sim time of this frame integrated so far [s]
+        while True:
+            now = time.monotonic()
+            remaining = frame_end - now
+            if remaining > 0:
+                try:
+                    batch = await asyncio.wait_for(cmds.batch(), remaining)
+                except TimeoutError:
+                    break
+                now = time.monotonic()
+            else:
+                # Behind the wall clock: take what has arrived, let the agents run, go on.
+                batch = [(s.key, m) for s in cmds.raw.poll() if (m := cmds.decode(s)) is not None]
+                await asyncio.sleep(0)
+            if not batch:
+                break
+            at = min(max(now - start, done), h)
+            world.step(u, at - done)
+            done = at
+            for _, cmd in batch:
+                if self._take(cmd, k, waiting, u, world, now) and cmd.frame == k and now > deadline:
                     late.add(cmd.robot)
-    world.step(u, min(max(frame_end - last, 0.0), h))
-    return tau_max, late
+        world.step(u, h - done)
+        return late

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from protocol.robot import MODULE_A, module_offsets
 from protocol.scenario import UwbSpec
 from sim.obstacles import Obstacles, expand
 
@@ -36,7 +37,6 @@ __all__ = [
     "bernoulli",
     "corrupt",
     "gaussian",
-    "module_offsets",
     "range_anchors",
     "range_robots",
 ]
@@ -134,23 +134,6 @@ def corrupt(
     np.copyto(r, np.nan, where=true_r > spec.max_range_m)
     r[bernoulli(rng, n, spec.dropout_probability)] = np.nan
     return r
-
-
-def module_offsets(heading: FloatArray, l0: float) -> tuple[FloatArray, FloatArray]:
-    """World offset of module A from the robot centre (B is at minus this).
-
-    Parameters
-    ----------
-    heading : (N,) [rad, world]
-    l0 : float [m]
-
-    Returns
-    -------
-    ox, oy : (N,) [m, world]
-        ``(l0/2) (-sin ψ, cos ψ)``: A sits on the robot's left.
-    """
-    half = 0.5 * l0
-    return -np.sin(heading) * half, np.cos(heading) * half
 
 
 @dataclass(frozen=True)
@@ -287,7 +270,8 @@ def range_robots(
     else:
         pi, pj = active[pairs[:, 0]].astype(np.int64), active[pairs[:, 1]].astype(np.int64)
     npair = pi.shape[0]
-    ox, oy = module_offsets(heading, spec.baseline_m)
+    # Module A's offset from the centre; B's is its negative (MODULE_SIGN).
+    ox, oy = module_offsets(heading, spec.baseline_m)[:, MODULE_A].T
     # Module coordinates, (2 modules, N), in float32: twice as fast, and exact to ~1e-5 m
     # over a 100 m arena, far below any range noise.
     mx = np.stack([p[:, 0] + ox, p[:, 0] - ox]).astype(np.float32)
@@ -379,7 +363,7 @@ def range_anchors(
         order = np.argsort(sdm["i"], kind="stable")
         ri, ai = sdm["i"][order].astype(np.int64), sdm["j"][order].astype(np.int64)
     robot = active[ri].astype(np.int64)
-    ox, oy = module_offsets(heading[robot], spec.baseline_m)
+    ox, oy = module_offsets(heading[robot], spec.baseline_m)[:, MODULE_A].T
     dx = anchors[ai, 0] - p[robot, 0]
     dy = anchors[ai, 1] - p[robot, 1]
     true = np.empty((robot.shape[0], 2))
@@ -396,7 +380,7 @@ def range_anchors(
             s2 = np.repeat(seg, 2)
             sg = np.tile(MODULE_SIGN, seg.shape[0])
             rx, ry = p[robot[s2], 0], p[robot[s2], 1]
-            mx, my = module_offsets(heading[robot[s2]], spec.baseline_m)
+            mx, my = module_offsets(heading[robot[s2]], spec.baseline_m)[:, MODULE_A].T
             a = np.stack([rx + sg * mx, ry + sg * my], axis=1)
             b = np.stack([anchors[ai[s2], 0], anchors[ai[s2], 1]], axis=1)
             hit = obstacles.blocked(a, b, np.arange(s2.shape[0]), np.repeat(obs, 2))

@@ -24,39 +24,16 @@ from sim.kinematics import (
     double_integrator_step,
     omni_step,
     wheel_matrix,
+    wheels_to_body,
 )
 from sim.lidar import ray_angles, scan
 from sim.obstacles import Obstacles
 from sim.uwb import AnchorRanges, RobotRanges, near_obstacles, range_anchors, range_robots
 
-__all__ = ["SensorBatch", "World", "module_positions"]
+__all__ = ["SensorBatch", "World"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-def module_positions(p: FloatArray, heading: FloatArray, l0: float) -> FloatArray:
-    """World positions of every robot's two UWB modules.
-
-    Parameters
-    ----------
-    p : (N, 2) [m, world]
-        Robot centres (the point D between the modules).
-    heading : (N,) [rad]
-    l0 : float [m]
-        Baseline between module A and module B.
-
-    Returns
-    -------
-    (N, 2, 2) [m, world]
-        ``[:, 0]`` is module A at body (0, +l0/2), ``[:, 1]`` module B at (0, -l0/2).
-
-    Notes
-    -----
-    The module layout of Fig. 1 of the paper: A and B on the robot, baseline l0, centre D.
-    """
-    left = np.stack([-np.sin(heading), np.cos(heading)], axis=-1) * (l0 / 2.0)
-    return np.stack([p + left, p - left], axis=1)
 
 
 def _csr_by(keys: IntArray, n: int) -> tuple[IntArray, IntArray]:
@@ -85,8 +62,8 @@ class SensorBatch:
     offsets: IntArray  #: (N + 1,)
     anchors: AnchorRanges
     anchor_offsets: IntArray  #: (N + 1,): robot i's anchor rows
-    odom_v: FloatArray  #: (N, 2) [m/s, world]
-    heading: FloatArray  #: (N,) [rad, world]
+    odom_v: FloatArray  #: (N, 2) [m/s, world]: body-frame odometry rotated by ``heading``
+    heading: FloatArray  #: (N,) [rad, world], measured
     lidar_robots: IntArray  #: (C,) carriers that scanned
     lidar: FloatArray  #: (C, rays) [m]
     lidar_angle_min: float  #: [rad, body]
@@ -132,14 +109,6 @@ class SensorBatch:
         ok = np.isfinite(flat)
         return module[ok], anchor[ok], flat[ok]
 
-    def dense_anchor_ranges(self, anchors: int) -> FloatArray:
-        """Anchor ranges as an ``(N, 2, anchors)`` array [m]; NaN = no measurement."""
-        out = np.full((self.n, 2, anchors), np.nan)
-        a = self.anchors
-        out[a.robot, 0, a.anchor] = a.ranges[:, 0]
-        out[a.robot, 1, a.anchor] = a.ranges[:, 1]
-        return out
-
 
 class World:
     """Robots (double integrators of eq. (8) or omni robots) with UWB, lidar and odometry.
@@ -178,8 +147,7 @@ class World:
         self.omni = OmniState.zeros(n, self.heading)
         self._jac = wheel_matrix(dyn.wheel_radius_m, dyn.wheel_base_m, dyn.wheel_angle_rad)
         self._jac_inv: FloatArray = np.asarray(np.linalg.inv(self._jac), dtype=np.float64)
-        carriers = sorted(c for c in scenario.lidar.carriers if c < n)
-        self._carriers = np.asarray(carriers, dtype=np.int64)
+        self._carriers = np.asarray(sorted(scenario.lidar.carriers), dtype=np.int64)
 
     @property
     def n(self) -> int:
@@ -224,6 +192,29 @@ class World:
         self.omni.wheels[i] = 0.0
         self.omni.setpoint[i] = 0.0
 
+    def body_velocity(self) -> FloatArray:
+        """Every robot's true velocity in its body frame, (N, 2) [m/s, body].
+
+        What its wheels measure: ``omni`` robots from their wheel speeds (forward
+        kinematics), the double integrator's world velocity rotated by -ψ.
+        """
+        if self.scenario.dynamics.model == "omni":
+            return wheels_to_body(self.omni.wheels, self._jac_inv)[:, :2]
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        vx, vy = self.v[:, 0], self.v[:, 1]
+        return np.stack([c * vx + s * vy, c * vy - s * vx], axis=1)
+
+    def _odometry(self) -> tuple[FloatArray, FloatArray]:
+        """Measured heading (N,) and odometry (N, 2) [m/s, world]: see :meth:`sense`."""
+        od = self.scenario.odometry
+        heading = self.heading.copy()
+        if od.heading_sigma_rad > 0:
+            heading += self.rng.normal(0.0, od.heading_sigma_rad, size=self.n)
+        body = self.body_velocity() + self.rng.normal(0.0, od.sigma_v, size=(self.n, 2))
+        c, s = np.cos(heading), np.sin(heading)
+        bx, by = body[:, 0], body[:, 1]
+        return heading, np.stack([c * bx - s * by, s * bx + c * by], axis=1)
+
     def sense(self, t: float) -> SensorBatch:
         """All robots' UWB ranges (to robots and anchors), odometry and lidar at time ``t``.
 
@@ -232,9 +223,11 @@ class World:
         Two-way ranging between every pair of modules of active robots within
         ``uwb.max_range_m`` and from every module to every anchor in range
         (:mod:`sim.uwb`: noise, NLOS bias, outliers, dropouts; a line of sight through an
-        obstacle is NLOS). These are the ranges a, b of eqs. (1)-(7). Odometry is the true
-        velocity plus N(0, ``odometry.sigma_v``²) per axis, heading plus
-        N(0, ``odometry.heading_sigma_rad``²); lidar carriers scan the obstacles (§4).
+        obstacle is NLOS). These are the ranges a, b of eqs. (1)-(7). The measured heading
+        is the true one plus N(0, ``odometry.heading_sigma_rad``²); odometry is wheel
+        odometry, the body-frame velocity (:meth:`body_velocity`) plus
+        N(0, ``odometry.sigma_v``²) per axis, rotated into the world by that measured
+        heading (so heading noise makes it worse). Lidar carriers scan the obstacles (§4).
         """
         sc = self.scenario
         uw = sc.uwb
@@ -260,11 +253,7 @@ class World:
         anchor_off = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(np.bincount(ar.robot, minlength=n), out=anchor_off[1:])
 
-        od = sc.odometry
-        odom = self.v + rng.normal(0.0, od.sigma_v, size=self.v.shape)
-        heading = self.heading.copy()
-        if od.heading_sigma_rad > 0:
-            heading += rng.normal(0.0, od.heading_sigma_rad, size=n)
+        heading, odom = self._odometry()
 
         li = sc.lidar
         carriers = self._carriers[self.active[self._carriers]]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import sys
 from pathlib import Path
 
@@ -21,8 +22,8 @@ __all__ = ["main"]
 
 def _positive_float(text: str) -> float:
     v = float(text)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return v
 
 
@@ -48,14 +49,14 @@ def build_parser() -> argparse.ArgumentParser:
         "the simulator process and one agent process per robot, and a tap that counts every "
         "state message and byte per robot from the bus. Prints a per-robot table and writes "
         "DIR/summary.json (and DIR/scenario.json, the resolved scenario).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     run.add_argument(
         "scenario",
         nargs="?",
         default="circle",
         metavar="SCENARIO",
-        help=f"built-in scenario ({', '.join(builtin_names())}) or path to a .toml file",
+        help=f"built-in scenario ({', '.join(builtin_names())}; default: circle) or path to "
+        "a .toml file",
     )
     run.add_argument("--robots", type=_positive_int, help="number of robots (default: scenario's)")
     run.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
@@ -63,8 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--trigger",
         choices=["event", "periodic"],
         default="event",
-        help="event: broadcast state only when the trigger fires (the scenario's rule); "
-        "periodic: broadcast every frame (the baseline)",
+        help="event (default): broadcast state only when the trigger fires (the scenario's "
+        "rule); periodic: broadcast every frame (the baseline)",
     )
     run.add_argument(
         "--rule",
@@ -82,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--transport",
         choices=["zenoh", "memory"],
         default="zenoh",
-        help="zenoh: real processes over a zenoh router; memory: everything in this process",
+        help="zenoh (default): real processes over a zenoh router; memory: everything in "
+        "this process",
     )
     run.add_argument(
         "--connect",
@@ -122,7 +124,6 @@ def build_parser() -> argparse.ArgumentParser:
         "180-ray lidar on every 10th robot; robots on a 1.5 m grid. Prints the median step "
         "time per size with the ratio to the previous size, and writes DIR/sim.json "
         '({"rows": [{"robots": N, "step_ms": t, ...}, ...]}).',
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     bench_sim.add_argument(
         "--out", type=Path, default=Path("runs/bench"), metavar="DIR", help="output directory"
@@ -199,6 +200,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     if args.connect and args.transport == "memory":
         print("error: --connect needs --transport zenoh", file=sys.stderr)
+        return 2
+    if args.rule and args.trigger == "periodic":
+        print(
+            "error: --rule chooses an event-trigger rule; drop it or --trigger periodic",
+            file=sys.stderr,
+        )
         return 2
     if args.external and not (args.connect and args.swarm_id):
         print("error: --external needs --connect ENDPOINT and --swarm-id ID", file=sys.stderr)

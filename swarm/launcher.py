@@ -19,6 +19,7 @@ import secrets
 import signal
 import sys
 import time
+from collections.abc import AsyncIterator, Awaitable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,8 @@ async def run_swarm(scenario: Scenario, opts: RunOptions) -> dict[str, Any]:
     """Run the scenario to the end and return its summary (see :mod:`swarm.report`)."""
     keys = Keys(opts.swarm_id or f"run-{secrets.token_hex(4)}")
     opts.out_dir.mkdir(parents=True, exist_ok=True)
+    # Every process of the run reads this one resolved scenario.
+    (opts.out_dir / "scenario.json").write_bytes(encode_scenario(scenario))
     tap = Tap(keys, scenario.robots, scenario.frames)
     progress = Progress(scenario.frames, scenario.period_s, opts.progress)
     tap.on_truth = progress.update
@@ -146,9 +149,7 @@ async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap) -> None:
         await asyncio.gather(*agents)
         await _await_finals(tap, 5.0)
     finally:
-        for task in [sim, *agents, tap_task]:
-            task.cancel()
-        await asyncio.gather(sim, *agents, tap_task, return_exceptions=True)
+        await _cancel(sim, *agents, tap_task)
         for bus in buses:
             await bus.close()
 
@@ -194,67 +195,80 @@ async def _report_exit(child: _Child) -> int:
     return code
 
 
+@contextlib.asynccontextmanager
+async def _tapped(tap: Tap, open_bus: Awaitable[ZenohBus]) -> AsyncIterator[ZenohBus]:
+    """A zenoh bus with the tap consuming from it; both released on every exit path."""
+    bus = await open_bus
+    tap_task: asyncio.Task[None] | None = None
+    try:
+        tap_task = tap.subscribe(bus)
+        yield bus
+    finally:
+        if tap_task is not None:
+            await _cancel(tap_task)
+        await bus.close()
+
+
+async def _cancel(*tasks: asyncio.Future[Any]) -> None:
+    """Cancel tasks and wait for them to finish (so none is left pending)."""
+    for t in tasks:
+        t.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
 async def _run_zenoh(
     scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions, exit_codes: dict[str, int | None]
 ) -> None:
     if opts.connect:
         endpoints = list(opts.connect)
-        bus = await ZenohBus.open("client", connect=endpoints)
+        opening = ZenohBus.open("client", connect=endpoints)
     else:
         endpoints = [free_endpoint()]
-        bus = await ZenohBus.open("router", listen=endpoints)
-    scenario_file = opts.out_dir / "scenario.json"
-    scenario_file.write_bytes(encode_scenario(scenario))
-    common = ["--scenario", str(scenario_file), "--swarm-id", keys.swarm_id]
+        opening = ZenohBus.open("router", listen=endpoints)
+    common = ["--scenario", str(opts.out_dir / "scenario.json"), "--swarm-id", keys.swarm_id]
     for ep in endpoints:
         common += ["--connect", ep]
     children: list[_Child] = []
-    tap_task = tap.subscribe(bus)
-    try:
-        children.append(await _spawn("sim", "-m", "sim", *common))
-        for i in range(scenario.robots):
-            children.append(await _spawn(f"agent {i}", "-m", "agents", "--id", str(i), *common))
-        sim, agents = children[0], children[1:]
-        watchers = [asyncio.create_task(_report_exit(c)) for c in agents]
-        sim_exit = asyncio.create_task(sim.proc.wait())
-        finals = asyncio.create_task(tap.finals.wait())
-        await asyncio.wait({sim_exit, finals}, return_when=asyncio.FIRST_COMPLETED)
-        if sim_exit.done() and sim_exit.result() != 0:
-            finals.cancel()
-            raise RunError(f"the sim exited with code {sim_exit.result()}")
-        if not finals.done():
-            finals.cancel()
-            await _await_finals(tap, 5.0)
-        # The run is over: every child should now exit by itself.
-        await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
-        exit_codes.update({c.name: c.proc.returncode for c in children})
-    finally:
-        await _end_children(children)
-        tap_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await tap_task
-        await bus.close()
+    waits: list[asyncio.Future[Any]] = []
+    async with _tapped(tap, opening):
+        try:
+            children.append(await _spawn("sim", "-m", "sim", *common))
+            for i in range(scenario.robots):
+                children.append(await _spawn(f"agent {i}", "-m", "agents", "--id", str(i), *common))
+            sim, agents = children[0], children[1:]
+            watchers = [asyncio.create_task(_report_exit(c)) for c in agents]
+            sim_exit = asyncio.create_task(sim.proc.wait())
+            finals = asyncio.create_task(tap.finals.wait())
+            waits = [*watchers, sim_exit, finals]
+            await asyncio.wait({sim_exit, finals}, return_when=asyncio.FIRST_COMPLETED)
+            if sim_exit.done() and sim_exit.result() != 0:
+                raise RunError(f"the sim exited with code {sim_exit.result()}")
+            if not finals.done():
+                await _await_finals(tap, 5.0)
+            # The run is over: every child should now exit by itself.
+            await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
+            exit_codes.update({c.name: c.proc.returncode for c in children})
+        finally:
+            await _end_children(children)
+            await _cancel(*waits)
 
 
 async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
     """Observe a swarm whose processes run elsewhere; fail if it never starts or stalls."""
     if not opts.connect:
         raise RunError("--external needs --connect ENDPOINT of the swarm's router")
-    bus = await ZenohBus.open("client", connect=opts.connect)
-    (opts.out_dir / "scenario.json").write_bytes(encode_scenario(scenario))
-    tap_task = tap.subscribe(bus)
-    print(
-        f"swarm: waiting for swarm id {keys.swarm_id!r} on {', '.join(opts.connect)}",
-        file=sys.stderr,
-        flush=True,
-    )
-    try:
+    async with _tapped(tap, ZenohBus.open("client", connect=opts.connect)):
+        print(
+            f"swarm: waiting for swarm id {keys.swarm_id!r} on {', '.join(opts.connect)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        start_wait = scenario.clock.start_timeout_s + 30.0
         try:
-            await asyncio.wait_for(tap.started.wait(), scenario.clock.start_timeout_s + 30.0)
+            await asyncio.wait_for(tap.started.wait(), start_wait)
         except TimeoutError:
             raise RunError(
-                f"no sim started swarm {keys.swarm_id!r} within "
-                f"{scenario.clock.start_timeout_s + 30.0:.0f} s"
+                f"no sim started swarm {keys.swarm_id!r} within {start_wait:.0f} s"
             ) from None
         if tap.started_frames != scenario.frames:
             raise RunError(
@@ -269,8 +283,3 @@ async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptio
             if not tap.ended.is_set() and tap.frames_seen == seen:
                 raise RunError(f"the swarm went silent for {stall:.0f} s")
         await _await_finals(tap, 10.0)
-    finally:
-        tap_task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await tap_task
-        await bus.close()

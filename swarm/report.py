@@ -93,9 +93,12 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
             "frames_recorded": int(seen.sum()),
             "frames": frames,
             "invalid_messages_at_tap": tap.invalid,
+            "tap_overflowed": tap.overflowed,
             "sim_dropped_messages": report.dropped_messages if report else None,
             "deadline_misses": int(sum(report.deadline_misses)) if report else None,
             "sim_wall_s": round(report.wall_s, 3) if report else None,
+            "sim_behind_max_s": round(report.behind_max_s, 4) if report else None,
+            "command_delay_max_s": round(report.delay_max_s, 4) if report else None,
             "wall_s": round(wall_s, 3),
         },
     }

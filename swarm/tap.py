@@ -10,9 +10,10 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 
+import msgspec
 import numpy as np
 
-from protocol.bus import Bus, Sample
+from protocol.bus import Bus, Sample, Subscription
 from protocol.codec import decoder
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentStatus, Message, SimEvent, SimReport, StateBroadcast, Truth
@@ -49,7 +50,7 @@ class Tap:
         self.finals = asyncio.Event()
         self.on_truth: Callable[[int], None] | None = None
         self._decode = decoder(Message).decode
-        self._state_prefix = keys.state("")[: -len("/state")]
+        self._subs: list[Subscription[Sample]] = []
 
     def consume(self, sample: Sample) -> None:
         """Account for one sample."""
@@ -64,7 +65,7 @@ class Tap:
             return
         try:
             msg = self._decode(sample.payload)
-        except Exception:  # msgspec.DecodeError / ValidationError: counted, never raised
+        except msgspec.DecodeError:  # ValidationError included: counted, never raised
             self.invalid += 1
             return
         match msg:
@@ -103,9 +104,15 @@ class Tap:
         if self.report is not None and all(i in self.status and self.status[i].final for i in live):
             self.finals.set()
 
+    @property
+    def overflowed(self) -> int:
+        """Samples lost because the tap fell behind (its counts are then too low)."""
+        return sum(s.overflowed for s in self._subs)
+
     def subscribe(self, bus: Bus) -> asyncio.Task[None]:
         """Start consuming now (subscription declared before this returns)."""
         sub = bus.subscribe(self.keys.everything)
+        self._subs.append(sub)
 
         async def loop() -> None:
             try:

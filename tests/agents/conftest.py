@@ -164,6 +164,7 @@ class Loop:
                 out.append(None)
                 continue
             st = b.step(self.frame(i))
+            assert st is not None  # frames here always move on
             out.append(st)
             u[i] = st.command.u
             if st.broadcast is not None:

@@ -117,7 +117,7 @@ def test_leader_enters_and_leaves_avoidance_with_bounded_switches_section_4(
     the followers switch with it on its broadcast mode; every count is bounded."""
     lp, clearance = _obstacle_run(loop, scen)
     lead = lp.brains[0]
-    hist = lead.supervisor.history
+    hist = lead.supervisor.log
     assert [w.new for w in hist][:2] == ["behaviour", "leader_follower"]
     assert 2 <= lead.mode_switches <= 4
     assert lead.mode == "leader_follower"
@@ -126,7 +126,7 @@ def test_leader_enters_and_leaves_avoidance_with_bounded_switches_section_4(
     assert peak > 0.5  # it did leave the path to go round
     assert lp.errors()[0] < 0.1  # and came back to the same task
     for b in lp.brains[1:]:
-        assert "behaviour" in [w.new for w in b.supervisor.history]
+        assert "behaviour" in [w.new for w in b.supervisor.log]
         assert b.mode_switches <= 4 and b.mode == "leader_follower"
     # Every switch was broadcast at once, carrying the new mode.
     for w in hist:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.estimation import RangeEkf, module_offsets
+from agents.estimation import RangeEkf
+from protocol.robot import module_offsets
 
 ANCHORS = np.array([[-8.0, -8.0], [8.0, -8.0], [8.0, 8.0], [-8.0, 8.0]])
 L0 = 0.3

@@ -56,14 +56,14 @@ def test_min_dwell_delays_a_non_urgent_switch_section_3() -> None:
 @given(st.lists(st.floats(0.2, 4.0), min_size=10, max_size=400))
 def test_switches_are_bounded_on_any_obstacle_signal_section_3(ds: list[float]) -> None:
     """§3: whatever the lidar says, at most one exit per dwell time (and one entry each)."""
-    s = _sup(min_dwell_s=2.0)
+    s = _sup(min_dwell_s=2.0, log_size=1024)  # keeps every switch of the run
     h = 0.1
     for k, d in enumerate(ds):
         s.update(_lead(k * h, d))
     horizon = len(ds) * h
     assert s.switches <= 2 * (math.floor(horizon / 2.0) + 1)
-    exits = [w for w in s.history if w.new == "leader_follower"]
-    entries = {w.t: w for w in s.history if w.new == "behaviour"}
+    exits = [w for w in s.log if w.new == "leader_follower"]
+    entries = {w.t: w for w in s.log if w.new == "behaviour"}
     for w in exits:  # every exit comes at least a dwell after the entry before it
         before = [t for t in entries if t < w.t]
         assert w.t - max(before) >= 2.0 - 1e-9

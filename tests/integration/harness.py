@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import signal
 import subprocess
 import sys
 import time
@@ -60,3 +61,37 @@ def run_swarm(out: Path, *args: str, timeout: float = 180) -> dict[str, Any]:
     assert "state messages" in proc.stdout  # the table was printed
     summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
     return summary
+
+
+def start_run(out: Path, swarm_id: str, *args: str) -> subprocess.Popen[str]:
+    """Start ``swarm run ARGS`` in the background, with its output captured."""
+    return subprocess.Popen(
+        [*SWARM, "run", *args, "--swarm-id", swarm_id, "--out", str(out)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_progress(proc: subprocess.Popen[str], percent: int) -> None:
+    """Read the run's stderr until its progress line for ``percent`` (not a terminal:
+    one line per 10% of the frames)."""
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if line.startswith(f"progress: {percent:3d}%"):
+            return
+    raise AssertionError(f"the run ended before {percent}% (exit code {proc.wait()})")
+
+
+def kill_agent(swarm_id: str, robot: int) -> None:
+    """SIGKILL robot ``robot``'s agent process."""
+    pids = [pid for pid, cmd in processes_with(swarm_id) if f" --id {robot} " in cmd + " "]
+    assert len(pids) == 1, pids
+    os.kill(pids[0], signal.SIGKILL)
+
+
+def stop(proc: subprocess.Popen[str]) -> None:
+    """Kill a process if it still runs and reap it (closing its pipes)."""
+    proc.kill()
+    proc.communicate()

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 from pathlib import Path
 
-from harness import SWARM, new_swarm_id, processes_with, run_swarm
+from harness import kill_agent, new_swarm_id, run_swarm, start_run, stop, wait_progress
 
 
 def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Path) -> None:
@@ -26,33 +23,10 @@ def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Pa
 
 def test_followers_go_leaderless_when_the_leader_is_lost(tmp_path: Path) -> None:
     sid = new_swarm_id()
-    proc = subprocess.Popen(
-        [
-            *SWARM,
-            "run",
-            "circle",
-            "--duration",
-            "10",
-            "--clock",
-            "realtime",
-            "--swarm-id",
-            sid,
-            "--out",
-            str(tmp_path),
-        ],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = start_run(tmp_path, sid, "circle", "--duration", "10", "--clock", "realtime")
     try:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            if line.startswith("progress:  20%"):
-                break
-        leader = [pid for pid, cmd in processes_with(sid) if "--id 0 " in cmd + " "]
-        assert len(leader) == 1
-        os.kill(leader[0], signal.SIGKILL)
+        wait_progress(proc, 20)
+        kill_agent(sid, 0)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         s = json.loads((tmp_path / "summary.json").read_text())
@@ -66,5 +40,4 @@ def test_followers_go_leaderless_when_the_leader_is_lost(tmp_path: Path) -> None
             # They kept tracking the reference instead of stalling.
             assert r["rmse_m"] < 0.5, r
     finally:
-        proc.kill()
-        proc.communicate()
+        stop(proc)

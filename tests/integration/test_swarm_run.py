@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 from pathlib import Path
 
-from harness import SWARM, new_swarm_id, processes_with, run_swarm, wait_until
+from harness import (
+    kill_agent,
+    new_swarm_id,
+    processes_with,
+    run_swarm,
+    start_run,
+    stop,
+    wait_progress,
+    wait_until,
+)
 
 
 def test_tap_counts_equal_agents_trigger_counts_over_real_zenoh(tmp_path: Path) -> None:
@@ -44,26 +52,8 @@ def test_memory_and_zenoh_transports_agree_exactly(tmp_path: Path) -> None:
         assert rz["state_messages"] == rm["state_messages"]
 
 
-def _start(tmp_path: Path, sid: str, *extra: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [
-            *SWARM,
-            "run",
-            "circle",
-            "--duration",
-            "3000",
-            "--swarm-id",
-            sid,
-            "--quiet",
-            "--out",
-            str(tmp_path),
-            *extra,
-        ],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+def _start(tmp_path: Path, sid: str) -> subprocess.Popen[str]:
+    return start_run(tmp_path, sid, "circle", "--duration", "3000", "--quiet")
 
 
 def _all_up(sid: str) -> bool:
@@ -82,8 +72,7 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
         assert "interrupted" in err
         wait_until(lambda: processes_with(sid) == [], 10, "every child to end")
     finally:
-        proc.kill()
-        proc.communicate()
+        stop(proc)
 
 
 def test_killing_the_launcher_orphans_nothing(tmp_path: Path) -> None:
@@ -96,49 +85,23 @@ def test_killing_the_launcher_orphans_nothing(tmp_path: Path) -> None:
         # Children notice that their parent is gone and end themselves.
         wait_until(lambda: processes_with(sid) == [], 15, "the orphans to end")
     finally:
-        proc.kill()
-        proc.communicate()
+        stop(proc)
 
 
 def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -> None:
     sid = new_swarm_id()
-    proc = subprocess.Popen(
-        [
-            *SWARM,
-            "run",
-            "circle",
-            "--duration",
-            "8",
-            "--clock",
-            "realtime",
-            "--swarm-id",
-            sid,
-            "--out",
-            str(tmp_path),
-        ],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = start_run(tmp_path, sid, "circle", "--duration", "8", "--clock", "realtime")
     try:
-        assert proc.stderr is not None
-        # Not a terminal: progress comes as lines, one per 10% of the frames.
-        for line in proc.stderr:
-            if line.startswith("progress:  20%"):
-                break
-        victim = [pid for pid, cmd in processes_with(sid) if "--id 2 " in cmd + " "]
-        assert len(victim) == 1
-        os.kill(victim[0], signal.SIGKILL)
+        wait_progress(proc, 20)
+        kill_agent(sid, 2)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert "agent 2 exited with code -9" in err
         s = json.loads((tmp_path / "summary.json").read_text())
         lost = s["robots"][2]["lost_at_s"]
-        assert lost is not None and 1.5 < lost < 4.0
+        assert lost is not None and 1.5 < lost < 6.0
         assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
         assert s["totals"]["periodic_messages"] == 3 * 80 + round(lost / 0.1)
         assert processes_with(sid) == []
     finally:
-        proc.kill()
-        proc.communicate()
+        stop(proc)

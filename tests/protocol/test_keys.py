@@ -45,3 +45,5 @@ def test_robot_of() -> None:
     assert robot_of("swarm/v1/x/robot/12/state") == 12
     assert robot_of("swarm/v1/x/sim/truth") is None
     assert robot_of("swarm/v1/x/robot/abc/state") is None
+    assert robot_of("swarm/v1/robot/robot/3/alive") == 3  # a swarm id named "robot"
+    assert robot_of("swarm/v1/x/robot/-1/state") is None

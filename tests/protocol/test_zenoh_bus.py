@@ -33,7 +33,10 @@ async def test_publish_subscribe_in_order_across_sessions(router: str) -> None:
     b = await ZenohBus.open("client", connect=[router])
     try:
         sub = a.subscribe("t/*/x", "t/clock")
-        await asyncio.sleep(0.2)  # subscriber declaration reaches the router
+        # As the agents do: a token declared after the subscriber tells the publisher
+        # that the router knows the subscriber.
+        a.declare_token("t/ready")
+        await _events(b.watch_liveliness("t/ready"), 1)
         for i in range(200):
             b.publish(f"t/{i % 3}/x", i.to_bytes(2, "big"))
             if i % 50 == 0:

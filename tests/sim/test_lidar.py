@@ -172,11 +172,13 @@ def test_world_scans_only_carriers_and_frames_carry_it() -> None:
         formation={"offsets": [(0.0, 0.0), (-1.0, 0.0), (-2.0, 0.0)], "initial_error_m": 0.0},
         path={"kind": "line", "center": (0.0, 0.0)},
         obstacles=[{"kind": "circle", "center": (2.0, 0.0), "radius": 0.5}],
-        lidar={"carriers": [0, 7], "rays": 8, "sigma_m": 0.0},
+        lidar={"carriers": [0], "rays": 8, "sigma_m": 0.0},
     )
     w = World(sc, np.random.default_rng(0))
     b = w.sense(0.0)
     assert b.lidar_robots.tolist() == [0]
+    with pytest.raises(msgspec.ValidationError, match="carriers"):
+        scenario(robots=3, lidar={"carriers": [0, 7]})  # refused, not ignored
     frames = sensor_frames(b, 0, [0, 1, 2])
     assert frames[1].lidar is None and frames[2].lidar is None
     scan0 = frames[0].lidar

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
 from protocol.paths import path_reference
-from protocol.scenario import ScenarioError, builtin_names, decode_scenario, load_scenario
+from protocol.scenario import (
+    Scenario,
+    ScenarioError,
+    builtin_names,
+    decode_scenario,
+    load_scenario,
+)
 from sim.world import World
 
 BASE = 'name = "t"\n'
@@ -99,3 +106,67 @@ def test_obstacle_is_on_the_leaders_path_and_its_lidar_sees_it() -> None:
     first = next(k for k, d in enumerate(seen) if d < safety)
     assert 10.0 < first * 10 * sc.period_s < sc.duration_s / 2  # after the warm-up
     assert min(seen) < 0.5 * safety
+
+
+def test_builtin_sine_is_y_equals_sin_x_in_world_coordinates() -> None:
+    sc = load_scenario("sine")
+    t = np.arange(0.0, sc.duration_s, sc.period_s)
+    ref = path_reference(sc.path, t)
+    x, y = ref.position[:, 0], ref.position[:, 1]
+    np.testing.assert_allclose(y, np.sin(x), atol=1e-12)
+    np.testing.assert_allclose(ref.velocity[:, 0], sc.path.speed)
+    np.testing.assert_allclose(ref.velocity[:, 1], sc.path.speed * np.cos(x), atol=1e-12)
+    lo_x, _, hi_x, _ = sc.arena.bounds
+    assert lo_x < x.min() and x.max() < hi_x
+
+
+def _bad_value(value: object, bad: float) -> object:
+    """``value`` with its first float replaced by ``bad`` (None if it holds no float)."""
+    if isinstance(value, float):
+        return bad
+    if isinstance(value, tuple) and value and isinstance(value[0], float):
+        return (bad, *value[1:])
+    return None
+
+
+def _toml(value: object) -> str:
+    if isinstance(value, float):
+        return "nan" if value != value else ("inf" if value > 0 else "-inf")
+    if isinstance(value, (tuple, list)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
+#: the sections owned by the simulator, with what a field needs to be read at all
+SIM_SECTIONS = {
+    "arena": "",
+    "obstacles": 'kind = "polygon"\n',
+    "lidar": "",
+    "path": 'kind = "waypoints"\n',
+    "uwb": "",
+    "odometry": "",
+    "dynamics": "",
+    "clock": "",
+}
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+@pytest.mark.parametrize("section", sorted(SIM_SECTIONS))
+def test_sim_sections_refuse_nan_and_infinity_everywhere(section: str, bad: float) -> None:
+    field = next(f for f in msgspec.structs.fields(Scenario) if f.name == section)
+    spec_type = field.type.__args__[0] if section == "obstacles" else field.type
+    default = spec_type()
+    checked = 0
+    for f in msgspec.structs.fields(spec_type):
+        value = getattr(default, f.name)
+        if f.name in ("points", "anchors"):  # a list of points: one bad coordinate in it
+            value, pre = [(bad, 0.0), (1.0, 0.0), (0.0, 1.0)], SIM_SECTIONS[section]
+        else:
+            value, pre = _bad_value(value, bad), ""
+        if value is None:
+            continue
+        head = f"[[{section}]]" if section == "obstacles" else f"[{section}]"
+        msg = _refused(f"{head}\n{pre}{f.name} = {_toml(value)}\n")
+        assert section in msg and f.name in msg, msg
+        checked += 1
+    assert checked >= 2

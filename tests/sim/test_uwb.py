@@ -8,6 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from protocol.robot import module_offsets
 from protocol.scenario import ObstacleSpec, Scenario, UwbSpec
 from sim.obstacles import Obstacles
 from sim.uwb import bernoulli, corrupt, gaussian, range_anchors, range_robots
@@ -162,10 +163,11 @@ def test_world_sense_respects_dropout_and_offsets() -> None:
     m2, p2, pm2, r2 = b.robot_ranges_of(int(peer[0]))
     k = np.flatnonzero((p2 == 3) & (m2 == peer_mod[0]) & (pm2 == mod[0]))
     assert r2[k[0]] == r[0]  # one two-way exchange, shared
-    dense = b.dense_anchor_ranges(2)
-    assert dense.shape == (30, 2, 2)
+    # Robot 5's anchor view: its rows of the batch, both modules, NaN (dropouts) left out.
+    mine = b.anchors.ranges[b.anchors.robot == 5]
+    assert mine.shape == (2, 2)
     _, _, ar = b.anchor_ranges_of(5)
-    np.testing.assert_array_equal(np.sort(ar), np.sort(dense[5][np.isfinite(dense[5])]))
+    np.testing.assert_array_equal(np.sort(ar), np.sort(mine[np.isfinite(mine)]))
 
 
 def test_world_range_statistics_end_to_end() -> None:
@@ -180,10 +182,8 @@ def test_world_range_statistics_end_to_end() -> None:
             "dropout_probability": 0.1,
         },
     )
-    from sim.world import module_positions
-
     w = World(sc, np.random.default_rng(11))
-    mods = module_positions(w.p, w.heading, sc.uwb.baseline_m)
+    mods = w.p[:, None, :] + module_offsets(w.heading, sc.uwb.baseline_m)
     true = np.linalg.norm(mods[0][:, None, :] - mods[1][None, :, :], axis=-1)  # (2, 2)
     frames = 4_000
     got = np.stack([w.sense(0.1 * k).robot.ranges[:, :, 0] for k in range(frames)])
@@ -198,7 +198,7 @@ def test_world_range_statistics_end_to_end() -> None:
     # on a run without NLOS.
     sc0 = msgspec.structs.replace(sc, uwb=UwbSpec(sigma_m=0.1))
     w0 = World(sc0, np.random.default_rng(12))
-    mods0 = module_positions(w0.p, w0.heading, 0.3)
+    mods0 = w0.p[:, None, :] + module_offsets(w0.heading, 0.3)
     true0 = np.linalg.norm(mods0[0][:, None, :] - mods0[1][None, :, :], axis=-1)
     e0 = np.stack([w0.sense(0.0).robot.ranges[:, :, 0] for _ in range(frames)]) - true0
     assert abs(e0.std() - 0.1) < 5 * 0.1 / math.sqrt(2 * e0.size)

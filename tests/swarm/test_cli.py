@@ -28,6 +28,10 @@ def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--robots", "0"])
     assert main(["run", "--transport", "memory", "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert main(["run", "--trigger", "periodic", "--rule", "paper"]) == 2
+    for bad in ("inf", "nan", "-1"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["run", "--duration", bad])
 
 
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
