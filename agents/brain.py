@@ -53,7 +53,7 @@ from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
 from agents.supervisor import Situation, Supervisor, Switch
-from agents.topology import edge_weights
+from agents.topology import cap_total_weight, edge_weights
 from agents.trigger import TriggerInput, make_trigger
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import Reference, formation_reference
@@ -559,9 +559,10 @@ class Brain:
                 leader = self._shrunk(self._peer(st, 0.0, d), st.sigma_x)
             elif d <= ctl.comm_range_m:
                 cands.append((j, st, d))
-        w = (
+        w = cap_total_weight(
             edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
-            * ctl.neighbour_weight
+            * ctl.neighbour_weight,
+            ctl.max_neighbour_weight,
         )
         nb = [self._peer(st, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
         return [p for p in nb if p.weight > 0.0], leader

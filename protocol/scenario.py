@@ -227,6 +227,8 @@ class ControlSpec(_Spec, frozen=True):
     k2: Pos = 1.8  #: velocity gain [1/s]
     pinning: NonNeg = 1.0  #: c_i0, weight of the reference (pinning) term
     neighbour_weight: NonNeg = 0.25  #: a_ij for neighbours within comm range
+    #: cap on Σ_j a_ij: with many neighbours each a_ij shrinks (agents/topology.py)
+    max_neighbour_weight: NonNeg = 0.75
     comm_range_m: Pos = 30.0  #: neighbours N_i(t): robots within this distance [m]
     weighting: Literal["binary", "distance"] = "binary"  #: a_ij(t): constant, or tapered by range
     delay_s: NonNeg = 0.0  #: τ of eq. (11), 0 <= τ <= period_s: a simulated control delay [s]
@@ -457,14 +459,14 @@ def encode_scenario(scenario: Scenario) -> bytes:
 def resize(scenario: Scenario, robots: int) -> Scenario:
     """The scenario with ``robots`` robots, generating offsets beyond the given ones.
 
-    Extra followers are placed on a square grid behind the leader at
-    ``formation.spacing_m``, skipping places already taken.
+    Extra followers are placed on a square grid of pitch ``formation.spacing_m`` around
+    the leader, behind it first, on grid points at least ``spacing_m`` from every offset
+    already placed (the given ones need not lie on the grid).
     """
     if robots < 1:
         raise ScenarioError(f"--robots must be >= 1, got {robots}")
     offsets = list(scenario.formation.offsets)
     s = scenario.formation.spacing_m
-    taken = {(round(x / s), round(y / s)) for x, y in offsets}
     ring = 1
     while len(offsets) < robots:
         cells = [
@@ -475,12 +477,12 @@ def resize(scenario: Scenario, robots: int) -> Scenario:
         ]
         # Behind the leader first (negative x), then sideways, then ahead.
         cells.sort(key=lambda c: (c[0], abs(c[1]), c[1]))
-        for c in cells:
+        for gx, gy in cells:
             if len(offsets) >= robots:
                 break
-            if c not in taken:
-                taken.add(c)
-                offsets.append((c[0] * s, c[1] * s))
+            p = (gx * s, gy * s)
+            if all(math.dist(p, q) >= s - 1e-9 for q in offsets):
+                offsets.append(p)
         ring += 1
     formation = msgspec.structs.replace(scenario.formation, offsets=offsets[: max(robots, 1)])
     return msgspec.structs.replace(scenario, robots=robots, formation=formation)

@@ -459,3 +459,16 @@ def test_edge_weights_one_row_of_the_adjacency_eq_9() -> None:
     assert edge_weights(np.array([np.nan, np.inf]), 10.0).tolist() == [0.0, 0.0]
     with pytest.raises(ValueError, match="unknown weight"):
         edge_weights(np.ones(1), 1.0, "x")  # type: ignore[arg-type]
+
+
+def test_cap_total_weight_shrinks_only_above_the_cap() -> None:
+    from agents.topology import cap_total_weight
+
+    w = np.full(3, 0.25)
+    np.testing.assert_array_equal(cap_total_weight(w, 0.75), w)  # 4 robots: untouched
+    many = cap_total_weight(np.full(19, 0.25), 0.75)
+    assert many.sum() == pytest.approx(0.75)
+    np.testing.assert_allclose(many, 0.75 / 19)
+    assert cap_total_weight(np.zeros(0), 0.75).shape == (0,)
+    with pytest.raises(ValueError, match="total"):
+        cap_total_weight(w, -1.0)

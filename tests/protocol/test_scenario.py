@@ -1,3 +1,4 @@
+import math
 from pathlib import Path
 
 import msgspec
@@ -80,6 +81,15 @@ def test_resize_generates_distinct_offsets_and_keeps_the_given_ones() -> None:
     assert big.robots == 30 and len(big.formation.offsets) == 30
     assert big.formation.offsets[:4] == sc.formation.offsets
     assert len(set(big.formation.offsets)) == 30
+    # Every generated place keeps the spacing from every other, given ones included.
+    pts = big.formation.offsets
+    gaps = [
+        math.dist(p, q)
+        for i, p in enumerate(pts)
+        for q in pts[i + 1 :]
+        if i >= 4 or pts.index(q) >= 4
+    ]
+    assert min(gaps) >= sc.formation.spacing_m - 1e-9
     # Still a valid scenario.
     assert msgspec.convert(msgspec.to_builtins(big), type(sc)) == big
     assert resize(sc, 2).formation.offsets == sc.formation.offsets[:2]
