@@ -24,6 +24,7 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/swarm bench sim --out runs/bench
+	$(BIN)/swarm bench comm --out runs/bench-comm
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

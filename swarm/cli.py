@@ -111,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser(
         "bench",
-        help="benchmarks: `swarm bench sim` times one world step from 10 to 10,000 robots",
+        help="benchmarks: `sim` times one world step from 10 to 10,000 robots; `comm` "
+        "compares event-triggered and periodic state traffic",
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
@@ -142,6 +143,33 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="S",
         help="time each size for at least this long [s] (and at least 10 steps)",
+    )
+
+    bench_comm = bench_sub.add_parser(
+        "comm",
+        help="state traffic and tracking error, event-triggered against periodic",
+        description="Run the scenario event-triggered and periodic for each swarm size (same "
+        "seed), as real processes over zenoh by default, and print the state messages and "
+        "bytes the tap counted, their ratio, and the follower RMSE of both. Writes "
+        'DIR/comm.json ({"rows": [...]}) and each run\'s summary under DIR.',
+    )
+    bench_comm.add_argument(
+        "scenario", nargs="?", default="circle", metavar="SCENARIO", help="default: circle"
+    )
+    bench_comm.add_argument(
+        "--robots",
+        type=_positive_int,
+        nargs="+",
+        default=[4, 10, 20],
+        metavar="N",
+        help="swarm sizes (default: 4 10 20)",
+    )
+    bench_comm.add_argument(
+        "--duration", type=_positive_float, default=30.0, metavar="S", help="run length [s]"
+    )
+    bench_comm.add_argument("--transport", choices=["zenoh", "memory"], default="zenoh")
+    bench_comm.add_argument(
+        "--out", type=Path, default=Path("runs/bench-comm"), metavar="DIR", help="output directory"
     )
 
     router = sub.add_parser(
@@ -230,6 +258,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_comm(args: argparse.Namespace) -> int:
+    from swarm.bandwidth import compare
+
+    try:
+        scenario = load_scenario(args.scenario)
+        rows = compare(scenario, list(args.robots), args.duration, args.out, args.transport)
+    except (ScenarioError, msgspec.ValidationError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except RunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    print(f"bench: {args.out / 'comm.json'} ({len(rows)} sizes)")
+    return 0
+
+
 def cmd_scenarios(_: argparse.Namespace) -> int:
     for name in builtin_names():
         sc = load_scenario(name)
@@ -255,12 +301,14 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_run(args)
     if args.command == "scenarios":
         return cmd_scenarios(args)
-    if args.command == "bench":
+    if args.command == "bench" and args.bench == "sim":
         from swarm.bench import run_bench
 
         path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
         print(f"bench: {path}")
         return 0
+    if args.command == "bench" and args.bench == "comm":
+        return cmd_bench_comm(args)
     if args.command == "router":
         return cmd_router(args)
     raise AssertionError(args.command)
