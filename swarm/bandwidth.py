@@ -17,6 +17,7 @@ import msgspec
 
 from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, run_swarm
+from swarm.report import write_summary
 
 __all__ = ["compare", "format_table"]
 
@@ -48,6 +49,7 @@ def compare(
             sc = _variant(scenario, n, duration_s, rule)
             opts = RunOptions(transport=transport, out_dir=out_dir / f"{n}-{rule}", progress=False)
             runs[rule] = asyncio.run(run_swarm(sc, opts))
+            write_summary(runs[rule], opts.out_dir)
         ev, pe = runs[event_rule]["totals"], runs["periodic"]["totals"]
         rows.append(
             {
