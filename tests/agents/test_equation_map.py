@@ -19,6 +19,7 @@ EQUATION_MAP: dict[str, list[str]] = {
         "test_uwb.py::test_paper_feedback_ccw_eqs_1_to_5",
         "test_uwb.py::test_relative_position_reproduces_c_both_sides",
         "test_uwb.py::test_theta_relation_to_bearing_from_centre",
+        "test_uwb.py::test_formation_error_from_ranges_is_invariant_under_translation_and_rotation",
     ],
     "(6)-(7)": ["test_uwb.py::test_paper_feedback_cw_eqs_6_7"],
     ">=3 modules": [

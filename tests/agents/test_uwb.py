@@ -566,3 +566,41 @@ def test_multilaterate_modules_skips_missing_ranges() -> None:
     assert_bad(multilaterate_modules(anchors, sparse, offsets, 0.1))
     with pytest.raises(ValueError):
         multilaterate_modules(anchors, ranges.T, offsets, 0.1)
+
+
+@given(
+    l0=baselines,
+    desired=st.tuples(forward, lateral),
+    actual=st.tuples(forward, lateral),
+    robot_xy=st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
+    psi=angles,
+    shift=st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
+    spin=angles,
+)
+def test_formation_error_from_ranges_is_invariant_under_translation_and_rotation(
+    l0: float,
+    desired: tuple[float, float],
+    actual: tuple[float, float],
+    robot_xy: tuple[float, float],
+    psi: float,
+    shift: tuple[float, float],
+    spin: float,
+) -> None:
+    """The formation error a robot measures from its two modules' ranges (eqs. (1)-(5):
+    where the neighbour's module is, against where the formation wants it) does not
+    change when the whole world is translated and rotated."""
+    c_body = np.array(actual)
+
+    def error(d: NDArray[np.float64], heading: float) -> float:
+        r = rot(heading)
+        c_w = d + r @ c_body
+        a = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, l0 / 2]))))
+        b = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, -l0 / 2]))))
+        x, y = relative_position(a, b, l0, front=True)
+        return math.hypot(x - desired[0], y - desired[1])
+
+    d0 = np.array(robot_xy)
+    e0 = error(d0, psi)
+    e1 = error(rot(spin) @ d0 + np.array(shift), psi + spin)
+    assert e0 == pytest.approx(math.dist(actual, desired), abs=1e-6)
+    assert e1 == pytest.approx(e0, abs=1e-6)
