@@ -46,6 +46,17 @@ def rot(psi: float) -> NDArray[np.float64]:
     return np.array([[c, -s], [s, c]])
 
 
+def module_ranges(
+    d: NDArray[np.float64], heading: float, l0: float, c_body: NDArray[np.float64]
+) -> tuple[float, float]:
+    """Ranges a = |AC|, b = |BC| for a robot at ``d`` with ``heading`` and C at ``c_body``."""
+    r = rot(heading)
+    c_w = d + r @ c_body
+    a = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, l0 / 2]))))
+    b = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, -l0 / 2]))))
+    return a, b
+
+
 # --------------------------------------------------------------------------------------
 # Exact body-frame position
 # --------------------------------------------------------------------------------------
@@ -108,13 +119,7 @@ def test_invariant_under_world_translation_and_rotation(
     c_body = np.array([fx if front else -fx, y])
 
     def body_fix(d: NDArray[np.float64], heading: float) -> tuple[float, float]:
-        r = rot(heading)
-        a_w = d + r @ np.array([0.0, l0 / 2])
-        b_w = d + r @ np.array([0.0, -l0 / 2])
-        c_w = d + r @ c_body
-        a = float(np.linalg.norm(c_w - a_w))
-        b = float(np.linalg.norm(c_w - b_w))
-        return relative_position(a, b, l0, front=front)
+        return relative_position(*module_ranges(d, heading, l0, c_body), l0, front=front)
 
     d0 = np.array(robot_xy)
     x0, y0 = body_fix(d0, psi)
@@ -592,11 +597,7 @@ def test_formation_error_from_ranges_is_invariant_under_translation_and_rotation
     c_body = np.array(actual)
 
     def error(d: NDArray[np.float64], heading: float) -> float:
-        r = rot(heading)
-        c_w = d + r @ c_body
-        a = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, l0 / 2]))))
-        b = float(np.linalg.norm(c_w - (d + r @ np.array([0.0, -l0 / 2]))))
-        x, y = relative_position(a, b, l0, front=True)
+        x, y = relative_position(*module_ranges(d, heading, l0, c_body), l0, front=True)
         return math.hypot(x - desired[0], y - desired[1])
 
     d0 = np.array(robot_xy)

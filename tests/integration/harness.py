@@ -95,3 +95,23 @@ def stop(proc: subprocess.Popen[str]) -> None:
     """Kill a process if it still runs and reap it (closing its pipes)."""
     proc.kill()
     proc.communicate()
+
+
+def kill_robot_mid_run(out: Path, robot: int, duration_s: float) -> tuple[dict[str, Any], str]:
+    """A realtime `swarm run circle` whose robot ``robot`` is SIGKILLed at 20% of the run.
+
+    Returns the summary and the run's stderr; asserts the run itself still succeeded and
+    left no process behind.
+    """
+    sid = new_swarm_id()
+    proc = start_run(out, sid, "circle", "--duration", str(duration_s), "--clock", "realtime")
+    try:
+        wait_progress(proc, 20)
+        kill_agent(sid, robot)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert processes_with(sid) == []
+        summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
+        return summary, err
+    finally:
+        stop(proc)

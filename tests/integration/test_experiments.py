@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from harness import kill_agent, new_swarm_id, run_swarm, start_run, stop, wait_progress
+from harness import kill_robot_mid_run, run_swarm
 
 
 def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Path) -> None:
@@ -22,22 +21,13 @@ def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Pa
 
 
 def test_followers_go_leaderless_when_the_leader_is_lost(tmp_path: Path) -> None:
-    sid = new_swarm_id()
-    proc = start_run(tmp_path, sid, "circle", "--duration", "10", "--clock", "realtime")
-    try:
-        wait_progress(proc, 20)
-        kill_agent(sid, 0)
-        _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0, err
-        s = json.loads((tmp_path / "summary.json").read_text())
-        assert s["robots"][0]["lost_at_s"] is not None
-        for r in s["robots"][1:]:
-            assert r["lost_at_s"] is None and r["final_status"], r
-            assert any(
-                "leader" in e and ("virtual_structure" in e or "new_leader" in e)
-                for e in r["switch_log"]
-            ), r["switch_log"]
-            # They kept tracking the reference instead of stalling.
-            assert r["rmse_m"] < 0.5, r
-    finally:
-        stop(proc)
+    s, _ = kill_robot_mid_run(tmp_path, 0, 10.0)
+    assert s["robots"][0]["lost_at_s"] is not None
+    for r in s["robots"][1:]:
+        assert r["lost_at_s"] is None and r["final_status"], r
+        assert any(
+            "leader" in e and ("virtual_structure" in e or "new_leader" in e)
+            for e in r["switch_log"]
+        ), r["switch_log"]
+        # They kept tracking the reference instead of stalling.
+        assert r["rmse_m"] < 0.5, r

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 from pathlib import Path
 
 from harness import (
-    kill_agent,
+    kill_robot_mid_run,
     new_swarm_id,
     processes_with,
     run_swarm,
     start_run,
     stop,
-    wait_progress,
     wait_until,
 )
 
@@ -89,19 +87,9 @@ def test_killing_the_launcher_orphans_nothing(tmp_path: Path) -> None:
 
 
 def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -> None:
-    sid = new_swarm_id()
-    proc = start_run(tmp_path, sid, "circle", "--duration", "8", "--clock", "realtime")
-    try:
-        wait_progress(proc, 20)
-        kill_agent(sid, 2)
-        _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0, err
-        assert "agent 2 exited with code -9" in err
-        s = json.loads((tmp_path / "summary.json").read_text())
-        lost = s["robots"][2]["lost_at_s"]
-        assert lost is not None and 1.5 < lost < 6.0
-        assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
-        assert s["totals"]["periodic_messages"] == 3 * 80 + round(lost / 0.1)
-        assert processes_with(sid) == []
-    finally:
-        stop(proc)
+    s, err = kill_robot_mid_run(tmp_path, 2, 8.0)
+    assert "agent 2 exited with code -9" in err
+    lost = s["robots"][2]["lost_at_s"]
+    assert lost is not None and 1.5 < lost < 6.0
+    assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
+    assert s["totals"]["periodic_messages"] == 3 * 80 + round(lost / 0.1)
