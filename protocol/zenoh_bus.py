@@ -14,6 +14,7 @@ import contextlib
 import json
 import socket
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -21,7 +22,10 @@ import zenoh
 
 from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
 
-__all__ = ["ZenohBus", "free_endpoint", "make_config"]
+__all__ = ["CLOSE_LINGER_S", "ZenohBus", "free_endpoint", "make_config"]
+
+#: [s] how long close() waits after the last publish before tearing the session down
+CLOSE_LINGER_S = 0.1
 
 
 def free_endpoint(host: str = "127.0.0.1") -> str:
@@ -88,6 +92,7 @@ class ZenohBus(Bus):
         self._tokens: list[_ZenohToken] = []
         self._inboxes: list[Inbox[Any]] = []
         self._closed = False
+        self._last_put = -float("inf")
 
     @classmethod
     async def open(
@@ -144,6 +149,7 @@ class ZenohBus(Bus):
                 )
                 self._publishers[key] = pub
             pub.put(payload)
+            self._last_put = time.monotonic()
         except zenoh.ZError as exc:
             raise BusError(f"publish on {key} failed: {exc}") from exc
 
@@ -207,6 +213,12 @@ class ZenohBus(Bus):
         if self._closed:
             return
         self._closed = True
+        # put() only queues. Once in about 40 suite runs two agents' final statuses, sent
+        # just before their processes closed the session, never reached the tap; a close
+        # racing the transmit queue is the suspect. Give the transport a moment to drain.
+        linger = CLOSE_LINGER_S - (time.monotonic() - self._last_put)
+        if linger > 0:
+            await asyncio.sleep(linger)
         for inbox in self._inboxes:
             inbox.close()
         for tok in self._tokens:

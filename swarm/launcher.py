@@ -36,6 +36,8 @@ from swarm.tap import Tap
 
 __all__ = ["Progress", "RunError", "RunOptions", "run_swarm"]
 
+#: wall seconds to wait for every agent's final status once the sim has ended the run
+FINALS_WAIT_S = 15.0
 #: wall seconds to wait for the children to finish after the sim's end of run
 EXIT_GRACE_S = 15.0
 
@@ -130,8 +132,11 @@ async def _await_finals(tap: Tap, timeout: float) -> None:
         await asyncio.wait_for(tap.finals.wait(), timeout)
     except TimeoutError:
         missing = [i for i in range(tap.n) if not (i in tap.status and tap.status[i].final)]
+        last = {i: tap.status[i].frame for i in missing if i in tap.status}
         raise RunError(
-            f"the run ended but robots {missing} sent no final status within {timeout:.0f} s"
+            f"the run ended but robots {missing} sent no final status within {timeout:.0f} s "
+            f"(sim report {'received' if tap.report else 'missing'}; "
+            f"last status frame per robot {last})"
         ) from None
 
 
@@ -147,7 +152,7 @@ async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap) -> None:
     try:
         await sim
         await asyncio.gather(*agents)
-        await _await_finals(tap, 5.0)
+        await _await_finals(tap, FINALS_WAIT_S)
     finally:
         await _cancel(sim, *agents, tap_task)
         for bus in buses:
@@ -244,7 +249,7 @@ async def _run_zenoh(
             if sim_exit.done() and sim_exit.result() != 0:
                 raise RunError(f"the sim exited with code {sim_exit.result()}")
             if not finals.done():
-                await _await_finals(tap, 5.0)
+                await _await_finals(tap, FINALS_WAIT_S)
             # The run is over: every child should now exit by itself.
             await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
             exit_codes.update({c.name: c.proc.returncode for c in children})
