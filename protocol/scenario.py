@@ -170,7 +170,9 @@ class UwbSpec(_Spec, frozen=True):
     Each robot carries two modules, A at body (0, +l0/2) and B at (0, -l0/2) (Fig. 1).
     Every module ranges every module of every other robot within ``max_range_m`` and
     every anchor within it. One measured range of a module pair is
-    ``|true + N(0, σ²) + NLOS bias|``, or a uniform outlier, or nothing (dropout). A
+    ``|true + N(0, σ²) + NLOS bias|``, or a uniform outlier, or nothing (dropout). NLOS
+    comes independently per range (``nlos_probability``), through obstacles, and in
+    episodes per robot pair while a body blocks the link (``blockage_fraction``). A
     delivered robot-robot range carries the chip's NLOS flag (first-path vs receive
     power), right for a truly NLOS range with ``nlos_detection_probability`` and wrong
     for a line-of-sight one with ``nlos_false_alarm_probability``.
@@ -187,6 +189,10 @@ class UwbSpec(_Spec, frozen=True):
     #: chance the chip flags a truly NLOS range as likely NLOS (first-path power test)
     nlos_detection_probability: Prob = 0.0
     nlos_false_alarm_probability: Prob = 0.0  #: chance a line-of-sight range is flagged NLOS
+    #: share of the time a robot-robot link is blocked by a body (a person, another robot):
+    #: all four module ranges of the pair NLOS at once, in episodes (sim.uwb.LinkBlockage)
+    blockage_fraction: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.0
+    blockage_mean_s: Pos = 1.5  #: mean length of one blockage episode [s]
 
     def __post_init__(self) -> None:
         _check_finite(self)

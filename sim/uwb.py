@@ -15,6 +15,12 @@ obstacle (``obstacle_nlos``); with probability ``outlier_probability`` r is repl
 uniform draw in [0, max_range_m]; with probability ``dropout_probability``, or when
 d > max_range_m, there is no measurement (NaN).
 
+Link blockage (:class:`LinkBlockage`): a body between two robots (a person walking by or
+standing, another robot) makes all four module ranges of the pair NLOS at once, for as
+long as it stays. Each link is a two-state Markov chain, blocked ``blockage_fraction`` of
+the time in episodes of mean length ``blockage_mean_s``: the time-correlated NLOS that
+independent per-range draws cannot give.
+
 NLOS flag (:func:`nlos_flags`): a DW1000-class chip reports the first-path and total
 receive power; a large gap between them marks a likely NLOS range (Decawave APS006 Part
 3). The test is imperfect: a truly NLOS range is flagged with probability
@@ -38,6 +44,7 @@ from sim.obstacles import Obstacles, expand
 
 __all__ = [
     "AnchorRanges",
+    "LinkBlockage",
     "RobotRanges",
     "bernoulli",
     "corrupt",
@@ -195,6 +202,56 @@ def nlos_flags(
     return flags
 
 
+class LinkBlockage:
+    """Which robot-robot links a body blocks, frame by frame.
+
+    Parameters
+    ----------
+    spec : UwbSpec
+        ``blockage_fraction`` f and ``blockage_mean_s`` T.
+    period_s : float [s]
+        Frame period h.
+
+    Notes
+    -----
+    Per link, a two-state Markov chain stepped once per frame: a blocked link clears with
+    probability ``q = 1 - exp(-h / T)`` (episodes of mean length about T), a clear one
+    blocks with ``p = q f / (1 - f)``, so that the stationary blocked share is
+    ``p / (p + q) = f``. A link is stepped only in frames where its robots range each
+    other. Only the blocked links are stored (keys ``i * n + j``, i < j). With f = 0 no
+    random number is drawn, so scenarios without blockage keep their random stream.
+    """
+
+    def __init__(self, spec: UwbSpec, period_s: float) -> None:
+        f = spec.blockage_fraction
+        self.leave = -math.expm1(-period_s / spec.blockage_mean_s)
+        self.enter = self.leave * f / (1.0 - f)
+        self._blocked: IntArray = np.zeros(0, dtype=np.int64)
+
+    def step(self, keys: IntArray, rng: np.random.Generator) -> BoolArray:
+        """Advance the links ``keys`` by one frame; return which are blocked now.
+
+        Parameters
+        ----------
+        keys : (P,) int
+            This frame's ranging pairs, ``i * n + j``.
+        rng : np.random.Generator
+
+        Returns
+        -------
+        (P,) bool
+        """
+        if self.enter <= 0.0 or keys.shape[0] == 0:
+            return np.zeros(keys.shape[0], dtype=bool)
+        was = np.isin(keys, self._blocked, assume_unique=True)
+        u = rng.random(keys.shape[0])
+        now = np.where(was, u >= self.leave, u < self.enter)
+        # Links not ranged this frame keep their state.
+        kept = self._blocked[~np.isin(self._blocked, keys, assume_unique=True)]
+        self._blocked = np.union1d(kept, keys[now])
+        return now
+
+
 @dataclass(frozen=True)
 class RobotRanges:
     """Ranges between robot pairs, each pair once (module-major, contiguous per module pair).
@@ -301,6 +358,7 @@ def range_robots(
     obstacles: Obstacles | None = None,
     near: tuple[IntArray, IntArray] | None = None,
     tree: cKDTree | None = None,
+    blockage: LinkBlockage | None = None,
 ) -> RobotRanges:
     """Two-way ranges between the modules of every pair of active robots within range.
 
@@ -318,6 +376,8 @@ def range_robots(
         CSR of obstacles near each robot (see :func:`near_obstacles`); computed if None.
     tree : cKDTree, optional
         KD-tree of ``p[active]``; built if None.
+    blockage : LinkBlockage, optional
+        Stepped once here; a blocked pair's four module ranges are NLOS.
 
     Returns
     -------
@@ -367,6 +427,8 @@ def range_robots(
             end = np.stack([p[j4, 0] + sb * ox[j4], p[j4, 1] + sb * oy[j4]], axis=1)
             hit = obstacles.blocked(start, end, np.arange(4 * k), np.tile(obs, 4))
             nlos[((2 * ia + jb) * npair + s4)[hit]] = True
+    if blockage is not None:
+        nlos.reshape(4, npair)[:, blockage.step(pi * p.shape[0] + pj, rng)] = True
     meas, biased = corrupt_flagged(true.reshape(-1), spec, rng, nlos if nlos.any() else None)
     flags = nlos_flags(meas.shape[0], biased, spec, rng)
     return RobotRanges(

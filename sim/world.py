@@ -28,7 +28,14 @@ from sim.kinematics import (
 )
 from sim.lidar import ray_angles, scan
 from sim.obstacles import Obstacles
-from sim.uwb import AnchorRanges, RobotRanges, near_obstacles, range_anchors, range_robots
+from sim.uwb import (
+    AnchorRanges,
+    LinkBlockage,
+    RobotRanges,
+    near_obstacles,
+    range_anchors,
+    range_robots,
+)
 
 __all__ = ["SensorBatch", "World"]
 
@@ -164,6 +171,7 @@ class World:
         )
         self._anchor_tree = cKDTree(self.anchors) if len(self.anchors) else None
         self.obstacles = Obstacles(scenario.obstacles)
+        self.blockage = LinkBlockage(scenario.uwb, scenario.period_s)
         self.active = np.ones(n, dtype=bool)
         self.omni = OmniState.zeros(n, self.heading)
         self._jac = wheel_matrix(dyn.wheel_radius_m, dyn.wheel_base_m, dyn.wheel_angle_rad)
@@ -263,7 +271,7 @@ class World:
             whole = tree if idx.shape[0] == n else None
             near = near_obstacles(self.p, self.obstacles, uw, whole)
         if tree is not None:
-            rr = range_robots(self.p, self.heading, idx, uw, rng, obst, near, tree)
+            rr = range_robots(self.p, self.heading, idx, uw, rng, obst, near, tree, self.blockage)
         else:
             e = np.zeros(0, dtype=np.int64)
             rr = RobotRanges(e, e, np.zeros((0, 2, 2)), np.zeros((0, 2, 2), dtype=bool))

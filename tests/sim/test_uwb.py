@@ -11,7 +11,7 @@ import pytest
 from protocol.robot import module_offsets
 from protocol.scenario import ObstacleSpec, Scenario, UwbSpec
 from sim.obstacles import Obstacles
-from sim.uwb import bernoulli, corrupt, gaussian, range_anchors, range_robots
+from sim.uwb import LinkBlockage, bernoulli, corrupt, gaussian, range_anchors, range_robots
 from sim.world import World
 
 N = 200_000  # samples per statistic: standard errors well below the tolerances
@@ -203,3 +203,38 @@ def test_world_range_statistics_end_to_end() -> None:
     e0 = np.stack([w0.sense(0.0).robot.ranges[:, :, 0] for _ in range(frames)]) - true0
     assert abs(e0.std() - 0.1) < 5 * 0.1 / math.sqrt(2 * e0.size)
     assert abs(e0.mean()) < 5 * 0.1 / math.sqrt(e0.size)
+
+
+def test_link_blockage_share_and_episode_length() -> None:
+    """Stationary blocked share f and mean episode length T of the Markov chain."""
+    h, f, T = 0.1, 0.05, 1.5
+    blockage = LinkBlockage(UwbSpec(blockage_fraction=f, blockage_mean_s=T), h)
+    rng = np.random.default_rng(3)
+    keys = np.arange(200, dtype=np.int64)
+    frames = np.array([blockage.step(keys, rng) for _ in range(3000)])  # (K, links)
+    assert abs(frames.mean() - f) < 0.005
+    starts = (frames[1:] & ~frames[:-1]).sum()
+    mean_len_s = frames[1:].sum() / starts * h
+    # Discrete episodes last 1/q frames on average, q = 1 - exp(-h/T).
+    assert mean_len_s == pytest.approx(h / -math.expm1(-h / T), rel=0.1)
+
+
+def test_link_blockage_makes_all_module_ranges_of_a_pair_nlos() -> None:
+    p = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0], [2.0, 2.0]])
+    spec = UwbSpec(sigma_m=0.0, nlos_bias_m=0.5, blockage_fraction=0.5, blockage_mean_s=1.0)
+    blockage = LinkBlockage(spec, 0.1)
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(20):
+        rr = range_robots(p, np.zeros(4), np.arange(4), spec, rng, blockage=blockage)
+        per_pair = rr.nlos.reshape(4, -1)
+        assert (per_pair.all(axis=0) | ~per_pair.any(axis=0)).all()  # all four or none
+        seen += int(per_pair.all(axis=0).sum())
+    assert 0 < seen < 20 * 6
+
+
+def test_no_blockage_draws_nothing() -> None:
+    """Scenarios without blockage keep their random stream."""
+    rng = np.random.default_rng(5)
+    LinkBlockage(UwbSpec(), 0.1).step(np.arange(10, dtype=np.int64), rng)
+    assert rng.random() == np.random.default_rng(5).random()
