@@ -8,8 +8,9 @@ import json
 import math
 import os
 import sys
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
+from typing import TypeAlias
 
 import msgspec
 
@@ -28,7 +29,10 @@ from swarm.trigger_bench import (
     verdict,
 )
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
+
+#: what ``add_subparsers`` returns: add commands to it
+_Commands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
 def _positive_float(text: str) -> float:
@@ -97,7 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
         "simulated swarm (one process per robot) and measure what it sends.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_run(sub)
+    _add_scenarios(sub)
+    _add_experiment(sub)
+    _add_replay(sub)
+    _add_bench(sub)
+    _add_router(sub)
+    _add_secure(sub)
+    return parser
 
+
+def _add_run(sub: _Commands) -> None:
     run = sub.add_parser(
         "run",
         help="run a scenario: sim + one agent per robot, print a per-robot table",
@@ -106,6 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
         "state message and byte per robot from the bus. Prints a per-robot table and writes "
         "DIR/summary.json (and DIR/scenario.json, the resolved scenario).",
     )
+    _add_run_scenario(run)
+    _add_run_bus(run)
+    _add_run_output(run)
+    run.set_defaults(func=cmd_run)
+
+
+def _add_run_scenario(run: argparse.ArgumentParser) -> None:
+    """The scenario and the overrides of its settings."""
     run.add_argument(
         "scenario",
         nargs="?",
@@ -154,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: deterministic, faster than real time; realtime: wall clock "
         "(default: scenario's clock.mode)",
     )
+
+
+def _add_run_bus(run: argparse.ArgumentParser) -> None:
+    """Which bus the run uses and how it joins it."""
     run.add_argument(
         "--transport",
         choices=["zenoh", "memory"],
@@ -195,6 +221,10 @@ def build_parser() -> argparse.ArgumentParser:
         "default: $SWARM_CREDENTIALS)",
     )
     run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
+
+
+def _add_run_output(run: argparse.ArgumentParser) -> None:
+    """What the run writes and shows, and how its robots are hosted."""
     run.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: runs/SCENARIO)"
     )
@@ -213,8 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
         "then as many as keep about 16 agent processes)",
     )
 
-    sub.add_parser("scenarios", help="list the built-in scenarios")
 
+def _add_scenarios(sub: _Commands) -> None:
+    sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+
+
+def _add_experiment(sub: _Commands) -> None:
     experiment = sub.add_parser(
         "experiment",
         help="the paper's experiments (circle, sine, obstacle): tables beside Tables 1-3, "
@@ -240,7 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="run length [s] (default: the scenario's, 60 s)",
     )
     _add_transport(experiment)
+    experiment.set_defaults(func=cmd_experiment)
 
+
+def _add_replay(sub: _Commands) -> None:
     replay = sub.add_parser(
         "replay",
         help="recompute a run's summary from its run.mcap recording alone",
@@ -256,7 +293,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="where to write summary.json (default: RUN.mcap's directory + /replay)",
     )
+    replay.set_defaults(func=cmd_replay)
 
+
+def _add_bench(sub: _Commands) -> None:
     bench = sub.add_parser(
         "bench",
         help="benchmarks: `sim` (world step time), `bandwidth` (event-triggered against "
@@ -266,6 +306,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    for add in (
+        _add_bench_sim,
+        _add_bench_bandwidth,
+        _add_bench_transport,
+        _add_bench_latency,
+        _add_bench_trigger,
+        _add_bench_ablation,
+    ):
+        add(bench_sub)
+
+
+def _add_bench_sim(bench_sub: _Commands) -> None:
     bench_sim = bench_sub.add_parser(
         "sim",
         help="world step time (physics and all sensors) against the number of robots",
@@ -292,7 +344,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="time each size for at least this long [s] (and at least 10 steps)",
     )
+    bench_sim.set_defaults(func=cmd_bench_sim)
 
+
+def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     bench_bw = bench_sub.add_parser(
         "bandwidth",
         aliases=["comm"],
@@ -332,7 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
     )
     _add_out(bench_bw, "runs/bench-bandwidth")
+    bench_bw.set_defaults(func=cmd_bench_bandwidth)
 
+
+def _add_bench_transport(bench_sub: _Commands) -> None:
     bench_tr = bench_sub.add_parser(
         "transport",
         help="protocol layer (encode, bus, decode, asyncio) against raw zenoh, one run",
@@ -353,7 +411,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--repeats", type=_positive_int, default=3, help="alternate raw and protocol this often"
     )
     _add_out(bench_tr, "runs/bench-transport")
+    bench_tr.set_defaults(func=cmd_bench_transport)
 
+
+def _add_bench_latency(bench_sub: _Commands) -> None:
     bench_lat = bench_sub.add_parser(
         "latency",
         help="sensor frame to command on the realtime clock, 4 and 30 robots",
@@ -373,7 +434,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
     )
     _add_out(bench_lat, "runs/bench-latency")
+    bench_lat.set_defaults(func=cmd_bench_latency)
 
+
+def _add_bench_trigger(bench_sub: _Commands) -> None:
     bench_trig = bench_sub.add_parser(
         "trigger",
         help="trigger rules side by side: guarded, eq14, paper-literal (messages, RMSE)",
@@ -412,7 +476,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_transport(bench_trig)
     _add_out(bench_trig, "runs/bench-trigger")
+    bench_trig.set_defaults(func=cmd_bench_trigger)
 
+
+def _add_bench_ablation(bench_sub: _Commands) -> None:
     bench_abl = bench_sub.add_parser(
         "ablation",
         help="the supervisor switching against each formation algorithm pinned alone",
@@ -432,7 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench_abl.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: runs/ablation-SCENARIO)"
     )
+    bench_abl.set_defaults(func=cmd_bench_ablation)
 
+
+def _add_router(sub: _Commands) -> None:
     router = sub.add_parser(
         "router",
         help="run a zenoh router that swarms on several hosts join with --connect",
@@ -460,7 +530,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="resolve the config's relative paths (secrets/, certs/) against DIR (default: "
         "the config file's directory)",
     )
+    router.set_defaults(func=cmd_router)
 
+
+def _add_secure(sub: _Commands) -> None:
     secure = sub.add_parser(
         "secure",
         help="make a secured swarm's router config and credentials",
@@ -469,6 +542,11 @@ def build_parser() -> argparse.ArgumentParser:
         "deploy/certs.sh.",
     )
     secure_sub = secure.add_subparsers(dest="secure", required=True, metavar="WHAT")
+    _add_secure_config(secure_sub)
+    _add_secure_credentials(secure_sub)
+
+
+def _add_secure_config(secure_sub: _Commands) -> None:
     sec_config = secure_sub.add_parser(
         "config",
         help="write the router config (json5) for N robots",
@@ -479,6 +557,10 @@ def build_parser() -> argparse.ArgumentParser:
     sec_config.add_argument("--robots", type=_positive_int, default=4, help="default: 4")
     sec_config.add_argument("--tls", action="store_true", help="TLS with mutual authentication")
     sec_config.add_argument("--out", type=Path, metavar="FILE", required=True)
+    sec_config.set_defaults(func=cmd_secure_config)
+
+
+def _add_secure_credentials(secure_sub: _Commands) -> None:
     sec_creds = secure_sub.add_parser(
         "credentials",
         help="write fresh random passwords for N robots",
@@ -494,7 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also name the TLS files (PATH/ca.pem, PATH/<user>.pem, PATH/<user>-key.pem "
         "from deploy/certs.sh) as the service will see them",
     )
-    return parser
+    sec_creds.set_defaults(func=cmd_secure_credentials)
 
 
 def resolve_scenario(args: argparse.Namespace) -> Scenario:
@@ -605,6 +687,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"summary: {path}")
     if opts.record:
         print(f"recording: {out / RECORDING}")
+    return 0
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from swarm.bench import run_bench
+
+    path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
+    print(f"bench: {path}")
     return 0
 
 
@@ -825,21 +915,25 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0 if code == EXIT_INTERRUPTED else code
 
 
-def cmd_secure(args: argparse.Namespace) -> int:
-    from swarm.secure import render_json5, router_config, write_credentials
+def cmd_secure_config(args: argparse.Namespace) -> int:
+    from swarm.secure import render_json5, router_config
 
-    if args.secure == "config":
-        variant = "TLS with mutual authentication, " if args.tls else ""
-        header = (
-            f"Router of a secured swarm of {args.robots} robots: {variant}user/password "
-            "authentication,\naccess control deny by default. Written by `swarm secure "
-            f"config --robots {args.robots}{' --tls' if args.tls else ''} --out FILE`; "
-            "regenerate, don't edit.\nRelative paths: against this file's directory."
-        )
-        conf = router_config(args.robots, tls=args.tls)
-        args.out.write_text(render_json5(conf, header))
-        print(f"router config: {args.out}")
-        return 0
+    variant = "TLS with mutual authentication, " if args.tls else ""
+    header = (
+        f"Router of a secured swarm of {args.robots} robots: {variant}user/password "
+        "authentication,\naccess control deny by default. Written by `swarm secure "
+        f"config --robots {args.robots}{' --tls' if args.tls else ''} --out FILE`; "
+        "regenerate, don't edit.\nRelative paths: against this file's directory."
+    )
+    conf = router_config(args.robots, tls=args.tls)
+    args.out.write_text(render_json5(conf, header))
+    print(f"router config: {args.out}")
+    return 0
+
+
+def cmd_secure_credentials(args: argparse.Namespace) -> int:
+    from swarm.secure import write_credentials
+
     files = write_credentials(args.out, args.robots, args.tls_dir)
     print(f"credentials: {args.out / 'passwords.txt'} and {len(files)} client files")
     return 0
@@ -848,35 +942,8 @@ def cmd_secure(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # this process (memory transport) and every child it starts
     args = build_parser().parse_args(argv)
-    if args.command == "run":
-        return cmd_run(args)
-    if args.command == "scenarios":
-        return cmd_scenarios(args)
-    if args.command == "replay":
-        return cmd_replay(args)
-    if args.command == "experiment":
-        return cmd_experiment(args)
-    if args.command == "bench" and args.bench == "sim":
-        from swarm.bench import run_bench
-
-        path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
-        print(f"bench: {path}")
-        return 0
-    if args.command == "bench" and args.bench == "trigger":
-        return cmd_bench_trigger(args)
-    if args.command == "bench" and args.bench == "ablation":
-        return cmd_bench_ablation(args)
-    if args.command == "bench" and args.bench == "latency":
-        return cmd_bench_latency(args)
-    if args.command == "bench" and args.bench == "transport":
-        return cmd_bench_transport(args)
-    if args.command == "bench" and args.bench in ("bandwidth", "comm"):
-        return cmd_bench_bandwidth(args)
-    if args.command == "router":
-        return cmd_router(args)
-    if args.command == "secure":
-        return cmd_secure(args)
-    raise AssertionError(args.command)
+    command: Callable[[argparse.Namespace], int] = args.func
+    return command(args)
 
 
 if __name__ == "__main__":
