@@ -8,6 +8,7 @@ import logging
 import sys
 
 from protocol.bus import Bus
+from protocol.exitcode import ExitCode
 from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
 from protocol.scenario import ScenarioError, load_scenario
@@ -71,11 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.SCENARIO
     outside = [i for i in ids if not 0 <= i < scenario.robots]
     if outside:
         print(f"error: robot ids {outside} are outside 0..{scenario.robots - 1}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     keys = Keys(args.swarm_id)
 
     async def serve(bus: Bus) -> int:
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         # was lost at 1000 robots. Give the transmit queue time in proportion.
         if len(ids) > 1:
             await asyncio.sleep(min(FINALS_LINGER_MAX_S, FINALS_LINGER_PER_ROBOT_S * len(ids)))
-        return 0
+        return ExitCode.OK
 
     return run_participant(
         lambda: ZenohBus.open(args.mode, connect=args.connect, config_file=args.zenoh_config),

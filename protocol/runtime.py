@@ -27,6 +27,7 @@ from collections.abc import Awaitable, Callable, Coroutine
 from typing import Any
 
 from protocol.bus import Bus, BusError
+from protocol.exitcode import ExitCode
 
 __all__ = [
     "BLAS_THREAD_VARIABLES",
@@ -39,7 +40,6 @@ __all__ = [
     "watched_parent",
 ]
 
-EXIT_INTERRUPTED = 130
 #: environment variable: the pid of the launcher a process must not outlive
 PARENT_ENV = "SWARM_PARENT_PID"
 #: environment variable: default of --zenoh-config (credentials, TLS)
@@ -153,9 +153,9 @@ async def _serve(
         if work in done:
             return work.result()
         print("parent process is gone; exiting", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     except asyncio.CancelledError:
-        return EXIT_INTERRUPTED if stop else 1
+        return ExitCode.INTERRUPTED if stop else ExitCode.FAILED
     finally:
         parent.cancel()
         if work is not None and not work.done():
@@ -174,4 +174,4 @@ def run_participant(
         return asyncio.run(_serve(open_bus, main))
     except BusError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BUS

@@ -10,6 +10,7 @@ import textwrap
 import msgspec
 
 from protocol.bus import Bus
+from protocol.exitcode import ExitCode
 from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
 from protocol.scenario import ScenarioError, load_scenario
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.SCENARIO
     if args.clock:
         scenario = msgspec.structs.replace(
             scenario, clock=msgspec.structs.replace(scenario.clock, mode=args.clock)
@@ -72,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             await run_sim(bus, scenario, keys)
         except SimError as exc:
             print(f"error: {exc}", file=sys.stderr)
-            return 3
-        return 0
+            return ExitCode.FAILED
+        return ExitCode.OK
 
     return run_participant(
         lambda: ZenohBus.open(args.mode, connect=args.connect, config_file=args.zenoh_config),

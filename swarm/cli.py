@@ -8,6 +8,7 @@ import json
 import math
 import os
 import sys
+import textwrap
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TypeAlias
@@ -15,10 +16,12 @@ from typing import TypeAlias
 import msgspec
 
 from protocol.bus import Bus, BusError
-from protocol.runtime import EXIT_INTERRUPTED, endpoint, run_participant, single_thread_blas
+from protocol.exitcode import ExitCode, exit_code_table
+from protocol.runtime import endpoint, run_participant, single_thread_blas
 from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
 from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
+from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
 from swarm.trigger_bench import (
     CONFIGS,
@@ -71,6 +74,13 @@ def _add_transport(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _case(text: str) -> tuple[str, int]:
+    name, sep, n = text.rpartition(":")
+    if not sep or not name or not n.isdigit() or int(n) < 1:
+        raise argparse.ArgumentTypeError(f"case {text!r} is not SCENARIO:ROBOTS (e.g. circle:10)")
+    return name, int(n)
+
+
 def _int_list(text: str) -> list[int]:
     try:
         out = [int(x) for x in text.replace(" ", ",").split(",") if x]
@@ -97,8 +107,13 @@ def _trigger_list(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm",
-        description="Event-triggered multi-robot formation control over Zenoh: run a "
-        "simulated swarm (one process per robot) and measure what it sends.",
+        description=textwrap.fill(
+            "Event-triggered multi-robot formation control over Zenoh: run a simulated "
+            "swarm (one process per robot) and measure what it sends.",
+            88,
+        ),
+        epilog="exit codes (also of python -m sim and python -m agents):\n" + exit_code_table(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_run(sub)
@@ -453,6 +468,7 @@ def _add_bench_trigger(bench_sub: _Commands) -> None:
     bench_trig.add_argument(
         "--cases",
         nargs="+",
+        type=_case,
         metavar="SCENARIO:N",
         help="cases as scenario:robots (default: "
         + " ".join(f"{s}:{n}" for s, n in DEFAULT_CASES)
@@ -608,12 +624,48 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
     return msgspec.convert(msgspec.to_builtins(sc), Scenario)
 
 
+def _run_conflict(args: argparse.Namespace) -> str | None:
+    """The first `swarm run` options given together that do not go together, as a message."""
+    creds = args.secure or args.credentials
+    conflicts = (
+        (
+            args.secure and args.connect,
+            "--secure starts its own router; for a secured router elsewhere give "
+            "--connect ENDPOINT --credentials DIR",
+        ),
+        (
+            creds and (args.hosts_per_process or 1) > 1,
+            "--secure and --credentials run one agent process per robot, each with "
+            "its own credentials: leave out --hosts-per-process",
+        ),
+        (creds and args.transport == "memory", "--secure and --credentials need --transport zenoh"),
+        (
+            args.credentials and not args.connect,
+            "--credentials (or $SWARM_CREDENTIALS) is for --connect; use --secure locally",
+        ),
+        (args.connect and args.transport == "memory", "--connect needs --transport zenoh"),
+        (
+            args.paper_literal and (args.rule or args.trigger == "periodic"),
+            "--paper-literal sets the rule itself; drop --rule / --trigger periodic",
+        ),
+        (
+            args.rule and args.trigger == "periodic",
+            "--rule chooses an event-trigger rule; drop it or --trigger periodic",
+        ),
+        (
+            args.external and not (args.connect and args.swarm_id),
+            "--external needs --connect ENDPOINT and --swarm-id ID",
+        ),
+    )
+    return next((message for given, message in conflicts if given), None)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    try:
-        scenario = resolve_scenario(args)
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    conflict = _run_conflict(args)
+    if conflict:
+        print(f"error: {conflict}", file=sys.stderr)
+        return ExitCode.USAGE
+    scenario = resolve_scenario(args)
     out = args.out or Path("runs") / scenario.name
     opts = RunOptions(
         transport=args.transport,
@@ -627,67 +679,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         credentials=args.credentials,
         hosts_per_process=args.hosts_per_process,
     )
-    if args.secure and args.connect:
-        print(
-            "error: --secure starts its own router; for a secured router elsewhere give "
-            "--connect ENDPOINT --credentials DIR",
-            file=sys.stderr,
-        )
-        return 2
-    if (args.secure or args.credentials) and (args.hosts_per_process or 1) > 1:
-        print(
-            "error: --secure and --credentials run one agent process per robot, each with "
-            "its own credentials: leave out --hosts-per-process",
-            file=sys.stderr,
-        )
-        return 2
-    if (args.secure or args.credentials) and args.transport == "memory":
-        print("error: --secure and --credentials need --transport zenoh", file=sys.stderr)
-        return 2
-    if args.credentials and not args.connect:
-        print(
-            "error: --credentials (or $SWARM_CREDENTIALS) is for --connect; use --secure locally",
-            file=sys.stderr,
-        )
-        return 2
-    if args.connect and args.transport == "memory":
-        print("error: --connect needs --transport zenoh", file=sys.stderr)
-        return 2
-    if args.paper_literal and (args.rule or args.trigger == "periodic"):
-        print(
-            "error: --paper-literal sets the rule itself; drop --rule / --trigger periodic",
-            file=sys.stderr,
-        )
-        return 2
-    if args.rule and args.trigger == "periodic":
-        print(
-            "error: --rule chooses an event-trigger rule; drop it or --trigger periodic",
-            file=sys.stderr,
-        )
-        return 2
-    if args.external and not (args.connect and args.swarm_id):
-        print("error: --external needs --connect ENDPOINT and --swarm-id ID", file=sys.stderr)
-        return 2
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
         f"{scenario.trigger.rule} trigger, {args.transport} transport, "
         f"{scenario.clock.mode} clock, seed {scenario.seed}",
         file=sys.stderr,
     )
-    try:
-        summary = asyncio.run(run_swarm(scenario, opts))
-    except KeyboardInterrupt:
-        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    except (RunError, BusError) as exc:
-        print(f"\nerror: {exc}", file=sys.stderr)
-        return 1
+    summary = asyncio.run(run_swarm(scenario, opts))
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
     if opts.record:
         print(f"recording: {out / RECORDING}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -695,36 +699,27 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
     path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
     print(f"bench: {path}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     from swarm.bandwidth import check_goals, plot, run_bandwidth
 
-    try:
-        scenario = load_scenario(args.scenario_arg or args.scenario)
-        rows = run_bandwidth(
-            scenario,
-            args.robots,
-            args.triggers,
-            args.duration,
-            args.out,
-            transport=args.transport,
-            hosts=args.hosts_per_process,
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    scenario = load_scenario(args.scenario_arg or args.scenario)
+    rows = run_bandwidth(
+        scenario,
+        args.robots,
+        args.triggers,
+        args.duration,
+        args.out,
+        transport=args.transport,
+        hosts=args.hosts_per_process,
+    )
     for line in check_goals(rows):
         print(line)
     png = plot(rows, args.out / "bandwidth.png")
     print(f"bench: {args.out / 'bandwidth.json'}, {png} ({len(rows)} rows)")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_transport(args: argparse.Namespace) -> int:
@@ -753,25 +748,14 @@ def cmd_bench_transport(args: argparse.Namespace) -> int:
     path = args.out / "transport.json"
     path.write_text(json.dumps(r, indent=2) + "\n")
     print(f"bench: {path}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_latency(args: argparse.Namespace) -> int:
     from swarm.latency import GOAL_P99_MS, run_latency
 
-    try:
-        scenario = load_scenario(args.scenario)
-        rows = run_latency(
-            scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    scenario = load_scenario(args.scenario)
+    rows = run_latency(scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process)
     for r in rows:
         if r["robots"] == 4:
             ok = "met" if r["p99_ms"] <= GOAL_P99_MS else "MISSED"
@@ -780,7 +764,7 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
                 f"{r['p99_ms']:.3f} ms, {ok}"
             )
     print(f"bench: {args.out / 'latency.json'}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -797,104 +781,63 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         )
         if value is not None
     )
-    try:
-        run_experiments(
-            names,
-            args.out,
-            seed=args.seed,
-            duration_s=args.duration,
-            transport=args.transport,
-            command=command,
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (RunError, BusError) as exc:
-        print(f"\nerror: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    return 0
+    run_experiments(
+        names,
+        args.out,
+        seed=args.seed,
+        duration_s=args.duration,
+        transport=args.transport,
+        command=command,
+    )
+    return ExitCode.OK
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from swarm.recording import RecordingError
     from swarm.replay import replay
 
-    try:
-        summary, _, _ = replay(args.recording)
-    except RecordingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    summary, _, _ = replay(args.recording)
     out = args.out or args.recording.parent / "replay"
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
-    return 0
-
-
-def _case(text: str) -> tuple[str, int]:
-    name, sep, n = text.rpartition(":")
-    if not sep or not name or not n.isdigit() or int(n) < 1:
-        raise ValueError(f"case {text!r} is not SCENARIO:ROBOTS (e.g. circle:10)")
-    return name, int(n)
+    return ExitCode.OK
 
 
 def cmd_bench_trigger(args: argparse.Namespace) -> int:
-    try:
-        cases = [_case(c) for c in args.cases] if args.cases else list(DEFAULT_CASES)
-        rows = compare_triggers(
-            cases, args.configs, args.out, args.transport, args.duration, args.noise_sigmas
-        )
-    except (ScenarioError, msgspec.ValidationError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    cases = args.cases or list(DEFAULT_CASES)
+    rows = compare_triggers(
+        cases, args.configs, args.out, args.transport, args.duration, args.noise_sigmas
+    )
     print(format_verdict(verdict(rows)))
     print(f"bench: {args.out / 'trigger.json'} ({len(rows)} runs)")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_ablation(args: argparse.Namespace) -> int:
     from swarm.ablation import ablation, verdict
 
     rep = msgspec.structs.replace
-    try:
-        sc = load_scenario(args.scenario)
-        if args.duration is not None:
-            sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
-        if args.seed is not None:
-            sc = rep(sc, seed=args.seed)
-        out = args.out or Path("runs") / f"ablation-{sc.name}"
-        print(
-            f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, "
-            f"{sc.clock.mode} clock",
-            file=sys.stderr,
-        )
-        rows = ablation(sc, out, args.transport)
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+    if args.seed is not None:
+        sc = rep(sc, seed=args.seed)
+    out = args.out or Path("runs") / f"ablation-{sc.name}"
+    print(
+        f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, {sc.clock.mode} clock",
+        file=sys.stderr,
+    )
+    rows = ablation(sc, out, args.transport)
     print(verdict(rows))
     print(f"ablation: {out / 'ablation.json'}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
     for name in builtin_names():
         sc = load_scenario(name)
         print(f"{name:<12} {sc.description}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -906,13 +849,13 @@ def cmd_router(args: argparse.Namespace) -> int:
     async def serve(bus: Bus) -> int:
         print(f"swarm router listening on {where}", file=sys.stderr, flush=True)
         await asyncio.Event().wait()
-        return 0
+        return ExitCode.OK
 
     def open_bus() -> Awaitable[Bus]:
         return ZenohBus.open("router", listen=endpoints, config_file=args.config, root=args.root)
 
     code = run_participant(open_bus, serve)
-    return 0 if code == EXIT_INTERRUPTED else code
+    return ExitCode.OK if code == ExitCode.INTERRUPTED else code
 
 
 def cmd_secure_config(args: argparse.Namespace) -> int:
@@ -928,7 +871,7 @@ def cmd_secure_config(args: argparse.Namespace) -> int:
     conf = router_config(args.robots, tls=args.tls)
     args.out.write_text(render_json5(conf, header))
     print(f"router config: {args.out}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_secure_credentials(args: argparse.Namespace) -> int:
@@ -936,14 +879,40 @@ def cmd_secure_credentials(args: argparse.Namespace) -> int:
 
     files = write_credentials(args.out, args.robots, args.tls_dir)
     print(f"credentials: {args.out / 'passwords.txt'} and {len(files)} client files")
-    return 0
+    return ExitCode.OK
 
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # this process (memory transport) and every child it starts
     args = build_parser().parse_args(argv)
     command: Callable[[argparse.Namespace], int] = args.func
-    return command(args)
+    try:
+        return command(args)
+    except KeyboardInterrupt:
+        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except Exception as exc:
+        code = _exit_code_of(exc)
+        if code is None:
+            raise
+        # a run's progress line may be open on stderr: end it first
+        during_run = code in (ExitCode.FAILED, ExitCode.BUS)
+        print(f"{chr(10) if during_run else ''}error: {exc}", file=sys.stderr)
+        return code
+
+
+#: the errors a command ends with, as one line and this exit code (the first match)
+_ERROR_CODES: tuple[tuple[type[Exception] | tuple[type[Exception], ...], ExitCode], ...] = (
+    ((ScenarioError, msgspec.ValidationError), ExitCode.SCENARIO),
+    (BusError, ExitCode.BUS),
+    (RecordingError, ExitCode.USAGE),
+    (RunError, ExitCode.FAILED),
+)
+
+
+def _exit_code_of(exc: Exception) -> ExitCode | None:
+    """The exit code of an error a command reports in one line (None: a bug, traceback)."""
+    return next((code for kinds, code in _ERROR_CODES if isinstance(exc, kinds)), None)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from protocol.exitcode import ExitCode
 from protocol.scenario import load_scenario
 from swarm.ablation import CONFIGS, ablation, best_single, variant, verdict
 from swarm.cli import main
@@ -53,5 +54,8 @@ def test_best_single_and_verdict() -> None:
 
 
 def test_cli_refuses_an_unknown_scenario(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "ablation", "no-such-scenario", "--transport", "memory"]) == 2
+    assert (
+        main(["bench", "ablation", "no-such-scenario", "--transport", "memory"])
+        == ExitCode.SCENARIO
+    )
     assert "error" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 import pytest
 
+from protocol.exitcode import ExitCode
 from swarm.cli import build_parser, main, resolve_scenario
 
 
@@ -34,7 +35,7 @@ def test_localisation_override() -> None:
 
 
 def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", "no-such-scenario"]) == 2
+    assert main(["run", "no-such-scenario"]) == ExitCode.SCENARIO
     assert "unknown scenario" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--robots", "0"])

@@ -8,6 +8,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from protocol.exitcode import ExitCode
 from protocol.scenario import load_scenario
 from swarm.cli import build_parser, main, resolve_scenario
 from swarm.trigger_bench import compare_triggers, format_verdict, paper_literal, verdict
@@ -81,7 +82,9 @@ def test_verdict_is_within_ten_percent_on_both_in_every_case() -> None:
 
 
 def test_bench_trigger_bad_case_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "trigger", "--cases", "circle"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "trigger", "--cases", "circle"])
+    assert exc.value.code == ExitCode.USAGE
     assert "SCENARIO:ROBOTS" in capsys.readouterr().err
 
 

@@ -1,0 +1,42 @@
+"""The exit codes of every swarm process: ``swarm``, ``python -m sim``, ``python -m agents``.
+
+One enum in the lowest layer that exits, so that the launcher, the sim and the agents
+agree on what a code means. README "Exit codes" lists the same table (a test compares).
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+__all__ = ["ExitCode", "exit_code_table"]
+
+
+class ExitCode(IntEnum):
+    """Why a swarm process ended (``meaning`` says it in words); ``sys.exit`` takes it."""
+
+    OK = 0
+    FAILED = 1
+    USAGE = 2
+    SCENARIO = 3
+    BUS = 4
+    INTERRUPTED = 130
+
+    @property
+    def meaning(self) -> str:
+        """One line: when a process exits with this code."""
+        return _MEANINGS[self]
+
+
+_MEANINGS = {
+    ExitCode.OK: "success",
+    ExitCode.FAILED: "the run failed (the sim or a process it needs died, robots never joined)",
+    ExitCode.USAGE: "bad command line or input file (e.g. a recording that cannot be read)",
+    ExitCode.SCENARIO: "bad scenario (unknown name, invalid file, a value out of its bounds)",
+    ExitCode.BUS: "bus failure (zenoh could not open, connect, or refused a setting)",
+    ExitCode.INTERRUPTED: "interrupted (Ctrl-C or SIGTERM); every process of the run stopped",
+}
+
+
+def exit_code_table() -> str:
+    """The codes as aligned ``code  meaning`` lines (for ``--help`` epilogs)."""
+    return "\n".join(f"  {int(c):>3}  {c.meaning}" for c in ExitCode)
