@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from agents.avoidance import Obstacle, collision_control, obstacle_control
 from agents.formation import consensus_errors, formation_input
+from protocol.scenario import AvoidanceSpec, ControlSpec
 
 __all__ = [
     "ALGORITHMS",
@@ -38,6 +39,7 @@ __all__ = [
     "BehaviourBased",
     "ConsensusLaw",
     "Context",
+    "Gains",
     "LeaderFollowerLL",
     "LeaderFollowerLPhi",
     "Peer",
@@ -83,8 +85,60 @@ class Peer:
 
 
 @dataclass(frozen=True)
+class Gains:
+    """The laws' constant parameters, read once from the scenario.
+
+    Attributes
+    ----------
+    pinning : float
+        c_i0 of eq. (9).
+    k1, k2 : float
+        Gains of eq. (11) [1/s², 1/s].
+    safety_distance, avoid_gain, tangential_gain : float
+        §4 avoidance parameters [m, m/s², -].
+    robot_safety, robot_gain : float
+        Robot-robot collision avoidance parameters [m, m/s²].
+    weights : (4,)
+        Behaviour-based blend: goal, formation, obstacle, collision.
+    """
+
+    pinning: float
+    k1: float
+    k2: float
+    safety_distance: float
+    avoid_gain: float
+    tangential_gain: float
+    robot_safety: float
+    robot_gain: float
+    weights: FloatArray = field(repr=False)
+
+    @classmethod
+    def from_spec(cls, control: ControlSpec, avoidance: AvoidanceSpec) -> Gains:
+        """The gains of ``[control]`` and ``[avoidance]`` (the scenario holds the defaults)."""
+        return cls(
+            pinning=control.pinning,
+            k1=control.k1,
+            k2=control.k2,
+            safety_distance=avoidance.safety_distance_m,
+            avoid_gain=avoidance.gain,
+            tangential_gain=avoidance.tangential_gain,
+            robot_safety=avoidance.robot_safety_m,
+            robot_gain=avoidance.robot_gain,
+            weights=np.array(
+                [
+                    control.goal_weight,
+                    control.formation_weight,
+                    control.obstacle_weight,
+                    control.collision_weight,
+                ],
+                dtype=np.float64,
+            ),
+        )
+
+
+@dataclass(frozen=True)
 class Context:
-    """Everything an algorithm may use at one frame, for robot i.
+    """What an algorithm sees of robot i at one frame.
 
     Attributes
     ----------
@@ -99,18 +153,10 @@ class Context:
     pin : Peer or None
         The pinning node of eq. (11) (the leader, or a new leader); None: pinned to the
         reference itself (x̄_0 = 0).
-    pinning : float
-        c_i0(t).
-    k1, k2 : float
-        Gains of eq. (11).
     obstacle : Obstacle or None
         Lidar summary (lidar carriers only).
-    safety_distance, avoid_gain, tangential_gain : float
-        §4 avoidance parameters.
-    robot_safety, robot_gain : float
-        Robot-robot collision avoidance parameters.
-    weights : (4,)
-        Behaviour-based blend: goal, formation, obstacle, collision.
+    gains : Gains
+        The constant parameters.
     """
 
     x_bar: FloatArray
@@ -118,19 +164,11 @@ class Context:
     ref: FloatArray
     v_ref: FloatArray
     a_ref: FloatArray
-    heading: float = 0.0
-    neighbours: tuple[Peer, ...] = ()
-    pin: Peer | None = None
-    pinning: float = 1.0
-    k1: float = 1.0
-    k2: float = 1.8
-    obstacle: Obstacle | None = None
-    safety_distance: float = 1.5
-    avoid_gain: float = 1.0
-    tangential_gain: float = 0.5
-    robot_safety: float = 0.6
-    robot_gain: float = 1.0
-    weights: FloatArray = field(default_factory=lambda: np.ones(4))
+    heading: float
+    neighbours: tuple[Peer, ...]
+    pin: Peer | None
+    obstacle: Obstacle | None
+    gains: Gains
 
     @property
     def position(self) -> FloatArray:
@@ -179,7 +217,7 @@ def _pin_state(ctx: Context) -> tuple[FloatArray, FloatArray]:
 
 def _eq11(ctx: Context, dx: FloatArray, dv: FloatArray) -> Output:
     """``u = a_ref - k1 δx - k2 δv`` (eq. (11) with the feed-forward), unsaturated."""
-    return Output(formation_input(dx, dv, ctx.k1, ctx.k2, ctx.a_ref), dx, dv)
+    return Output(formation_input(dx, dv, ctx.gains.k1, ctx.gains.k2, ctx.a_ref), dx, dv)
 
 
 def _consensus(ctx: Context) -> tuple[FloatArray, FloatArray]:
@@ -189,7 +227,7 @@ def _consensus(ctx: Context) -> tuple[FloatArray, FloatArray]:
     xs = np.array([p.x_bar for p in nb]).reshape(-1, 2) - px
     vs = np.array([p.v_bar for p in nb]).reshape(-1, 2) - pv
     w = np.array([p.weight for p in nb], dtype=np.float64)
-    return consensus_errors(ctx.x_bar - px, ctx.v_bar - pv, xs, vs, w, ctx.pinning)
+    return consensus_errors(ctx.x_bar - px, ctx.v_bar - pv, xs, vs, w, ctx.gains.pinning)
 
 
 class ConsensusLaw:
@@ -232,7 +270,7 @@ class VirtualStructure:
         xs = np.array([p.x_bar for p in nb]).reshape(-1, 2)
         vs = np.array([p.v_bar for p in nb]).reshape(-1, 2)
         w = np.array([p.weight for p in nb], dtype=np.float64)
-        dx, dv = consensus_errors(ctx.x_bar, ctx.v_bar, xs, vs, w, max(ctx.pinning, 1e-9))
+        dx, dv = consensus_errors(ctx.x_bar, ctx.v_bar, xs, vs, w, max(ctx.gains.pinning, 1e-9))
         return _eq11(ctx, dx, dv)
 
 
@@ -274,7 +312,7 @@ class LeaderFollowerLPhi:
             r_hat = np.array([np.cos(ang), np.sin(ang)])
             t_hat = np.array([-r_hat[1], r_hat[0]])
             e = (l_ - ld) * r_hat + ld * _wrap(phi - phi_d) * t_hat
-        c = max(ctx.pinning, 1e-9)
+        c = max(ctx.gains.pinning, 1e-9)
         dx = c * e
         dv = c * (ctx.v_bar - pv)
         return _eq11(ctx, dx, dv)
@@ -345,7 +383,7 @@ class BehaviourBased:
 
     def control(self, ctx: Context) -> Output:
         """The blended behaviour-based control of robot i (§3, §4)."""
-        w_g, w_f, w_o, w_c = (float(w) for w in ctx.weights)
+        w_g, w_f, w_o, w_c = (float(w) for w in ctx.gains.weights)
         goal_dx, goal_dv = ctx.x_bar, ctx.v_bar
         has_form = ctx.pin is not None or len(ctx.neighbours) > 0
         if has_form:
@@ -361,9 +399,9 @@ class BehaviourBased:
         if ctx.obstacle is not None and w_o > 0.0:
             u = u + w_o * obstacle_control(
                 ctx.obstacle,
-                ctx.safety_distance,
-                ctx.avoid_gain,
-                ctx.tangential_gain,
+                ctx.gains.safety_distance,
+                ctx.gains.avoid_gain,
+                ctx.gains.tangential_gain,
                 ctx.v_ref,
             )
         if w_c > 0.0:
@@ -373,8 +411,8 @@ class BehaviourBased:
                     ctx.position,
                     np.array([p.position for p in others]),
                     np.array([p.distance for p in others]),
-                    ctx.robot_safety,
-                    ctx.robot_gain,
+                    ctx.gains.robot_safety,
+                    ctx.gains.robot_gain,
                 )
         return Output(np.asarray(u, dtype=np.float64), dx, dv)
 

@@ -54,6 +54,7 @@ from agents.algorithms import (
     BehaviourBased,
     ConsensusLaw,
     Context,
+    Gains,
     LeaderFollowerLL,
     LeaderFollowerLPhi,
     Output,
@@ -113,6 +114,25 @@ class Step:
     broadcast: StateBroadcast | None
     x_bar: FloatArray = field(repr=False)
     switch: Switch | None = None
+
+
+@dataclass(frozen=True)
+class _Estimate:
+    """The own state of this frame in error coordinates (eq. (15)) and its 1-σ."""
+
+    x_bar: FloatArray  #: (2,) [m, world]
+    v_bar: FloatArray  #: (2,) [m/s, world]
+    sigma_x: float  #: [m]
+    sigma_v: float  #: [m/s]
+
+
+@dataclass(frozen=True)
+class _Topology:
+    """This frame's neighbourhood (eqs. (9)-(10))."""
+
+    distances: dict[int, float]  #: measured centre distance to each ranged robot [m]
+    neighbours: list[Peer]  #: N_i(t) with a_ij(t), the leader apart
+    leader: Peer | None  #: the pinning node's held state (None: lost or stale)
 
 
 class Brain:
@@ -216,9 +236,7 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
-        self._weights = np.array(
-            [ctl.goal_weight, ctl.formation_weight, ctl.obstacle_weight, ctl.collision_weight]
-        )
+        self._gains = Gains.from_spec(ctl, scenario.avoidance)
 
     # ------------------------------------------------------------------ shell interface
 
@@ -406,107 +424,140 @@ class Brain:
 
         Notes
         -----
-        Fig. 2 of the paper, one pass (see the module docstring): estimation (§2),
-        neighbour sets (eqs. (9)-(10)), supervisor (§3), formation algorithm (eq. (11),
-        §3, §4), trigger (eqs. (12)-(14)), broadcast in error coordinates (eq. (15)).
+        Fig. 2 of the paper, one pass (see the module docstring), as a pipeline of
+        phases that return values: estimation (§2, :meth:`_estimated`), neighbour sets
+        (eqs. (9)-(10), :meth:`_topology`), supervisor (§3, :meth:`_situation`),
+        formation algorithm (eq. (11), §3, §4, :meth:`_control`), trigger (eqs.
+        (12)-(14)) and broadcast in error coordinates (eq. (15), :meth:`_broadcast`),
+        command (:meth:`_command`).
         """
-        sc = self.scenario
-        ctl = sc.control
+        if not self._advance(frame):
+            return None
+        ref = self._ref(self.robot)
+        est = self._estimated(frame, ref)
+        topo = self._topology(frame)
+        self.obstacle = self._obstacle(frame)
+        if not self.ekf.initialised:
+            # No fix yet: hold still rather than steer on nothing.
+            self._u = np.zeros(2)
+            return Step(Command(self.robot, frame.frame, (0.0, 0.0), self.seq), None, est.x_bar)
+        switch = self.supervisor.update(self._situation(frame, est.x_bar, topo))
+        out = self._control(ref, est, topo)
+        fb = out.u - ref.acceleration
+        broadcast = self._broadcast(frame, est, topo, out, switch)
+        if broadcast is not None:
+            self._fb_hold = fb
+        return Step(self._command(frame, ref, fb), broadcast, est.x_bar, switch)
+
+    # ------------------------------------------------------------------ the frame's phases
+
+    def _advance(self, frame: SensorFrame) -> bool:
+        """Take the frame's time, predict the EKF to it; False for a stale frame."""
         t = frame.t
-        h = sc.period_s
         if self._t is not None and self._frame is not None:
             if frame.frame <= self._frame or not t > self._t:
                 self.stale_frames += 1
-                return None
+                return False
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
         if self._t0 is None:
             self._t0 = t
             self._drop_future()
-        ref = self._ref(self.robot)
+        return True
 
-        # 1. estimation --------------------------------------------------------------
+    def _estimated(self, frame: SensorFrame, ref: Reference) -> _Estimate:
+        """1. Estimation (§2): the own state in error coordinates (eq. (15)), with its σ."""
         self._estimate(frame, ref)
-        x_bar = self.ekf.position - ref.position
-        v_bar = self.ekf.velocity - ref.velocity
+        ekf = self.ekf
+        return _Estimate(
+            x_bar=ekf.position - ref.position,
+            v_bar=ekf.velocity - ref.velocity,
+            sigma_x=ekf.sigma_position,
+            sigma_v=ekf.sigma_velocity,
+        )
 
-        # 2. topology ------------------------------------------------------------------
+    def _topology(self, frame: SensorFrame) -> _Topology:
+        """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
         dist = self._distances(frame.robot_ranges)
-        neighbours, leader = self._peers(frame, t, dist)
-        if frame.lidar is not None and self.lidar_carrier:
-            self._used.add("lidar")
-            self.obstacle = lidar_obstacle(
-                frame.lidar, frame.heading, sc.avoidance.safety_distance_m
-            )
-        else:
-            self.obstacle = None
+        neighbours, leader = self._peers(frame, frame.t, dist)
+        return _Topology(dist, neighbours, leader)
 
-        if not self.ekf.initialised:
-            # No fix yet: hold still rather than steer on nothing.
-            self._u = np.zeros(2)
-            return Step(Command(self.robot, frame.frame, (0.0, 0.0), self.seq), None, x_bar)
+    def _obstacle(self, frame: SensorFrame) -> Obstacle | None:
+        """The nearest obstacle in this frame's lidar scan (lidar carriers, §4)."""
+        if frame.lidar is None or not self.lidar_carrier:
+            return None
+        self._used.add("lidar")
+        return lidar_obstacle(frame.lidar, frame.heading, self.scenario.avoidance.safety_distance_m)
 
-        # 3. supervisor ----------------------------------------------------------------
-        situation = self._situation(frame, x_bar, dist, leader, neighbours)
-        switch = self.supervisor.update(situation)
+    def _trigger_input(
+        self, frame: SensorFrame, est: _Estimate, topo: _Topology, out: Output
+    ) -> TriggerInput:
+        """5a. The trigger's signals, with σ of δ (eq. (11)) for the eq14 rule's ε.
 
-        # 4. formation algorithm ---------------------------------------------------------
-        out = self._control(ref, x_bar, v_bar, neighbours, leader)
-        fb = out.u - ref.acceleration
-
-        # 5. trigger -------------------------------------------------------------------
-        broadcast = None
-        sigma_x, sigma_v = self.ekf.sigma_position, self.ekf.sigma_velocity
-        # σ of δ (eq. 11) from the own and held estimates' σ, for the eq14 rule's ε. The
-        # broadcasts carry σ_x only: the neighbours' σ_v is taken as the own one.
-        weights = [p.weight for p in neighbours]
-        held_sx = [
-            getattr(self.held_state(p.robot, frame.frame), "sigma_x", 0.0) for p in neighbours
-        ]
-        pinned = leader is not None and self.mode != "virtual_structure"
+        The broadcasts carry σ_x only: the neighbours' σ_v is taken as the own one.
+        """
+        nb = topo.neighbours
+        weights = [p.weight for p in nb]
+        held_sx = [getattr(self.held_state(p.robot, frame.frame), "sigma_x", 0.0) for p in nb]
+        pinned = topo.leader is not None and self.mode != "virtual_structure"
         pin_sx = getattr(self.held_state(0, frame.frame), "sigma_x", 0.0) if pinned else 0.0
-        pin = ctl.pinning
-        inp = TriggerInput(
-            t=t,
+        pin = self.scenario.control.pinning
+        sv = est.sigma_v
+        return TriggerInput(
+            t=frame.t,
             delta_x=out.delta_x,
             delta_v=out.delta_v,
-            state_x=x_bar,
-            state_v=v_bar,
-            sigma_x=sigma_x,
-            sigma_v=sigma_v,
-            sigma_delta_x=delta_sigma(sigma_x, weights, held_sx, pin, pin_sx),
-            sigma_delta_v=delta_sigma(
-                sigma_v, weights, [sigma_v] * len(weights), pin, sigma_v if pinned else 0.0
-            ),
+            state_x=est.x_bar,
+            state_v=est.v_bar,
+            sigma_x=est.sigma_x,
+            sigma_v=sv,
+            sigma_delta_x=delta_sigma(est.sigma_x, weights, held_sx, pin, pin_sx),
+            sigma_delta_v=delta_sigma(sv, weights, [sv] * len(weights), pin, sv if pinned else 0.0),
         )
+
+    def _broadcast(
+        self,
+        frame: SensorFrame,
+        est: _Estimate,
+        topo: _Topology,
+        out: Output,
+        switch: Switch | None,
+    ) -> StateBroadcast | None:
+        """5. The trigger (eqs. (12)-(14)): the state to broadcast (eq. (15)), or None."""
+        inp = self._trigger_input(frame, est, topo, out)
         firing = self.trigger.decide(inp)
         if firing is None and switch is not None:
             # Always at once, whatever min_interval_s: neighbours switch on our mode.
             firing = self.trigger.force(inp, "mode")
-        if firing is not None:
-            self._fb_hold = fb
-            self.seq += 1
-            broadcast = StateBroadcast(
-                robot=self.robot,
-                seq=self.seq,
-                frame=frame.frame,
-                t=t,
-                x_bar=(float(x_bar[0]), float(x_bar[1])),
-                v_bar=(float(v_bar[0]), float(v_bar[1])),
-                sigma_x=sigma_x,
-                mode=self.mode,
-                reason=firing.reason,
-                heading=float(frame.heading),
-            )
+        if firing is None:
+            return None
+        self.seq += 1
+        x_bar, v_bar = est.x_bar, est.v_bar
+        return StateBroadcast(
+            robot=self.robot,
+            seq=self.seq,
+            frame=frame.frame,
+            t=frame.t,
+            x_bar=(float(x_bar[0]), float(x_bar[1])),
+            v_bar=(float(v_bar[0]), float(v_bar[1])),
+            sigma_x=est.sigma_x,
+            mode=self.mode,
+            reason=firing.reason,
+            heading=float(frame.heading),
+        )
+
+    def _command(self, frame: SensorFrame, ref: Reference, fb: FloatArray) -> Command:
+        """6. u_i: the feedback sampled (eq. (11)), delayed by τ, saturated (eq. (8))."""
+        sc = self.scenario
+        ctl = sc.control
         if ctl.sample == "trigger":
             fb = self._fb_hold
-        fb_now = delayed_feedback(fb, self._fb_prev, ctl.delay_s, h)
+        fb_now = delayed_feedback(fb, self._fb_prev, ctl.delay_s, sc.period_s)
         self._fb_prev = fb
         u = saturate(ref.acceleration + fb_now, sc.dynamics.max_accel)
         self._u = u
-        command = Command(self.robot, frame.frame, (float(u[0]), float(u[1])), self.seq)
-        return Step(command, broadcast, x_bar, switch)
+        return Command(self.robot, frame.frame, (float(u[0]), float(u[1])), self.seq)
 
     def _drop_future(self) -> None:
         """Refuse broadcasts held from before the first frame that are dated too far ahead."""
@@ -811,14 +862,7 @@ class Brain:
             mode=st.mode,
         )
 
-    def _situation(
-        self,
-        frame: SensorFrame,
-        x_bar: FloatArray,
-        dist: dict[int, float],
-        leader: Peer | None,
-        neighbours: list[Peer],
-    ) -> Situation:
+    def _situation(self, frame: SensorFrame, x_bar: FloatArray, topo: _Topology) -> Situation:
         """Composite information for the supervisor (§3).
 
         Notes
@@ -830,6 +874,7 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
+        dist, leader, neighbours = topo.distances, topo.leader, topo.neighbours
         held0 = self.held_state(0, frame.frame)
         # Never heard from: count the silence from this robot's first frame.
         since = held0.t if held0 is not None else (self._t0 if self._t0 is not None else t)
@@ -936,14 +981,7 @@ class Brain:
             default=None,
         )
 
-    def _control(
-        self,
-        ref: Reference,
-        x_bar: FloatArray,
-        v_bar: FloatArray,
-        neighbours: list[Peer],
-        leader: Peer | None,
-    ) -> Output:
+    def _control(self, ref: Reference, est: _Estimate, topo: _Topology) -> Output:
         """Run the formation algorithm(s) of the current mode (§3).
 
         Notes
@@ -958,10 +996,9 @@ class Brain:
         ``virtual_structure`` tracks the reference without the leader; ``new_leader``
         pins eq. (11) to the lowest-id robot held (itself: the reference).
         """
-        sc = self.scenario
-        ctl, av = sc.control, sc.avoidance
         mode = self.mode
-        pin: Peer | None = leader
+        neighbours = topo.neighbours
+        pin: Peer | None = topo.leader
         nb = neighbours
         if mode == "virtual_structure":
             pin = None
@@ -971,24 +1008,16 @@ class Brain:
             pin = next((p for p in neighbours if p.robot == new), None)
             nb = [p for p in neighbours if p.robot != new]
         ctx = Context(
-            x_bar=x_bar,
-            v_bar=v_bar,
+            x_bar=est.x_bar,
+            v_bar=est.v_bar,
             ref=np.asarray(ref.position, dtype=np.float64),
             v_ref=np.asarray(ref.velocity, dtype=np.float64),
             a_ref=np.asarray(ref.acceleration, dtype=np.float64),
             heading=float(ref.heading),
             neighbours=tuple(nb),
             pin=pin,
-            pinning=ctl.pinning,
-            k1=ctl.k1,
-            k2=ctl.k2,
             obstacle=self.obstacle,
-            safety_distance=av.safety_distance_m,
-            avoid_gain=av.gain,
-            tangential_gain=av.tangential_gain,
-            robot_safety=av.robot_safety_m,
-            robot_gain=av.robot_gain,
-            weights=self._weights,
+            gains=self._gains,
         )
         if mode == "behaviour":
             return _BEHAVIOUR.control(ctx)

@@ -3,6 +3,8 @@ follower l-φ and l-l, behaviour-based, virtual structure) and eq. (11), each us
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from agents.algorithms import (
     BehaviourBased,
     ConsensusLaw,
     Context,
+    Gains,
     LeaderFollowerLL,
     LeaderFollowerLPhi,
     Peer,
@@ -19,6 +22,7 @@ from agents.algorithms import (
     make_algorithm,
 )
 from agents.avoidance import Obstacle
+from protocol.scenario import AvoidanceSpec, ControlSpec
 
 REF = np.array([1.2, 0.0])  # own slot: leader at the origin + offset (1.2, 0)
 LEADER_REF = np.zeros(2)
@@ -28,13 +32,24 @@ def _leader(xb: tuple[float, float] = (0.3, -0.2)) -> Peer:
     return Peer(0, np.array(xb), np.zeros(2), LEADER_REF, 0.0, 1.2, "leader_follower")
 
 
+GAINS = Gains.from_spec(ControlSpec(), AvoidanceSpec())
+
+
 def _ctx(x: np.ndarray, v: np.ndarray, **kw: object) -> Context:
+    """Robot i on its slot's reference, the scenario's default gains (``weights`` apart)."""
+    weights = kw.pop("weights", None)
+    gains = GAINS if weights is None else replace(GAINS, weights=weights)
     base: dict[str, object] = {
         "x_bar": x,
         "v_bar": v,
         "ref": REF,
         "v_ref": np.array([0.2, 0.0]),
         "a_ref": np.zeros(2),
+        "heading": 0.0,
+        "neighbours": (),
+        "pin": None,
+        "obstacle": None,
+        "gains": gains,
     }
     base.update(kw)
     return Context(**base)  # type: ignore[arg-type]
