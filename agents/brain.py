@@ -71,7 +71,7 @@ from agents.supervisor import (
     Situation,
     Supervisor,
     Switch,
-    leader_fix_quality,
+    fix_quality,
     ll_sigma,
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
@@ -910,16 +910,15 @@ class Brain:
         the leader), that neighbour's held σ (its broadcast σ_x grown by the trigger's
         dead-band, ``sqrt(1 + d²/4)``, as for the estimator) and the angle γ between their slots
         seen from this robot's slot (:func:`agents.supervisor.ll_sigma`). σ_φ and σ_d
-        are the windowed stand-in (:func:`agents.supervisor.leader_fix_quality`,
-        :class:`agents.supervisor.FixWindow`) until the filtered relative fix replaces
-        them.
+        are those of this frame's fixes (:attr:`fixes`, :func:`agents.supervisor.fix_quality`)
+        over the loop's time constant (:class:`agents.supervisor.FixWindow`).
         """
         sc = self.scenario
         t = frame.t
         peers = {r.peer for r in frame.robot_ranges if r.peer != self.robot}
         q0 = None
         for j in sorted(peers | set(self._fix_windows)):
-            q = leader_fix_quality(frame.robot_ranges, j, sc.uwb.baseline_m, sc.uwb.sigma_m)
+            q = fix_quality(self.fixes.get(j), frame.robot_ranges, j, sc.uwb.sigma_m)
             self._fix_windows.setdefault(j, FixWindow(self._fix_frames)).add(q)
             if j == 0:
                 q0 = q

@@ -56,9 +56,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Final
 
-import numpy as np
-
-from agents.uwb import relative_position_checked
+from agents.uwb import RelativeFix
 from protocol.messages import RobotRange
 from protocol.scenario import AvoidanceSpec, SupervisorSpec
 
@@ -71,7 +69,7 @@ __all__ = [
     "Situation",
     "Supervisor",
     "Switch",
-    "leader_fix_quality",
+    "fix_quality",
     "ll_sigma",
 ]
 
@@ -173,7 +171,7 @@ class Switch:
 
 @dataclass(frozen=True)
 class FixQuality:
-    """How well one frame's UWB ranges fix another robot (stand-in for the relative fix).
+    """How well one frame's UWB ranges fix another robot (:func:`fix_quality`).
 
     Attributes
     ----------
@@ -182,14 +180,13 @@ class FixQuality:
     distance_info : float [1/m²]
         Information (1/σ²) of the distance this frame; 0 if none.
     bearing_info : float [1/rad²]
-        Information of the bearing (eqs. (1)-(7) Jacobian at σ, summed over the other
-        robot's modules with both own ranges usable); 0 if none.
+        Information of the bearing (eqs. (1)-(7) Jacobian at σ); 0 if none.
     ranges : int
         Module ranges delivered this frame.
     flagged : int
         Of them, flagged NLOS by the chip (not used).
     rejected : int
-        Of them, inconsistent with the baseline beyond 3σ (outliers, not used).
+        Ranges of a fix inconsistent with the baseline beyond 3σ (outliers, not used).
     """
 
     distance: float = math.inf
@@ -200,21 +197,18 @@ class FixQuality:
     rejected: int = 0
 
 
-def _bearing(a: float, b: float, l0: float) -> float:
-    fix = relative_position_checked(a, b, l0)
-    return math.atan2(float(fix.y), abs(float(fix.x)))
-
-
-def leader_fix_quality(ranges: list[RobotRange], peer: int, l0: float, sigma: float) -> FixQuality:
-    """Quality of this frame's two-module fix of robot ``peer`` from the raw module ranges.
+def fix_quality(
+    fix: RelativeFix | None, ranges: list[RobotRange], peer: int, sigma: float
+) -> FixQuality:
+    """Quality of this frame's two-module fix of robot ``peer``.
 
     Parameters
     ----------
+    fix : RelativeFix or None
+        This frame's fix of ``peer`` (:attr:`agents.brain.Brain.fixes`; None: no fix).
     ranges : list of RobotRange
-        This frame's module-to-module ranges (all peers; only ``peer``'s are used).
+        This frame's module-to-module ranges (all peers; only ``peer``'s are counted).
     peer : int
-    l0 : float [m]
-        Baseline of the own modules.
     sigma : float [m]
         Range noise 1-σ.
 
@@ -224,53 +218,36 @@ def leader_fix_quality(ranges: list[RobotRange], peer: int, l0: float, sigma: fl
 
     Notes
     -----
-    Section 2 of the paper, eqs. (1)-(7): each of the peer's modules C seen by the own
-    modules A and B (ranges a, b) fixes C in the body frame
-    (:func:`agents.uwb.relative_position_checked`). The bearing's σ is the Jacobian of
-    ``φ = atan2(y, |x|)`` in (a, b) times σ, by central differences; the bearing
-    information of the frame is the sum of 1/σ_φ² over the peer's modules. A pair that
-    violates the triangle inequality within 3σ (the peer near the baseline's axis) gives
-    its distance but no bearing. NLOS-flagged
-    ranges are left out (their positive bias enters the bearing as b / l0, the distance
-    only as b / n), as are pairs inconsistent with the baseline by more than 3σ
-    (outliers). A stand-in until the filtered relative fix replaces it.
+    Section 2 of the paper, eqs. (1)-(7). The bearing's information (1/σ²) is the fix's,
+    from the Jacobian of eqs. (1)-(7) at σ (:func:`agents.uwb.relative_fix`); a fix
+    clamped onto the baseline's line (the peer near its axis) gives no bearing. The
+    distance needs no pair: every delivered range that is not NLOS-flagged measures it to
+    within l0/2 (eq. (4)), so its information is their count over σ², and a single
+    range still counts where no fix can be made. A fix whose ranges violate the triangle
+    inequality by more than 3σ is rejected (an outlier) with its ranges.
     """
-    by_module: dict[int, dict[int, float]] = {}
-    n = flagged = rejected = 0
+    n = flagged = 0
     used: list[float] = []
     for r in ranges:
-        if r.peer != peer or r.module >= 2 or r.peer_module >= 2:
-            continue
-        n += 1
-        if r.nlos:
-            flagged += 1
-            continue
-        by_module.setdefault(r.peer_module, {})[r.module] = r.range_m
-    sig = max(sigma, 1e-3)
-    info = 0.0
-    for pair in by_module.values():
-        if len(pair) < 2:
-            used.extend(pair.values())
-            continue
-        a, b = pair[0], pair[1]
-        fix = relative_position_checked(a, b, l0)
-        if float(fix.inconsistency) > 3.0 * sig:
-            rejected += 2
-            continue
-        used += [a, b]
-        if bool(fix.clamped):
-            continue  # projected onto the baseline's line: a distance, but no bearing
-        eps = 0.25 * sig
-        da = (_bearing(a + eps, b, l0) - _bearing(a - eps, b, l0)) / (2 * eps)
-        db = (_bearing(a, b + eps, l0) - _bearing(a, b - eps, l0)) / (2 * eps)
-        var = sig**2 * (da * da + db * db)
-        info += 1.0 / max(var, 1e-12)
-    if not used:
+        if r.peer == peer and r.module < 2 and r.peer_module < 2:
+            n += 1
+            if r.nlos:
+                flagged += 1
+            elif math.isfinite(r.range_m):
+                used.append(r.range_m)
+    sig2 = max(sigma, 1e-3) ** 2
+    rejected, bearing_info = 0, 0.0
+    if fix is not None and fix.inconsistency > 3.0 * math.sqrt(sig2):
+        rejected = fix.ranges_used
+    elif fix is not None and not fix.clamped:
+        bearing_info = 1.0 / max(fix.bearing_sigma, 1e-9) ** 2
+    usable = len(used) - rejected
+    if usable <= 0:
         return FixQuality(ranges=n, flagged=flagged, rejected=rejected)
     return FixQuality(
-        distance=float(np.mean(used)),
-        distance_info=len(used) / sig**2,
-        bearing_info=info,
+        distance=fix.distance if fix is not None and not rejected else sum(used) / len(used),
+        distance_info=usable / sig2,
+        bearing_info=bearing_info,
         ranges=n,
         flagged=flagged,
         rejected=rejected,
@@ -288,9 +265,8 @@ class FixWindow:
 
     Notes
     -----
-    A steady-state stand-in for a tracking filter of the relative fix: σ of the mean of
-    the window's fixes, ``1 / sqrt(Σ info)``. With a filtered fix (its own σ), use
-    ``frames = 1``.
+    σ of the mean of the window's fixes, ``1 / sqrt(Σ info)``: the noise the formation
+    loop sees when it averages its feedback over the window.
     """
 
     def __init__(self, frames: int) -> None:

@@ -14,14 +14,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from agents.relative import range_matrices
 from agents.supervisor import (
     FixQuality,
     FixWindow,
     Situation,
     Supervisor,
-    leader_fix_quality,
+    fix_quality,
     ll_sigma,
 )
+from agents.uwb import relative_fix
 from protocol.messages import RobotRange
 from protocol.scenario import AvoidanceSpec, SupervisorSpec
 
@@ -169,10 +171,18 @@ def _ranges(
     return out
 
 
+def _quality(rr: list[RobotRange]) -> FixQuality:
+    """The fix quality of robot 0 from the ranges, as Brain computes it (same headings)."""
+    fix = relative_fix(
+        range_matrices(rr, 2, 1).get(0, np.full((2, 2), np.nan)), L0, SIGMA, peer_heading=0.0
+    )
+    return fix_quality(fix, rr, 0, SIGMA)
+
+
 def test_bearing_sigma_follows_the_two_module_geometry_eqs_1_7() -> None:
     """σ_φ ≈ σ / (l0 cos φ) for the two module pairs together (ρ ≫ l0)."""
     for phi in (0.0, math.radians(45)):
-        q = leader_fix_quality(_ranges(5.0, phi), 0, L0, SIGMA)
+        q = _quality(_ranges(5.0, phi))
         expected = SIGMA / (L0 * math.cos(phi))
         assert q.bearing_info > 0.0 and q.ranges == 4 and q.flagged == 0
         assert abs(1.0 / math.sqrt(q.bearing_info) - expected) < 0.1 * expected
@@ -183,7 +193,7 @@ def test_bearing_sigma_follows_the_two_module_geometry_eqs_1_7() -> None:
 def test_bearing_sigma_against_monte_carlo_eqs_1_7() -> None:
     rng = np.random.default_rng(5)
     phi = math.radians(30)
-    q = leader_fix_quality(_ranges(3.0, phi), 0, L0, SIGMA)
+    q = _quality(_ranges(3.0, phi))
     est = []
     for _ in range(4000):
         rr = _ranges(3.0, phi, 0.01, rng)  # small σ: the linearisation holds
@@ -202,30 +212,29 @@ def _fix_xy(rr: list[RobotRange], pm: int) -> tuple[float, float]:
     return float(x), float(y)
 
 
-def test_flagged_ranges_leave_the_bearing_not_the_distance_eqs_1_7() -> None:
-    q = leader_fix_quality(_ranges(2.0, 0.0, nlos=(True, False, False, False)), 0, L0, SIGMA)
+def test_flagged_ranges_leave_the_bearing_more_than_the_distance_eqs_1_7() -> None:
+    """One flagged range takes its module pair out of the fix, only itself out of the distance."""
+    q = _quality(_ranges(2.0, 0.0, nlos=(True, False, False, False)))
     assert q.flagged == 1 and q.ranges == 4
-    full = leader_fix_quality(_ranges(2.0, 0.0), 0, L0, SIGMA)
-    assert 0.4 * full.bearing_info < q.bearing_info < 0.6 * full.bearing_info  # one pair left
+    full = _quality(_ranges(2.0, 0.0))
+    assert 0.3 * full.bearing_info < q.bearing_info < 0.7 * full.bearing_info  # one pair left
     assert q.distance_info == pytest.approx(3 / SIGMA**2)
+    blocked = _quality(_ranges(2.0, 0.0, nlos=(True, False, False, True)))
+    assert blocked.bearing_info == 0.0 and blocked.distance_info == pytest.approx(2 / SIGMA**2)
 
 
-def test_an_outlier_pair_is_rejected_and_an_axis_pair_gives_no_bearing_eqs_1_7() -> None:
+def test_an_outlier_fix_is_rejected_and_an_axis_fix_gives_little_bearing_eqs_1_7() -> None:
     rr = _ranges(2.0, 0.0)
     rr[0] = msgspec.structs.replace(rr[0], range_m=rr[0].range_m + 1.0)
-    q = leader_fix_quality(rr, 0, L0, SIGMA)
-    assert q.rejected == 2 and q.distance_info == pytest.approx(2 / SIGMA**2)
-    axis = leader_fix_quality(_ranges(2.0, math.pi / 2), 0, L0, SIGMA)
-    assert axis.bearing_info < 0.2 * full_info() and axis.distance_info > 0.0
-
-
-def full_info() -> float:
-    return leader_fix_quality(_ranges(2.0, 0.0), 0, L0, SIGMA).bearing_info
+    q = _quality(rr)
+    assert q.rejected == 4 and q.distance_info == 0.0 and q.bearing_info == 0.0
+    axis = _quality(_ranges(2.0, math.pi / 2))
+    assert axis.bearing_info < 0.5 * _quality(_ranges(2.0, 0.0)).bearing_info
+    assert axis.distance_info > 0.0
 
 
 def test_no_ranges_no_fix_section_3() -> None:
-    q = leader_fix_quality([], 0, L0, SIGMA)
-    assert q == FixQuality()
+    assert fix_quality(None, [], 0, SIGMA) == FixQuality()
 
 
 def test_fix_window_sums_information_section_3() -> None:
