@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench docs clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,6 +25,9 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/swarm bench sim --out runs/bench
 	$(BIN)/swarm bench bandwidth --out runs/bench-bandwidth
+
+docs: $(STAMP)  # the settings tables of docs/scenario.md, from the scenario schema
+	$(BIN)/python -m sim.params --write docs/scenario.md
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

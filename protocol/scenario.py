@@ -28,6 +28,16 @@ __all__ = [
     "resize",
 ]
 
+
+def about(description: str, unit: str = "-") -> msgspec.Meta:
+    """A field's meaning and unit, carried by the schema (``msgspec.json.schema``).
+
+    The unit lands in the field's JSON schema as ``"unit"``; docs/scenario.md's tables
+    and ``python -m sim --help`` are generated from it (:mod:`sim.params`).
+    """
+    return msgspec.Meta(description=description, extra_json_schema={"unit": unit})
+
+
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 Prob = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
@@ -57,13 +67,14 @@ def _check_finite(spec: msgspec.Struct) -> None:
 class ArenaSpec(_Spec, frozen=True):
     """The arena: bounds and fixed UWB anchors (docs/design.md, "Who knows where the path is?")."""
 
-    bounds: tuple[float, float, float, float] = (
-        -8.0,
-        -8.0,
-        8.0,
-        8.0,
-    )  #: x_min y_min x_max y_max [m, world]; frames the plots, robots are not confined
-    anchors: list[Point] = []  #: fixed UWB anchor positions [m, world]
+    bounds: Annotated[
+        tuple[float, float, float, float],
+        about(
+            "x_min y_min x_max y_max [m, world]; frames the plots, robots are not confined",
+            "m, world",
+        ),
+    ] = (-8.0, -8.0, 8.0, 8.0)
+    anchors: Annotated[list[Point], about("fixed UWB anchor positions [m, world]", "m, world")] = []
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -78,10 +89,15 @@ class ObstacleSpec(_Spec, frozen=True):
     Obstacles block lidar rays and make a UWB range whose line of sight crosses them NLOS.
     """
 
-    kind: Literal["circle", "polygon"] = "circle"  #: shape
-    center: Point = (0.0, 0.0)  #: circle centre [m, world] (ignored for polygons)
-    radius: Pos = 0.5  #: circle radius [m] (ignored for polygons)
-    points: list[Point] = []  #: polygon vertices in order, >= 3 [m, world] (circles: empty)
+    kind: Annotated[Literal["circle", "polygon"], about("shape")] = "circle"
+    center: Annotated[
+        Point, about("circle centre [m, world] (ignored for polygons)", "m, world")
+    ] = (0.0, 0.0)
+    radius: Annotated[Pos, about("circle radius [m] (ignored for polygons)", "m")] = 0.5
+    points: Annotated[
+        list[Point],
+        about("polygon vertices in order, >= 3 [m, world] (circles: empty)", "m, world"),
+    ] = []
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -103,14 +119,20 @@ class LidarSpec(_Spec, frozen=True):
     on the body x axis with its first and last rays on its edges. Rays see obstacles only.
     """
 
-    #: robot ids carrying a lidar (each < robots: others are refused)
-    carriers: list[int] = msgspec.field(default_factory=lambda: [0])
-    rays: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 180  #: rays per scan
-    max_range_m: Pos = 8.0  #: a ray that hits nothing reads this [m]
-    sigma_m: NonNeg = 0.02  #: range noise 1-σ on a hit [m]
-    #: field of view, centred on the body x axis; 2π = a full turn [rad]
-    fov_rad: Annotated[float, msgspec.Meta(gt=0.0, le=2 * math.pi)] = 2 * math.pi
-    dropout_probability: Prob = 0.0  #: chance a ray returns nothing (reads max_range_m)
+    carriers: Annotated[
+        list[int], about("robot ids carrying a lidar (each < robots: others are refused)")
+    ] = msgspec.field(default_factory=lambda: [0])
+    rays: Annotated[int, msgspec.Meta(ge=1, le=4096), about("rays per scan")] = 180
+    max_range_m: Annotated[Pos, about("a ray that hits nothing reads this [m]", "m")] = 8.0
+    sigma_m: Annotated[NonNeg, about("range noise 1-σ on a hit [m]", "m")] = 0.02
+    fov_rad: Annotated[
+        float,
+        msgspec.Meta(gt=0.0, le=2 * math.pi),
+        about("field of view, centred on the body x axis; 2π = a full turn [rad]", "rad"),
+    ] = 2 * math.pi
+    dropout_probability: Annotated[
+        Prob, about("chance a ray returns nothing (reads max_range_m)")
+    ] = 0.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -123,16 +145,27 @@ class LidarSpec(_Spec, frozen=True):
 class PathSpec(_Spec, frozen=True):
     """The leader's reference path x_0(t) (see :mod:`protocol.paths` for the formulas)."""
 
-    kind: Literal["circle", "sine", "line", "figure8", "waypoints"] = "circle"  #: shape
-    center: Point = (0.0, 0.0)  #: circle/figure8 centre; sine/line start point [m, world]
-    radius: Pos = 4.0  #: circle radius; figure8 half-width along x [m]
-    speed: Pos = 0.2  #: circle/line/waypoints: along the path; sine: along x; figure8: mean [m/s]
-    phase: float = 0.0  #: circle/figure8 start angle; line heading; sine phase of sin [rad]
-    ccw: bool = True  #: circle/figure8 direction (counter-clockwise)
-    amplitude: NonNeg = 1.0  #: sine amplitude [m]
-    wavelength: Pos = 6.0  #: sine wavelength along x [m] (2π gives the paper's sin x)
-    points: list[Point] = []  #: waypoints [m, world]
-    loop: bool = False  #: waypoints: return to the first point and repeat
+    kind: Annotated[Literal["circle", "sine", "line", "figure8", "waypoints"], about("shape")] = (
+        "circle"
+    )
+    center: Annotated[
+        Point, about("circle/figure8 centre; sine/line start point [m, world]", "m, world")
+    ] = (0.0, 0.0)
+    radius: Annotated[Pos, about("circle radius; figure8 half-width along x [m]", "m")] = 4.0
+    speed: Annotated[
+        Pos,
+        about("circle/line/waypoints: along the path; sine: along x; figure8: mean [m/s]", "m/s"),
+    ] = 0.2
+    phase: Annotated[
+        float, about("circle/figure8 start angle; line heading; sine phase of sin [rad]", "rad")
+    ] = 0.0
+    ccw: Annotated[bool, about("circle/figure8 direction (counter-clockwise)")] = True
+    amplitude: Annotated[NonNeg, about("sine amplitude [m]", "m")] = 1.0
+    wavelength: Annotated[
+        Pos, about("sine wavelength along x [m] (2π gives the paper's sin x)", "m")
+    ] = 6.0
+    points: Annotated[list[Point], about("waypoints [m, world]", "m, world")] = []
+    loop: Annotated[bool, about("waypoints: return to the first point and repeat")] = False
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -149,12 +182,23 @@ class PathSpec(_Spec, frozen=True):
 class FormationSpec(_Spec, frozen=True):
     """Formation offsets x_di of eq. (11): robot i's place relative to the leader."""
 
-    offsets: list[Point] = msgspec.field(
-        default_factory=lambda: [(0.0, 0.0), (1.2, 0.0), (-0.6, 1.04), (-0.6, -1.04)]
-    )  #: [m]
-    rotate_with_path: bool = False  #: offsets turn with the reference heading
-    spacing_m: Pos = 1.0  #: spacing of offsets generated for extra robots (--robots N)
-    initial_error_m: NonNeg = 0.2  #: 1-σ scatter of the start positions around the reference
+    offsets: Annotated[
+        list[Point],
+        about(
+            (
+                "x_di of eq. (11): robot i's offset from the leader; offsets[0] must be [0, 0] (the"
+                " leader) [m]"
+            ),
+            "m",
+        ),
+    ] = msgspec.field(default_factory=lambda: [(0.0, 0.0), (1.2, 0.0), (-0.6, 1.04), (-0.6, -1.04)])
+    rotate_with_path: Annotated[bool, about("offsets turn with the reference heading")] = False
+    spacing_m: Annotated[
+        Pos, about("spacing of offsets generated for extra robots (--robots N)", "m")
+    ] = 1.0
+    initial_error_m: Annotated[
+        NonNeg, about("1-σ scatter of the start positions around the reference", "m")
+    ] = 0.2
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -176,17 +220,31 @@ class UwbSpec(_Spec, frozen=True):
     for a line-of-sight one with ``nlos_false_alarm_probability``.
     """
 
-    sigma_m: NonNeg = 0.10  #: range noise 1-σ [m]
-    baseline_m: Pos = 0.3  #: l0, distance between a robot's modules A and B [m]
-    max_range_m: Pos = 30.0  #: no range beyond this (true module distance) [m]
-    nlos_probability: Prob = 0.0  #: chance a line-of-sight range is NLOS anyway (positive bias)
-    nlos_bias_m: NonNeg = 0.3  #: mean of the exponential NLOS bias [m]
-    obstacle_nlos: bool = True  #: a range whose line of sight crosses an obstacle is NLOS
-    outlier_probability: Prob = 0.0  #: chance a range is a uniform outlier in [0, max_range_m]
-    dropout_probability: Prob = 0.0  #: chance a range is not delivered
-    #: chance the chip flags a truly NLOS range as likely NLOS (first-path power test)
-    nlos_detection_probability: Prob = 0.0
-    nlos_false_alarm_probability: Prob = 0.0  #: chance a line-of-sight range is flagged NLOS
+    sigma_m: Annotated[NonNeg, about("range noise 1-σ [m]", "m")] = 0.10
+    baseline_m: Annotated[Pos, about("l0, distance between a robot's modules A and B [m]", "m")] = (
+        0.3
+    )
+    max_range_m: Annotated[Pos, about("no range beyond this (true module distance) [m]", "m")] = (
+        30.0
+    )
+    nlos_probability: Annotated[
+        Prob, about("chance a line-of-sight range is NLOS anyway (positive bias)")
+    ] = 0.0
+    nlos_bias_m: Annotated[NonNeg, about("mean of the exponential NLOS bias [m]", "m")] = 0.3
+    obstacle_nlos: Annotated[
+        bool, about("a range whose line of sight crosses an obstacle is NLOS")
+    ] = True
+    outlier_probability: Annotated[
+        Prob, about("chance a range is a uniform outlier in [0, max_range_m]")
+    ] = 0.0
+    dropout_probability: Annotated[Prob, about("chance a range is not delivered")] = 0.0
+    nlos_detection_probability: Annotated[
+        Prob,
+        about("chance the chip flags a truly NLOS range as likely NLOS (first-path power test)"),
+    ] = 0.0
+    nlos_false_alarm_probability: Annotated[
+        Prob, about("chance a line-of-sight range is flagged NLOS")
+    ] = 0.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -195,8 +253,10 @@ class UwbSpec(_Spec, frozen=True):
 class OdometrySpec(_Spec, frozen=True):
     """Wheel odometry and heading sensing (the IMU heading rotates odometry into the world)."""
 
-    sigma_v: NonNeg = 0.02  #: velocity noise 1-σ per axis, before rotation [m/s, body]
-    heading_sigma_rad: NonNeg = 0.0  #: heading noise 1-σ [rad]
+    sigma_v: Annotated[
+        NonNeg, about("velocity noise 1-σ per axis, before rotation [m/s, body]", "m/s, body")
+    ] = 0.02
+    heading_sigma_rad: Annotated[NonNeg, about("heading noise 1-σ [rad]", "rad")] = 0.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -210,21 +270,35 @@ class DynamicsSpec(_Spec, frozen=True):
     wheel controllers track with a first-order lag, wheel speed and acceleration limits.
     """
 
-    model: Literal["double_integrator", "omni"] = "double_integrator"  #: motion model
-    max_accel: Pos = 2.0  #: |u| limit [m/s²]
-    max_speed: Pos = 1.5  #: |v| limit [m/s]
-    wheel_radius_m: Pos = 0.03  #: omni: wheel radius r [m]
-    wheel_base_m: Pos = 0.10  #: omni: centre-to-wheel distance L [m]
-    wheel_angle_rad: float = 0.0  #: omni: body angle of wheel 0; the others at +120°, +240° [rad]
-    max_wheel_speed_rad_s: Pos = 60.0  #: omni: wheel speed limit [rad/s]
-    max_wheel_accel_rad_s2: Pos = 100.0  #: omni: wheel acceleration limit [rad/s²]
-    motor_time_constant_s: Pos = 0.05  #: omni: first-order motor lag τ [s]
-    #: omni: keep the heading, face travel, or (followers) hold the heading that faces
-    #: the leader's slot at t = 0 (the leader broadside to the module baseline)
-    heading_mode: Literal["hold", "travel", "face_leader"] = "hold"
-    initial_heading_rad: float = 0.0  #: every robot's heading at t = 0 [rad, world]
-    yaw_gain: Pos = 2.0  #: omni: heading controller gain [1/s]
-    max_yaw_rate_rad_s: Pos = 2.0  #: omni: yaw-rate set-point limit [rad/s]
+    model: Annotated[Literal["double_integrator", "omni"], about("motion model")] = (
+        "double_integrator"
+    )
+    max_accel: Annotated[Pos, about("|u| limit [m/s²]", "m/s²")] = 2.0
+    max_speed: Annotated[Pos, about("|v| limit [m/s]", "m/s")] = 1.5
+    wheel_radius_m: Annotated[Pos, about("omni: wheel radius r [m]", "m")] = 0.03
+    wheel_base_m: Annotated[Pos, about("omni: centre-to-wheel distance L [m]", "m")] = 0.10
+    wheel_angle_rad: Annotated[
+        float, about("omni: body angle of wheel 0; the others at +120°, +240° [rad]", "rad")
+    ] = 0.0
+    max_wheel_speed_rad_s: Annotated[Pos, about("omni: wheel speed limit [rad/s]", "rad/s")] = 60.0
+    max_wheel_accel_rad_s2: Annotated[
+        Pos, about("omni: wheel acceleration limit [rad/s²]", "rad/s²")
+    ] = 100.0
+    motor_time_constant_s: Annotated[Pos, about("omni: first-order motor lag τ [s]", "s")] = 0.05
+    heading_mode: Annotated[
+        Literal["hold", "travel", "face_leader"],
+        about(
+            "omni: keep the heading, face travel, or (followers) hold the heading that faces "
+            "the leader's slot at t = 0 (the leader broadside to the module baseline)"
+        ),
+    ] = "hold"
+    initial_heading_rad: Annotated[
+        float, about("every robot's heading at t = 0 [rad, world]", "rad, world")
+    ] = 0.0
+    yaw_gain: Annotated[Pos, about("omni: heading controller gain [1/s]", "1/s")] = 2.0
+    max_yaw_rate_rad_s: Annotated[Pos, about("omni: yaw-rate set-point limit [rad/s]", "rad/s")] = (
+        2.0
+    )
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -233,24 +307,57 @@ class DynamicsSpec(_Spec, frozen=True):
 class ControlSpec(_Spec, frozen=True):
     """Gains of the formation law, eq. (11)."""
 
-    k1: Pos = 1.0  #: position gain [1/s²]
-    k2: Pos = 1.8  #: velocity gain [1/s]
-    pinning: NonNeg = 1.0  #: c_i0, weight of the reference (pinning) term
-    neighbour_weight: NonNeg = 0.25  #: a_ij for neighbours within comm range
-    #: cap on Σ_j a_ij: with many neighbours each a_ij shrinks (agents/topology.py)
-    max_neighbour_weight: NonNeg = 0.75
-    comm_range_m: Pos = 30.0  #: neighbours N_i(t): robots within this distance [m]
-    #: N_i(t) limited to the k nearest robots in range (0: every robot in range)
-    max_neighbours: Annotated[int, msgspec.Meta(ge=0)] = 0
-    weighting: Literal["binary", "distance"] = "binary"  #: a_ij(t): constant, or tapered by range
-    delay_s: NonNeg = 0.0  #: τ of eq. (11), 0 <= τ <= period_s: a simulated control delay [s]
-    sample: Literal["frame", "trigger"] = "frame"  #: δ every frame, or held from t_k (eq. 11)
-    follower_law: Literal["consensus", "l-phi", "l-l"] = "consensus"  #: leader-follower variant
-    goal_weight: NonNeg = 0.25  #: behaviour-based: go to the own reference slot
-    formation_weight: NonNeg = 1.0  #: behaviour-based: keep the formation (eq. (11))
-    obstacle_weight: NonNeg = 1.0  #: behaviour-based: obstacle avoidance (lidar carriers)
-    collision_weight: NonNeg = 1.0  #: behaviour-based: robot-robot collision avoidance
-    stale_s: Pos = 25.0  #: a neighbour's held state older than this is not used [s]
+    k1: Annotated[Pos, about("position gain [1/s²]", "1/s²")] = 1.0
+    k2: Annotated[Pos, about("velocity gain [1/s]", "1/s")] = 1.8
+    pinning: Annotated[NonNeg, about("c_i0, weight of the reference (pinning) term")] = 1.0
+    neighbour_weight: Annotated[NonNeg, about("a_ij for neighbours within comm range")] = 0.25
+    max_neighbour_weight: Annotated[
+        NonNeg,
+        about(
+            "cap on Σ_j a_ij: with more neighbours than `max_neighbour_weight / "
+            "neighbour_weight` (3 by default) each a_ij shrinks so that held neighbour states "
+            "never outweigh the pinning term (see `agents/topology.py: cap_total_weight`)"
+        ),
+    ] = 0.75
+    comm_range_m: Annotated[
+        Pos, about("neighbours N_i(t): robots within this distance [m]", "m")
+    ] = 30.0
+    max_neighbours: Annotated[
+        int,
+        msgspec.Meta(ge=0),
+        about(
+            "N_i(t) limited to the k nearest robots in range, for the control law and for the "
+            "inter-robot ranges the estimator fuses (0: every robot in range; "
+            "`agents/topology.py: nearest_neighbours`). `swarm run --robots N` and `swarm bench"
+            " bandwidth` set 6 beyond 30 robots when the scenario leaves it 0, with UWB and "
+            "comm range 4 spacings and an anchor grid"
+        ),
+    ] = 0
+    weighting: Annotated[
+        Literal["binary", "distance"], about("a_ij(t): constant, or tapered by range")
+    ] = "binary"
+    delay_s: Annotated[
+        NonNeg, about("τ of eq. (11), 0 <= τ <= period_s: a simulated control delay [s]", "s")
+    ] = 0.0
+    sample: Annotated[
+        Literal["frame", "trigger"], about("δ every frame, or held from t_k (eq. 11)")
+    ] = "frame"
+    follower_law: Annotated[
+        Literal["consensus", "l-phi", "l-l"], about("leader-follower variant")
+    ] = "consensus"
+    goal_weight: Annotated[NonNeg, about("behaviour-based: go to the own reference slot")] = 0.25
+    formation_weight: Annotated[NonNeg, about("behaviour-based: keep the formation (eq. (11))")] = (
+        1.0
+    )
+    obstacle_weight: Annotated[
+        NonNeg, about("behaviour-based: obstacle avoidance (lidar carriers)")
+    ] = 1.0
+    collision_weight: Annotated[
+        NonNeg, about("behaviour-based: robot-robot collision avoidance")
+    ] = 1.0
+    stale_s: Annotated[
+        Pos, about("a neighbour's held state older than this is not used [s]", "s")
+    ] = 25.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -264,17 +371,26 @@ class TriggerSpec(_Spec, frozen=True):
     (a resolved scenario travels as JSON, which has no infinity): a long one is "none".
     """
 
-    rule: Literal["guarded", "eq14", "paper", "dynamic", "periodic"] = "guarded"
-    alpha: NonNeg = 0.2  #: eq. (12) relative threshold on δ_ix (> 0 for rule "paper")
-    beta: NonNeg = 0.2  #: eq. (13) relative threshold on δ_iv (> 0 for rule "paper")
-    deadband_sigmas: NonNeg = 3.0  #: absolute dead-band, in σ of the estimate
-    heartbeat_s: Pos = 10.0  #: maximum silence [s] (finite; a long one means none)
-    #: never two broadcasts closer than this [s], <= heartbeat_s; mode switches skip it
-    min_interval_s: NonNeg = 0.0
-    dynamic_lambda: Pos = 1.0  #: dynamic rule: decay rate of η [1/s]
-    dynamic_theta: Pos = 1.0  #: dynamic rule: weight of η in the condition
-    #: eq14 rule: noise term ε = noise_sigmas × σ of δ (propagated from the estimates' σ)
-    noise_sigmas: NonNeg = 3.0
+    rule: Annotated[
+        Literal["guarded", "eq14", "paper", "dynamic", "periodic"],
+        about(
+            "which event trigger decides when a robot broadcasts (eqs. (12)-(14)); `eq14`: the "
+            "paper's rule on δ plus the noise term `noise_sigmas` σ_δ and the heartbeat"
+        ),
+    ] = "guarded"
+    alpha: Annotated[NonNeg, about("eq. (12) relative threshold on δ_ix")] = 0.2
+    beta: Annotated[NonNeg, about("eq. (13) relative threshold on δ_iv")] = 0.2
+    deadband_sigmas: Annotated[NonNeg, about("absolute dead-band, in σ of the estimate")] = 3.0
+    heartbeat_s: Annotated[Pos, about("maximum silence [s]", "s")] = 10.0
+    min_interval_s: Annotated[
+        NonNeg, about("never two broadcasts closer than this [s] (frames bound it by h)", "s")
+    ] = 0.0
+    dynamic_lambda: Annotated[Pos, about("dynamic rule: decay rate of η [1/s]", "1/s")] = 1.0
+    dynamic_theta: Annotated[Pos, about("dynamic rule: weight of η in the condition")] = 1.0
+    noise_sigmas: Annotated[
+        NonNeg,
+        about("eq14 rule: noise term ε = noise_sigmas × σ of δ (propagated from the estimates' σ)"),
+    ] = 3.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -293,11 +409,28 @@ class TriggerSpec(_Spec, frozen=True):
 class EstimatorSpec(_Spec, frozen=True):
     """The agent's range + odometry filter."""
 
-    process_accel_sigma: Pos = 0.1  #: unmodelled acceleration 1-σ [m/s²] (u is known)
-    use_robot_ranges: bool = True  #: fuse inter-robot ranges with neighbours' held states
-    #: fuse a neighbour's ranges only while its held state is at most this old [s]
-    peer_max_age_s: Pos = 0.5
-    gate_sigmas: Pos = 5.0  #: innovation gate: reject ranges beyond this many σ (counted)
+    process_accel_sigma: Annotated[
+        Pos, about("unmodelled acceleration 1-σ [m/s²] (u is known)", "m/s²")
+    ] = 0.1
+    use_robot_ranges: Annotated[
+        bool, about("fuse inter-robot ranges with neighbours' held states")
+    ] = True
+    peer_max_age_s: Annotated[
+        Pos,
+        about(
+            (
+                "fuse a neighbour's ranges only while its held state is at most this old: a held "
+                "state is the neighbour's position when it last broadcast, and ranging against it "
+                "as if it were current drags every estimate toward the swarm's stale states, the "
+                'more the more neighbours (README, "Performance"); a long value (e.g. 25) fuses '
+                "every held state, as before"
+            ),
+            "s",
+        ),
+    ] = 0.5
+    gate_sigmas: Annotated[
+        Pos, about("innovation gate: reject ranges beyond this many σ (counted)")
+    ] = 5.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -315,12 +448,41 @@ class LocalisationSpec(_Spec, frozen=True):
     paper's lab had one, §5); ``"odometry"``: dead reckoning from its deployment slot.
     """
 
-    #: followers: own two-module fixes of their neighbours (no anchor range), or anchors
-    followers: Literal["relative", "anchors"] = "anchors"
-    leader: Literal["anchors", "odometry"] = "anchors"  #: leader: arena anchors, or odometry
-    #: relative filter: 1-σ of a neighbour's relative velocity (fresh broadcast) [m/s]
-    velocity_sigma_m_s: Pos = 0.02
-    gate_sigmas: Pos = 4.0  #: relative filter: reject fixes beyond this many σ (counted)
+    followers: Annotated[
+        Literal["relative", "anchors"],
+        about(
+            "relative: each follower fixes every ranged neighbour in its body frame from its "
+            "two modules' ranges (eqs. (1)-(7)) and tracks it with its odometry and the "
+            "neighbour's broadcast velocity, using no anchor range; anchors: followers localise"
+            " absolutely from the arena's anchors and the neighbours' broadcasts. `swarm run "
+            "--localisation` overrides it"
+        ),
+    ] = "anchors"
+    leader: Annotated[
+        Literal["anchors", "odometry"],
+        about(
+            "the leader on the arena's anchors, or on odometry from its deployment slot (then "
+            "the whole formation drifts with it)"
+        ),
+    ] = "anchors"
+    velocity_sigma_m_s: Annotated[
+        Pos,
+        about(
+            (
+                "relative filter: 1-σ of a neighbour's relative velocity from a fresh broadcast; it"
+                " grows by 0.01 m/s per second of the broadcast's age (`agents/relative.py: "
+                "HELD_ACCEL_SIGMA`)"
+            ),
+            "m/s",
+        ),
+    ] = 0.02
+    gate_sigmas: Annotated[
+        Pos,
+        about(
+            "relative filter: reject fixes beyond this many σ (counted); twenty in a row "
+            "restart the track from the fix"
+        ),
+    ] = 4.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -329,28 +491,74 @@ class LocalisationSpec(_Spec, frozen=True):
 class SupervisorSpec(_Spec, frozen=True):
     """The state-switching supervisor of §3 (which formation algorithm runs when)."""
 
-    min_dwell_s: NonNeg = 2.0  #: never switch again sooner than this [s]
-    enabled: bool = True  #: False: every robot stays in its nominal mode
-    leaderless: Literal["virtual_structure", "new_leader"] = "virtual_structure"  #: leader lost
-    leader_timeout_s: Pos = 25.0  #: leader's held state older than this counts as lost [s]
-    error_enter_m: Pos = 0.6  #: formation error above this: behaviour-based recovery [m]
-    error_exit_m: Pos = 0.3  #: ... and back below this to leave it [m]
-    release_factor: Annotated[float, msgspec.Meta(ge=1.0)] = 1.3  #: leave avoidance beyond
-    follow_leader_mode: bool = True  #: followers go behaviour-based while the leader avoids
-    log_size: Annotated[int, msgspec.Meta(ge=0, le=1024)] = 32  #: switches kept in the log
-    #: followers choose l-φ or l-l from the leader fix's quality; False: control.follower_law
-    composite: bool = True
-    #: l-φ → l-l when l-φ's lateral σ exceeds the l-l alternative's σ by this factor
-    ll_enter_ratio: Annotated[float, msgspec.Meta(ge=1.0)] = 1.25
-    #: ... and back to l-φ below this factor
-    ll_exit_ratio: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.8
-    #: E_ll counts the l-l law's weaker stiffness, 1 / (1 - |cos γ|); False: sensing only
-    ll_stiffness: bool = True
-    leader_unseen_s: Pos = 1.0  #: no UWB range to the leader this long: it is unseen [s]
-    #: followers stay in this mode all run ("" = switch); the leader keeps its own rules
-    fixed_mode: Literal["", "l-phi", "l-l", "behaviour", "virtual_structure", "leader_follower"] = (
-        ""
-    )
+    min_dwell_s: Annotated[NonNeg, about("never switch again sooner than this [s]", "s")] = 2.0
+    enabled: Annotated[bool, about("False: every robot stays in its nominal mode")] = True
+    leaderless: Annotated[
+        Literal["virtual_structure", "new_leader"],
+        about(
+            "what the followers do when the leader is lost: hold the virtual structure, or "
+            "promote a new leader"
+        ),
+    ] = "virtual_structure"
+    leader_timeout_s: Annotated[
+        Pos, about("leader's held state older than this counts as lost [s]", "s")
+    ] = 25.0
+    error_enter_m: Annotated[
+        Pos, about("formation error above this: behaviour-based recovery [m]", "m")
+    ] = 0.6
+    error_exit_m: Annotated[
+        Pos, about("... and back below this to leave it [m] (must not exceed `error_enter_m`)", "m")
+    ] = 0.3
+    release_factor: Annotated[
+        float,
+        msgspec.Meta(ge=1.0),
+        about(
+            "leave obstacle avoidance once the obstacle is beyond release_factor x "
+            "avoidance.safety_distance_m"
+        ),
+    ] = 1.3
+    follow_leader_mode: Annotated[
+        bool, about("followers go behaviour-based while the leader avoids")
+    ] = True
+    log_size: Annotated[int, msgspec.Meta(ge=0, le=1024), about("switches kept in the log")] = 32
+    composite: Annotated[
+        bool,
+        about(
+            "followers choose l-φ or l-l from the quality of their leader fix; false: their "
+            "nominal mode is `leader_follower`, running `control.follower_law`"
+        ),
+    ] = True
+    ll_enter_ratio: Annotated[
+        float,
+        msgspec.Meta(ge=1.0),
+        about("l-φ → l-l when l-φ's lateral σ exceeds the l-l alternative's σ by this factor"),
+    ] = 1.25
+    ll_exit_ratio: Annotated[
+        float,
+        msgspec.Meta(gt=0.0, le=1.0),
+        about("... and back to l-φ below this factor"),
+    ] = 0.8
+    ll_stiffness: Annotated[
+        bool,
+        about(
+            "the l-l alternative's σ counts the l-l law's weaker stiffness 1/(1 − |cos γ|); "
+            "false: its sensing error alone"
+        ),
+    ] = True
+    leader_unseen_s: Annotated[
+        Pos,
+        about(
+            "no UWB range to the leader for this long: it is unseen, followers go leaderless [s]",
+            "s",
+        ),
+    ] = 1.0
+    fixed_mode: Annotated[
+        Literal["", "l-phi", "l-l", "behaviour", "virtual_structure", "leader_follower"],
+        about(
+            'followers stay in this mode all run ("": the supervisor switches); the leader '
+            "keeps its own rules. The ablation (`swarm bench ablation`) uses it"
+        ),
+    ] = ""
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -364,11 +572,17 @@ class SupervisorSpec(_Spec, frozen=True):
 class AvoidanceSpec(_Spec, frozen=True):
     """The leader's obstacle avoidance of §4."""
 
-    safety_distance_m: Pos = 1.5  #: inside this, add a control away from the obstacle [m]
-    gain: NonNeg = 1.0  #: strength of the repulsive control [m/s²]
-    tangential_gain: NonNeg = 0.5  #: sideways share of the push (slides round, no dead end)
-    robot_safety_m: Pos = 0.6  #: robot-robot collision avoidance distance [m]
-    robot_gain: NonNeg = 1.0  #: strength of the robot-robot repulsion [m/s²]
+    safety_distance_m: Annotated[
+        Pos, about("inside this, add a control away from the obstacle [m]", "m")
+    ] = 1.5
+    gain: Annotated[NonNeg, about("strength of the repulsive control [m/s²]", "m/s²")] = 1.0
+    tangential_gain: Annotated[
+        NonNeg, about("sideways share of the push (slides round, no dead end)")
+    ] = 0.5
+    robot_safety_m: Annotated[Pos, about("robot-robot collision avoidance distance [m]", "m")] = 0.6
+    robot_gain: Annotated[NonNeg, about("strength of the robot-robot repulsion [m/s²]", "m/s²")] = (
+        1.0
+    )
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -384,9 +598,13 @@ class ClockSpec(_Spec, frozen=True):
     command.
     """
 
-    mode: Literal["lockstep", "realtime"] = "lockstep"  #: time model
-    deadline_s: Pos = 5.0  #: wall-clock wait for each command before it counts as missed [s]
-    start_timeout_s: Pos = 60.0  #: wait for every agent's liveliness token before frame 0 [s]
+    mode: Annotated[Literal["lockstep", "realtime"], about("time model")] = "lockstep"
+    deadline_s: Annotated[
+        Pos, about("wall-clock wait for each command before it counts as missed [s]", "s")
+    ] = 5.0
+    start_timeout_s: Annotated[
+        Pos, about("wait for every agent's liveliness token before frame 0 [s]", "s")
+    ] = 60.0
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -395,13 +613,23 @@ class ClockSpec(_Spec, frozen=True):
 class Scenario(_Spec, frozen=True):
     """A whole experiment."""
 
-    name: str
-    description: str = ""
-    robots: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 4
-    duration_s: Annotated[float, msgspec.Meta(gt=0.0, le=1e6)] = 60.0
-    period_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.1  #: h, UWB refresh [s]
-    warmup_s: NonNeg = 10.0  #: frames before this are left out of RMSE [s]
-    seed: int = 1
+    name: Annotated[str, about("scenario name, shown in reports and the default output directory")]
+    description: Annotated[str, about("one line for `swarm scenarios`")] = ""
+    robots: Annotated[
+        int,
+        msgspec.Meta(ge=1, le=100_000),
+        about("number of robots N (robot 0 is the leader)"),
+    ] = 4
+    duration_s: Annotated[
+        float, msgspec.Meta(gt=0.0, le=1e6), about("length of the run [s]", "s")
+    ] = 60.0
+    period_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0), about("h, UWB refresh [s]", "s")] = (
+        0.1
+    )
+    warmup_s: Annotated[NonNeg, about("frames before this are left out of RMSE [s]", "s")] = 10.0
+    seed: Annotated[
+        int, about("seed of the one random generator of the run (same seed, same run)")
+    ] = 1
     arena: ArenaSpec = ArenaSpec()
     path: PathSpec = PathSpec()
     formation: FormationSpec = FormationSpec()

@@ -1,26 +1,32 @@
-"""The catalogue of every scenario parameter, for ``python -m sim --help`` and the docs.
+"""The catalogue of every scenario setting, for ``python -m sim --help`` and the docs.
 
-Read from the scenario schema itself (:mod:`protocol.scenario`): the field names, types,
-bounds and defaults from ``msgspec.inspect``, the one-line meanings from the ``#:``
-comments next to the fields. So the help can never list a field that does not exist or
-miss one that does; ``docs/scenario.md`` has the long form (a test checks it lists every
-field this returns).
+Generated from the scenario schema itself, ``msgspec.json.schema(Scenario)``
+(:mod:`protocol.scenario`): field names, types, bounds, meanings and units come from the
+``Annotated`` ``Meta`` of each field, the defaults from a default scenario. So the help
+and the settings tables of ``docs/scenario.md`` can never list a field that does not
+exist, miss one that does, or disagree with the loader. ``make docs`` (``python -m
+sim.params --write docs/scenario.md``) rewrites the tables between the
+``<!-- settings: ... -->`` markers; ``tests/sim/test_docs.py`` fails when they are stale.
 """
 
 from __future__ import annotations
 
-import ast
-import inspect
-import io
-import tokenize
+import argparse
+import re
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
-from protocol import scenario as schema
+from protocol.scenario import ObstacleSpec, Scenario
 
-__all__ = ["Param", "format_params", "scenario_params"]
+__all__ = ["Param", "format_params", "markdown_table", "render_doc", "scenario_params"]
+
+#: the marker name of the top-level fields' table (sections use their own name)
+TOP = "scenario"
+_BLOCK = re.compile(r"(<!-- settings: (\w+) [^>]*-->\n)(.*?)(<!-- /settings -->)", re.S)
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,7 @@ class Param:
     name: str
     type: str
     default: str
+    unit: str
     help: str
 
     @property
@@ -38,110 +45,67 @@ class Param:
         return f"{self.section}.{self.name}" if self.section else self.name
 
 
-def _type_name(t: msgspec.inspect.Type) -> str:
-    it = msgspec.inspect
-    if isinstance(t, it.FloatType | it.IntType):
-        base = "float" if isinstance(t, it.FloatType) else "int"
-        bounds = [
-            f"{op} {v:g}"
-            for op, v in ((">", t.gt), (">=", t.ge), ("<", t.lt), ("<=", t.le))
-            if v is not None
-        ]
-        return f"{base} ({', '.join(bounds)})" if bounds else base
-    if isinstance(t, it.LiteralType):
-        return " | ".join(f'"{v}"' for v in t.values)
-    if isinstance(t, it.BoolType):
-        return "bool"
-    if isinstance(t, it.StrType):
-        return "str"
-    if isinstance(t, it.TupleType):
-        return f"[{', '.join(_type_name(x) for x in t.item_types)}]"
-    if isinstance(t, it.ListType):
-        return f"list of {_type_name(t.item_type)}"
-    if isinstance(t, it.StructType):
+def _type_name(t: dict[str, Any], defs: dict[str, Any]) -> str:
+    """A JSON-schema type as the docs write it: ``float (> 0, <= 1)``, ``[float, float]``."""
+    if "enum" in t:
+        return " | ".join(f'"{v}"' for v in t["enum"])
+    if "$ref" in t:
         return "table"
-    return type(t).__name__
+    kind = t.get("type")
+    if kind in ("number", "integer"):
+        ops = (
+            (">", "exclusiveMinimum"),
+            (">=", "minimum"),
+            ("<", "exclusiveMaximum"),
+            ("<=", "maximum"),
+        )
+        bounds = [f"{op} {t[key]:g}" for op, key in ops if key in t]
+        base = "float" if kind == "number" else "int"
+        return f"{base} ({', '.join(bounds)})" if bounds else base
+    if kind == "array":
+        if "prefixItems" in t:
+            return f"[{', '.join(_type_name(x, defs) for x in t['prefixItems'])}]"
+        return f"list of {_type_name(t['items'], defs)}"
+    return {"boolean": "bool", "string": "str"}.get(str(kind), str(kind))
 
 
-def _default(f: msgspec.inspect.Field) -> str:
-    if f.default is not msgspec.NODEFAULT:
-        value: Any = f.default
-    elif f.default_factory is not msgspec.NODEFAULT:
-        value = f.default_factory()
-    else:
+def _default(value: Any, required: bool) -> str:
+    if required:
         return "(required)"
-    if isinstance(value, msgspec.Struct):
-        return "(table)"
     return msgspec.json.encode(value).decode().replace(",", ", ")
-
-
-def _comments() -> dict[tuple[str, str], str]:
-    """``#:`` comments of the schema's fields: {(class name, field): text}."""
-    src = inspect.getsource(schema)
-    by_line: dict[int, str] = {}
-    alone: set[int] = set()  # lines holding nothing but the comment
-    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-        if tok.type == tokenize.COMMENT and tok.string.startswith("#:"):
-            by_line[tok.start[0]] = tok.string[2:].strip()
-            if tok.line.strip().startswith("#:"):
-                alone.add(tok.start[0])
-    out: dict[tuple[str, str], str] = {}
-    for node in ast.parse(src).body:
-        if not isinstance(node, ast.ClassDef):
-            continue
-        for stmt in node.body:
-            if isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name):
-                lines = range(stmt.lineno, (stmt.end_lineno or stmt.lineno) + 1)
-                text = next((by_line[n] for n in lines if n in by_line), None)
-                if text is None and stmt.lineno - 1 in alone:
-                    text = by_line[stmt.lineno - 1]  # a "#:" line just above
-                if text is not None:
-                    out[(node.name, stmt.target.id)] = text
-    return out
-
-
-#: meanings of the fields the schema has no ``#:`` comment for
-_FALLBACK: dict[str, str] = {
-    "name": "scenario name, shown in reports and the default output directory",
-    "description": "one line for `swarm scenarios`",
-    "robots": "number of robots N (robot 0 is the leader)",
-    "duration_s": "length of the run [s]",
-    "seed": "seed of the one random generator of the run (same seed, same run)",
-    "trigger.rule": "which event trigger decides when a robot broadcasts (eqs. (12)-(14))",
-}
 
 
 def scenario_params() -> list[Param]:
     """Every field of :class:`protocol.scenario.Scenario` and of each of its sections."""
-    notes = _comments()
+    schema = msgspec.json.schema(Scenario)
+    defs: dict[str, Any] = schema["$defs"]
+    top = defs["Scenario"]
+    defaults = msgspec.to_builtins(Scenario(name=""))
+    defaults["obstacles"] = msgspec.to_builtins(ObstacleSpec())
     out: list[Param] = []
-    top = msgspec.inspect.type_info(schema.Scenario)
-    assert isinstance(top, msgspec.inspect.StructType)
-    sections: list[tuple[str, msgspec.inspect.StructType]] = []
-    for f in top.fields:
-        t = f.type
-        if isinstance(t, msgspec.inspect.ListType) and isinstance(
-            t.item_type, msgspec.inspect.StructType
-        ):
-            sections.append((f.name, t.item_type))
+    sections: list[tuple[str, dict[str, Any]]] = []
+    for name, t in top["properties"].items():
+        ref = t.get("$ref") or t.get("items", {}).get("$ref")
+        if ref:
+            sections.append((name, defs[ref.rsplit("/", 1)[1]]))
             continue
-        if isinstance(t, msgspec.inspect.StructType):
-            sections.append((f.name, t))
-            continue
-        text = notes.get(("Scenario", f.name)) or _FALLBACK.get(f.name, "")
-        out.append(Param("", f.name, _type_name(t), _default(f), text))
-    for name, st in sections:
-        for f in st.fields:
-            out.append(
-                Param(
-                    name,
-                    f.name,
-                    _type_name(f.type),
-                    _default(f),
-                    notes.get((st.cls.__name__, f.name)) or _FALLBACK.get(f"{name}.{f.name}", ""),
-                )
-            )
+        required = name in top.get("required", [])
+        out.append(_param("", name, t, defs, defaults[name], required))
+    for section, spec in sections:
+        for name, t in spec["properties"].items():
+            out.append(_param(section, name, t, defs, defaults[section][name], False))
     return out
+
+
+def _param(
+    section: str, name: str, t: dict[str, Any], defs: dict[str, Any], value: Any, req: bool
+) -> Param:
+    key = f"{section}.{name}" if section else name
+    if "description" not in t:
+        raise ValueError(f"scenario field {key} has no description in protocol/scenario.py")
+    return Param(
+        section, name, _type_name(t, defs), _default(value, req), t.get("unit", "-"), t["description"]
+    )
 
 
 def format_params(width: int = 100) -> str:
@@ -161,3 +125,46 @@ def format_params(width: int = 100) -> str:
             line += f": {p.help}"
         lines.append(line if len(line) <= width else line[: width - 1] + "…")
     return "\n".join(lines).lstrip("\n")
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def markdown_table(section: str) -> str:
+    """The settings table of one section (``TOP`` for the top-level fields), in Markdown."""
+    want = "" if section == TOP else section
+    rows = [p for p in scenario_params() if p.section == want]
+    if not rows:
+        raise ValueError(f"no scenario section {section!r}")
+    lines = ["| field | type | default | unit | meaning |", "|---|---|---|---|---|"]
+    lines += [
+        f"| `{p.name}` | {_cell(p.type)} | `{p.default}` | {_cell(p.unit)} | {_cell(p.help)} |"
+        for p in rows
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def render_doc(text: str) -> str:
+    """``text`` with every ``<!-- settings: S -->`` ... ``<!-- /settings -->`` block regenerated."""
+    return _BLOCK.sub(lambda m: m.group(1) + markdown_table(m.group(2)) + m.group(4), text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m sim.params",
+        description="Print the scenario settings catalogue, or regenerate the settings "
+        "tables of a Markdown file (between <!-- settings: SECTION --> markers).",
+    )
+    p.add_argument("--write", metavar="FILE", type=Path, help="rewrite FILE's settings tables")
+    args = p.parse_args(argv)
+    if args.write is None:
+        print(format_params())
+        return 0
+    text = args.write.read_text(encoding="utf-8")
+    args.write.write_text(render_doc(text), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

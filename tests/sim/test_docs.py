@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sim.params import scenario_params
+from sim.params import render_doc, scenario_params
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "scenario.md"
 
@@ -45,10 +45,16 @@ def test_docs_list_every_field_with_unit_and_default() -> None:
             assert len(cells) == 5 and cells[4], line
 
 
+def test_doc_settings_tables_are_generated_from_the_schema() -> None:
+    text = DOC.read_text(encoding="utf-8")
+    assert text.count("<!-- settings: ") == len({p.section for p in scenario_params()})
+    assert render_doc(text) == text, "docs/scenario.md is stale: run `make docs`"
+
+
 def test_sim_help_lists_every_field() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "sim", "--help"], capture_output=True, text=True, check=True
     ).stdout
     for p in scenario_params():
         assert f"  {p.name} = {p.default}" in out, p.key
-        assert p.help, f"{p.key} has no meaning in the schema or sim.params"
+        assert p.help, f"{p.key} has no description in the schema"
