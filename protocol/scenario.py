@@ -670,6 +670,42 @@ class Scenario(_Spec, frozen=True):
         """Number of frames of the run."""
         return math.floor(self.duration_s / self.period_s + 1e-9)
 
+    def with_overrides(self, **changes: object) -> Scenario:
+        """This scenario with ``changes``, every field validated again as at load.
+
+        Parameters
+        ----------
+        **changes
+            A top-level field takes its new value (``seed=3``); a section takes a dict of
+            the fields to change in it (``trigger={"rule": "periodic"}``, the others kept)
+            or a whole section struct.
+
+        Returns
+        -------
+        Scenario
+            Decoded again from the merged fields (``msgspec.convert``): the bounds, the
+            unknown-field check and every ``__post_init__`` check (eq. (16) included) run,
+            which ``msgspec.structs.replace`` would skip. Use this, never ``replace``, to
+            change a scenario.
+
+        Raises
+        ------
+        ScenarioError
+            "override: field trigger.heartbeat_s: ...", or an unknown field.
+        """
+        raw = msgspec.to_builtins(self)
+        for key, value in changes.items():
+            if key not in raw:
+                raise ScenarioError(f"override: unknown scenario field {key!r}")
+            new = msgspec.to_builtins(value)
+            if isinstance(value, dict) and isinstance(raw[key], dict):
+                new = {**raw[key], **new}
+            raw[key] = new
+        try:
+            return msgspec.convert(raw, Scenario)
+        except msgspec.ValidationError as exc:
+            raise ScenarioError(f"override: {_explain(exc)}") from exc
+
 
 def _check_stability(sc: Scenario) -> None:
     """Refuse gains whose sampled, delayed error loop (eq. (16)) is unstable.
@@ -784,8 +820,7 @@ def resize(scenario: Scenario, robots: int) -> Scenario:
             if all(math.dist(p, q) >= s - 1e-9 for q in offsets):
                 offsets.append(p)
         ring += 1
-    formation = msgspec.structs.replace(scenario.formation, offsets=offsets[: max(robots, 1)])
-    return msgspec.structs.replace(scenario, robots=robots, formation=formation)
+    return scenario.with_overrides(robots=robots, formation={"offsets": offsets[:robots]})
 
 
 def limit_neighbourhood(
@@ -799,7 +834,6 @@ def limit_neighbourhood(
     scenario's anchors are then in range, anchors are added on a square grid of pitch
     ``anchor_spacing_m`` over the ground the formation covers along its path.
     """
-    rep = msgspec.structs.replace
     xs = [x for x, _ in scenario.formation.offsets]
     ys = [y for _, y in scenario.formation.offsets]
     reach = scenario.path.radius + anchor_spacing_m
@@ -811,13 +845,11 @@ def limit_neighbourhood(
     grid = [
         (x0 + i * anchor_spacing_m, y0 + j * anchor_spacing_m) for i in range(nx) for j in range(ny)
     ]
-    return rep(
-        scenario,
-        control=rep(
-            scenario.control,
-            max_neighbours=max_neighbours,
-            comm_range_m=min(scenario.control.comm_range_m, range_m),
-        ),
-        uwb=rep(scenario.uwb, max_range_m=min(scenario.uwb.max_range_m, range_m)),
-        arena=rep(scenario.arena, anchors=[*scenario.arena.anchors, *grid]),
+    return scenario.with_overrides(
+        control={
+            "max_neighbours": max_neighbours,
+            "comm_range_m": min(scenario.control.comm_range_m, range_m),
+        },
+        uwb={"max_range_m": min(scenario.uwb.max_range_m, range_m)},
+        arena={"anchors": [*scenario.arena.anchors, *grid]},
     )

@@ -7,8 +7,6 @@ import logging
 import sys
 import textwrap
 
-import msgspec
-
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
@@ -60,11 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.clock:
-        scenario = msgspec.structs.replace(
-            scenario, clock=msgspec.structs.replace(scenario.clock, mode=args.clock)
-        )
+        scenario = scenario.with_overrides(clock={"mode": args.clock})
     if args.seed is not None:
-        scenario = msgspec.structs.replace(scenario, seed=args.seed)
+        scenario = scenario.with_overrides(seed=args.seed)
     keys = Keys(args.swarm_id)
 
     async def serve(bus: Bus) -> int:

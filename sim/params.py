@@ -45,7 +45,7 @@ class Param:
         return f"{self.section}.{self.name}" if self.section else self.name
 
 
-def _type_name(t: dict[str, Any], defs: dict[str, Any]) -> str:
+def _type_name(t: dict[str, Any]) -> str:
     """A JSON-schema type as the docs write it: ``float (> 0, <= 1)``, ``[float, float]``."""
     if "enum" in t:
         return " | ".join(f'"{v}"' for v in t["enum"])
@@ -64,8 +64,8 @@ def _type_name(t: dict[str, Any], defs: dict[str, Any]) -> str:
         return f"{base} ({', '.join(bounds)})" if bounds else base
     if kind == "array":
         if "prefixItems" in t:
-            return f"[{', '.join(_type_name(x, defs) for x in t['prefixItems'])}]"
-        return f"list of {_type_name(t['items'], defs)}"
+            return f"[{', '.join(_type_name(x) for x in t['prefixItems'])}]"
+        return f"list of {_type_name(t['items'])}"
     return {"boolean": "bool", "string": "str"}.get(str(kind), str(kind))
 
 
@@ -90,21 +90,24 @@ def scenario_params() -> list[Param]:
             sections.append((name, defs[ref.rsplit("/", 1)[1]]))
             continue
         required = name in top.get("required", [])
-        out.append(_param("", name, t, defs, defaults[name], required))
+        out.append(_param("", name, t, defaults[name], required))
     for section, spec in sections:
         for name, t in spec["properties"].items():
-            out.append(_param(section, name, t, defs, defaults[section][name], False))
+            out.append(_param(section, name, t, defaults[section][name], False))
     return out
 
 
-def _param(
-    section: str, name: str, t: dict[str, Any], defs: dict[str, Any], value: Any, req: bool
-) -> Param:
+def _param(section: str, name: str, t: dict[str, Any], value: Any, req: bool) -> Param:
     key = f"{section}.{name}" if section else name
     if "description" not in t:
         raise ValueError(f"scenario field {key} has no description in protocol/scenario.py")
     return Param(
-        section, name, _type_name(t, defs), _default(value, req), t.get("unit", "-"), t["description"]
+        section,
+        name,
+        _type_name(t),
+        _default(value, req),
+        t.get("unit", "-"),
+        t["description"],
     )
 
 

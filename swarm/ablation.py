@@ -18,8 +18,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
@@ -39,12 +37,10 @@ CONFIGS: tuple[tuple[str, str], ...] = (
 
 def variant(scenario: Scenario, fixed_mode: str) -> Scenario:
     """The scenario with the followers pinned to ``fixed_mode`` ("" = switching)."""
-    rep = msgspec.structs.replace
-    sup = rep(scenario.supervisor, fixed_mode=fixed_mode)
+    sup = {"fixed_mode": fixed_mode}
     if fixed_mode == "leader_follower":
-        ctl = rep(scenario.control, follower_law="consensus")
-        return rep(scenario, supervisor=sup, control=ctl)
-    return rep(scenario, supervisor=sup)
+        return scenario.with_overrides(supervisor=sup, control={"follower_law": "consensus"})
+    return scenario.with_overrides(supervisor=sup)
 
 
 def _row(label: str, summary: dict[str, Any]) -> dict[str, Any]:

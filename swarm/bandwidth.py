@@ -22,8 +22,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
@@ -52,15 +50,11 @@ def variant(scenario: Scenario, robots: int, duration_s: float, trigger: str) ->
     """``scenario`` resized to ``robots`` (neighbour-limited beyond
     :data:`swarm.launcher.LARGE_SWARM`), run for ``duration_s`` with rule ``trigger``."""
     sc = fit_to_size(resize(scenario, robots)) if robots != scenario.robots else scenario
-    rep = msgspec.structs.replace
-    sc = rep(
-        sc,
+    return sc.with_overrides(
         duration_s=duration_s,
         warmup_s=min(sc.warmup_s, duration_s / 2),
-        trigger=rep(sc.trigger, rule=trigger),
+        trigger={"rule": trigger},
     )
-    # Re-validate the combination (replace() does not run __post_init__).
-    return msgspec.convert(msgspec.to_builtins(sc), Scenario)
 
 
 def _row(n: int, trigger: str, s: dict[str, Any], base: dict[str, Any] | None) -> dict[str, Any]:

@@ -500,20 +500,20 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario with the command line's overrides applied."""
     sc = load_scenario(args.scenario)
-    rep = msgspec.structs.replace
     if args.robots is not None and args.robots != sc.robots:
         sc = resize(sc, args.robots)
         sc = fit_to_size(sc, announce=True)
-    if args.duration is not None:
-        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
-    if args.seed is not None:
-        sc = rep(sc, seed=args.seed)
-    if args.clock is not None:
-        sc = rep(sc, clock=rep(sc.clock, mode=args.clock))
     if args.paper_literal:
         sc = paper_literal(sc)
+    changes: dict[str, object] = {}
+    if args.duration is not None:
+        changes.update(duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.clock is not None:
+        changes["clock"] = {"mode": args.clock}
     if args.localisation is not None:
-        sc = rep(sc, localisation=rep(sc.localisation, followers=args.localisation))
+        changes["localisation"] = {"followers": args.localisation}
     rule = sc.trigger.rule
     if args.trigger == "periodic":
         rule = "periodic"
@@ -521,9 +521,7 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
         rule = args.rule
     elif rule == "periodic":
         rule = "guarded"
-    sc = rep(sc, trigger=rep(sc.trigger, rule=rule))
-    # Re-validate the combination (replace() does not run __post_init__).
-    return msgspec.convert(msgspec.to_builtins(sc), Scenario)
+    return sc.with_overrides(**changes, trigger={"rule": rule})
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -773,13 +771,14 @@ def cmd_bench_trigger(args: argparse.Namespace) -> int:
 def cmd_bench_ablation(args: argparse.Namespace) -> int:
     from swarm.ablation import ablation, verdict
 
-    rep = msgspec.structs.replace
     try:
         sc = load_scenario(args.scenario)
         if args.duration is not None:
-            sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+            sc = sc.with_overrides(
+                duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2)
+            )
         if args.seed is not None:
-            sc = rep(sc, seed=args.seed)
+            sc = sc.with_overrides(seed=args.seed)
         out = args.out or Path("runs") / f"ablation-{sc.name}"
         print(
             f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, "

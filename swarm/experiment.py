@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario, load_scenario
 from swarm.launcher import RECORDING, RunOptions, run_swarm_tap
 from swarm.plots import plot_run
@@ -94,19 +92,16 @@ class ExperimentResult:
 
 def variants(scenario: Scenario, seed: int | None, duration_s: float | None) -> dict[str, Scenario]:
     """The event-triggered and the periodic run of ``scenario``: lockstep, same seed."""
-    rep = msgspec.structs.replace
-    sc = rep(scenario, clock=rep(scenario.clock, mode="lockstep"))
+    changes: dict[str, object] = {"clock": {"mode": "lockstep"}}
     if seed is not None:
-        sc = rep(sc, seed=seed)
+        changes["seed"] = seed
     if duration_s is not None:
-        sc = rep(sc, duration_s=duration_s, warmup_s=min(sc.warmup_s, duration_s / 2))
-    rule = sc.trigger.rule if sc.trigger.rule != "periodic" else "guarded"
-    out = {
-        "event": rep(sc, trigger=rep(sc.trigger, rule=rule)),
-        "periodic": rep(sc, trigger=rep(sc.trigger, rule="periodic")),
+        changes.update(duration_s=duration_s, warmup_s=min(scenario.warmup_s, duration_s / 2))
+    rule = scenario.trigger.rule if scenario.trigger.rule != "periodic" else "guarded"
+    return {
+        "event": scenario.with_overrides(**changes, trigger={"rule": rule}),
+        "periodic": scenario.with_overrides(**changes, trigger={"rule": "periodic"}),
     }
-    # Re-validate (replace() does not run __post_init__).
-    return {k: msgspec.convert(msgspec.to_builtins(v), Scenario) for k, v in out.items()}
 
 
 def run_experiment(

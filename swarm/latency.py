@@ -93,9 +93,9 @@ def _measure(
     scenario: Scenario, n: int, duration_s: float, out_dir: Path, hosts: int | None
 ) -> dict[str, Any]:
     """One realtime run of ``n`` robots; its latency row."""
-    rep = msgspec.structs.replace
-    sc = variant(scenario, n, duration_s, scenario.trigger.rule)
-    sc = rep(sc, clock=rep(sc.clock, mode="realtime"))
+    sc = variant(scenario, n, duration_s, scenario.trigger.rule).with_overrides(
+        clock={"mode": "realtime"}
+    )
     keys = Keys(f"latency-{secrets.token_hex(4)}")
     endpoint = free_endpoint()
     log = ArrivalLog(endpoint, [keys.sensors(), keys.cmd()])

@@ -14,7 +14,6 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed, before pyplot is imported
 
 import matplotlib.pyplot as plt
-import msgspec
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
@@ -151,7 +150,7 @@ def plot_errors(scenario: Scenario, tap: Tap, path: Path, robots: list[dict[str,
     """
     lost_at = [r["lost_at_s"] for r in robots]
     t = _times(scenario, tap)
-    whole = msgspec.structs.replace(scenario, warmup_s=0.0)  # draw the warm-up too
+    whole = scenario.with_overrides(warmup_s=0.0)  # draw the warm-up too
     te = tracking_errors(whole, t, tap.truth_p, lost_at).error
     fe = formation_errors(whole, t, tap.truth_p, lost_at).error
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), dpi=DPI, sharex=True)

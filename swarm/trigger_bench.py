@@ -25,8 +25,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
@@ -75,14 +73,14 @@ def paper_literal(sc: Scenario) -> Scenario:
     -----
     Eqs. (11)-(14) of the paper, literally.
     """
-    rep = msgspec.structs.replace
-    ctl = rep(sc.control, sample="trigger", delay_s=sc.period_s / 2)
-    return rep(sc, control=ctl, trigger=rep(sc.trigger, rule="paper"))
+    return sc.with_overrides(
+        control={"sample": "trigger", "delay_s": sc.period_s / 2}, trigger={"rule": "paper"}
+    )
 
 
 def _rule(rule: str) -> Callable[[Scenario], Scenario]:
     def apply(sc: Scenario) -> Scenario:
-        return msgspec.structs.replace(sc, trigger=msgspec.structs.replace(sc.trigger, rule=rule))
+        return sc.with_overrides(trigger={"rule": rule})
 
     return apply
 
@@ -148,16 +146,14 @@ def compare_triggers(
         if robots != base.robots:
             base = resize(base, robots)
         if duration_s is not None:
-            base = msgspec.structs.replace(
-                base, duration_s=duration_s, warmup_s=min(base.warmup_s, duration_s / 2)
+            base = base.with_overrides(
+                duration_s=duration_s, warmup_s=min(base.warmup_s, duration_s / 2)
             )
         if noise_sigmas is not None:
-            trig = msgspec.structs.replace(base.trigger, noise_sigmas=noise_sigmas)
-            base = msgspec.structs.replace(base, trigger=trig)
+            base = base.with_overrides(trigger={"noise_sigmas": noise_sigmas})
         case = f"{base.name}-{robots}"
         for config in configs:
             sc = CONFIGS[config](base)
-            sc = msgspec.convert(msgspec.to_builtins(sc), Scenario)  # re-validate
             opts = RunOptions(
                 transport=transport, out_dir=out_dir / f"{case}-{config}", progress=False
             )

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import msgspec
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +15,7 @@ AV = AvoidanceSpec()  # safety 1.5 m, robot safety 0.6 m
 
 
 def _sup(leader: bool = False, **kw: object) -> Supervisor:
-    return Supervisor(msgspec.structs.replace(SupervisorSpec(), **kw), AV, leader=leader)
+    return Supervisor(SupervisorSpec(**kw), AV, leader=leader)
 
 
 def _lead(t: float, d: float) -> Situation:

@@ -30,7 +30,7 @@ L0, SIGMA = 0.3, 0.1
 
 
 def _sup(leader: bool = False, **kw: object) -> Supervisor:
-    return Supervisor(msgspec.structs.replace(SupervisorSpec(), **kw), AV, leader=leader)
+    return Supervisor(SupervisorSpec(**kw), AV, leader=leader)
 
 
 def _fol(t: float, lphi: float, ll: float = 0.1, **kw: object) -> Situation:

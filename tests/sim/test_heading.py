@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import msgspec
 import numpy as np
 
 from protocol.paths import formation_reference
@@ -26,7 +25,5 @@ def test_followers_face_the_leaders_slot_and_hold_it() -> None:
         w.step(np.full((sc.robots, 2), 0.3), sc.period_s)
     turned = (w.heading - start + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(turned).max() < 0.05  # held while translating
-    hold = msgspec.structs.replace(
-        sc, dynamics=msgspec.structs.replace(sc.dynamics, heading_mode="hold")
-    )
+    hold = sc.with_overrides(dynamics={"heading_mode": "hold"})
     assert np.all(World(hold, np.random.default_rng(0)).heading == 0.0)

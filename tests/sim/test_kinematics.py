@@ -119,7 +119,7 @@ def test_heading_hold_and_travel() -> None:
     for _ in range(100):
         omni_step(p, v, psi, st_, np.zeros((1, 2)), 0.05, dyn, jac, inv)
     assert abs(psi[0]) < 0.01
-    travel = msgspec.structs.replace(dyn, heading_mode="travel")
+    travel = DynamicsSpec(**{**msgspec.structs.asdict(dyn), "heading_mode": "travel"})
     for _ in range(200):
         omni_step(p, v, psi, st_, np.array([[0.0, 0.2]]), 0.05, travel, jac, inv)
     assert abs(psi[0] - math.pi / 2) < 0.02  # faces +y, the direction of travel

@@ -196,7 +196,7 @@ def test_world_range_statistics_end_to_end() -> None:
     assert abs(e.mean() - 0.2 * 0.3) < 5 * math.sqrt(var / e.size)
     # The line-of-sight part: below the median the bias rarely matters; check σ robustly
     # on a run without NLOS.
-    sc0 = msgspec.structs.replace(sc, uwb=UwbSpec(sigma_m=0.1))
+    sc0 = sc.with_overrides(uwb=UwbSpec(sigma_m=0.1))
     w0 = World(sc0, np.random.default_rng(12))
     mods0 = w0.p[:, None, :] + module_offsets(w0.heading, 0.3)
     true0 = np.linalg.norm(mods0[0][:, None, :] - mods0[1][None, :, :], axis=-1)

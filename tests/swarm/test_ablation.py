@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import msgspec
 import pytest
 
 from protocol.scenario import load_scenario
@@ -24,7 +23,7 @@ def test_variant_pins_the_followers_and_keeps_the_rest() -> None:
 
 
 def test_ablation_runs_each_configuration_and_writes_the_table(tmp_path: Path) -> None:
-    sc = msgspec.structs.replace(load_scenario("obstacle"), duration_s=8.0, warmup_s=2.0)
+    sc = load_scenario("obstacle").with_overrides(duration_s=8.0, warmup_s=2.0)
     configs = (("switching", ""), ("virtual_structure", "virtual_structure"))
     rows = ablation(sc, tmp_path, "memory", configs)
     assert [r["config"] for r in rows] == ["switching", "virtual_structure"]

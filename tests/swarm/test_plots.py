@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib.image
-import msgspec
 import pytest
 
 from protocol.scenario import load_scenario
@@ -18,7 +17,7 @@ from swarm.launcher import RunOptions, run_swarm_tap
 @pytest.fixture(scope="module")
 def obstacle_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, dict[str, Any]]:
     # 25 s: the leader meets the post about 20 s in, so there are mode switches to draw.
-    sc = msgspec.structs.replace(load_scenario("obstacle"), duration_s=25.0, warmup_s=5.0)
+    sc = load_scenario("obstacle").with_overrides(duration_s=25.0, warmup_s=5.0)
     opts = RunOptions(
         transport="memory", out_dir=tmp_path_factory.mktemp("plots"), progress=False, record=False
     )

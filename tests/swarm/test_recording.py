@@ -25,7 +25,7 @@ from swarm.tap import Tap
 
 def _short(name: str, duration_s: float) -> Any:
     sc = load_scenario(name)
-    return msgspec.structs.replace(sc, duration_s=duration_s, warmup_s=duration_s / 2)
+    return sc.with_overrides(duration_s=duration_s, warmup_s=duration_s / 2)
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,6 @@
 import asyncio
 from pathlib import Path
 
-import msgspec
-
 from protocol.scenario import load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 
@@ -13,11 +11,8 @@ def _run(tmp_path: Path, robots: int, rule: str) -> dict:  # type: ignore[type-a
     sc = resize(load_scenario("circle"), robots)
     # Anchor mode: the neighbours are placed by their held broadcasts, whose hold error
     # this test is about (in relative mode each follower ranges them instead).
-    sc = msgspec.structs.replace(
-        sc,
-        duration_s=30.0,
-        trigger=msgspec.structs.replace(sc.trigger, rule=rule),
-        localisation=msgspec.structs.replace(sc.localisation, followers="anchors"),
+    sc = sc.with_overrides(
+        duration_s=30.0, trigger={"rule": rule}, localisation={"followers": "anchors"}
     )
     opts = RunOptions(transport="memory", out_dir=tmp_path / rule, progress=False)
     return asyncio.run(run_swarm(sc, opts))
