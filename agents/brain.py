@@ -164,18 +164,7 @@ class Brain:
             )
         self.scenario = scenario
         self.robot = robot
-        tr = scenario.trigger
-        self.trigger = make_trigger(
-            tr.rule,
-            alpha=tr.alpha,
-            beta=tr.beta,
-            heartbeat_s=tr.heartbeat_s,
-            deadband_sigmas=tr.deadband_sigmas,
-            min_interval_s=tr.min_interval_s,
-            dynamic_lambda=tr.dynamic_lambda,
-            dynamic_theta=tr.dynamic_theta,
-            noise_sigmas=tr.noise_sigmas,
-        )
+        self.trigger = make_trigger(scenario.trigger)
         self.ekf = RangeEkf(
             range_sigma=max(scenario.uwb.sigma_m, 1e-3),
             odom_sigma=max(scenario.odometry.sigma_v, 1e-3),

@@ -27,17 +27,22 @@ Five rules share that interface:
 ``PeriodicTrigger``
     fires every frame: the baseline the bandwidth benchmark compares against.
 
+Every rule is built from a :class:`protocol.scenario.TriggerSpec`, which holds the
+parameters' defaults and bounds and checks them once, at load; the rules hold neither.
 Everything here is pure: time, parameters and signals are arguments.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Final, Literal, Protocol, get_args
+from typing import Final, Literal, Protocol, get_args, get_type_hints
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from protocol.scenario import TriggerSpec
 
 __all__ = [
     "RULES",
@@ -66,8 +71,8 @@ robot's supervisor switched mode (§3: neighbours switch on each other's modes).
 
 _REASONS: Final[tuple[str, ...]] = get_args(FiringReason)
 
-RULES: Final[tuple[str, ...]] = ("paper", "eq14", "guarded", "dynamic", "periodic")
-"""Rule names accepted by :func:`make_trigger`."""
+RULES: Final[tuple[str, ...]] = get_args(get_type_hints(TriggerSpec)["rule"])
+"""Rule names accepted by :func:`make_trigger` (those of ``TriggerSpec.rule``)."""
 
 
 def _vector(value: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -312,69 +317,16 @@ def _norm(v: NDArray[np.float64]) -> float:
     return float(np.linalg.norm(v))
 
 
-def _positive(value: float, name: str) -> float:
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return v
-
-
-def _silence_limits(heartbeat_s: float, min_interval_s: float) -> tuple[float, float]:
-    hb = float(heartbeat_s)
-    if math.isnan(hb) or hb <= 0.0:
-        raise ValueError(f"heartbeat_s must be > 0 [s] (math.inf: none), got {heartbeat_s!r}")
-    mi = _nonneg(min_interval_s, "min_interval_s", "s")
-    if mi > hb:
-        raise ValueError(
-            f"min_interval_s ({mi}) must not exceed heartbeat_s ({hb}): the heartbeat "
-            "could never be honoured"
-        )
-    return hb, mi
-
-
-@dataclass(frozen=True)
-class _GuardParams:
-    """The validated parameters shared by the guarded and dynamic rules."""
-
-    alpha: float
-    beta: float
-    deadband_sigmas: float
-    heartbeat_s: float
-    min_interval_s: float
-
-    @classmethod
-    def check(
-        cls,
-        alpha: float,
-        beta: float,
-        deadband_sigmas: float,
-        heartbeat_s: float,
-        min_interval_s: float,
-    ) -> _GuardParams:
-        a = _nonneg(alpha, "alpha", "1")
-        b = _nonneg(beta, "beta", "1")
-        d = _nonneg(deadband_sigmas, "deadband_sigmas", "σ")
-        return cls(a, b, d, *_silence_limits(heartbeat_s, min_interval_s))
-
-
-def _dynamic_params(lam: float, theta: float, eta0: float) -> tuple[float, float, float]:
-    return (
-        _positive(lam, "dynamic_lambda"),
-        _positive(theta, "dynamic_theta"),
-        _nonneg(eta0, "eta0", "m²"),
-    )
-
-
 class _Guarded(_Base):
     """Shared by GuardedTrigger and DynamicTrigger: parameters, thresholds, hold errors."""
 
-    def __init__(self, p: _GuardParams) -> None:
+    def __init__(self, spec: TriggerSpec) -> None:
         super().__init__()
-        self.alpha = p.alpha
-        self.beta = p.beta
-        self.deadband_sigmas = p.deadband_sigmas
-        self.heartbeat_s = p.heartbeat_s
-        self.min_interval_s = p.min_interval_s
+        self.alpha = spec.alpha
+        self.beta = spec.beta
+        self.deadband_sigmas = spec.deadband_sigmas
+        self.heartbeat_s = spec.heartbeat_s
+        self.min_interval_s = spec.min_interval_s
 
     def _limits(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
         """``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)`` with ``t_k`` = ``last``."""
@@ -393,10 +345,9 @@ class PaperTrigger(_Base):
 
     Parameters
     ----------
-    alpha : float
-        Relative threshold ``α > 0`` on the position channel.
-    beta : float
-        Relative threshold ``β > 0`` on the velocity channel.
+    spec : TriggerSpec
+        ``alpha``, ``beta``: the relative thresholds ``α, β > 0`` on the position and
+        velocity channels (the spec refuses 0 for rule ``"paper"``); nothing else is used.
 
     Notes
     -----
@@ -413,10 +364,10 @@ class PaperTrigger(_Base):
 
     _reasons = ("first", "threshold")
 
-    def __init__(self, alpha: float, beta: float) -> None:
+    def __init__(self, spec: TriggerSpec) -> None:
         super().__init__()
-        self.alpha = _positive(alpha, "alpha")
-        self.beta = _positive(beta, "beta")
+        self.alpha = spec.alpha
+        self.beta = spec.beta
 
     def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
         """The trigger functions against the last broadcast, without recording anything.
@@ -536,16 +487,12 @@ class Eq14Trigger(_Base):
 
     Parameters
     ----------
-    alpha, beta : float
-        The paper's relative thresholds α, β of eqs. (12)-(13), ``>= 0``.
-    noise_sigmas : float
-        The stated factor d of the noise term, ``>= 0`` (0: the paper's rule plus the
-        heartbeat).
-    heartbeat_s : float [s]
-        Maximum silence, ``> 0`` (``math.inf``: none): a quiet robot must not be taken
-        for a dead one, and what its neighbours hold has a bounded age.
-    min_interval_s : float [s]
-        Minimum time between two broadcasts, ``0 <= min_interval_s <= heartbeat_s``.
+    spec : TriggerSpec
+        ``alpha``, ``beta``: the paper's relative thresholds α, β of eqs. (12)-(13);
+        ``noise_sigmas``: the stated factor d of the noise term (0: the paper's rule plus
+        the heartbeat); ``heartbeat_s``: maximum silence, so that a quiet robot is not
+        taken for a dead one and what its neighbours hold has a bounded age;
+        ``min_interval_s``: minimum time between two broadcasts.
 
     Notes
     -----
@@ -571,21 +518,13 @@ class Eq14Trigger(_Base):
 
     _reasons = ("first", "threshold", "heartbeat")
 
-    def __init__(
-        self,
-        alpha: float = 0.2,
-        beta: float = 0.2,
-        noise_sigmas: float = 3.0,
-        heartbeat_s: float = 10.0,
-        min_interval_s: float = 0.0,
-    ) -> None:
+    def __init__(self, spec: TriggerSpec) -> None:
         super().__init__()
-        p = _GuardParams.check(alpha, beta, 0.0, heartbeat_s, min_interval_s)
-        self.alpha = p.alpha
-        self.beta = p.beta
-        self.noise_sigmas = _nonneg(noise_sigmas, "noise_sigmas", "σ")
-        self.heartbeat_s = p.heartbeat_s
-        self.min_interval_s = p.min_interval_s
+        self.alpha = spec.alpha
+        self.beta = spec.beta
+        self.noise_sigmas = spec.noise_sigmas
+        self.heartbeat_s = spec.heartbeat_s
+        self.min_interval_s = spec.min_interval_s
 
     def noise(self, inp: TriggerInput) -> tuple[float, float]:
         """The noise terms ``(ε_x [m], ε_v [m/s]) = (d σ_δx, d σ_δv)`` of this frame.
@@ -653,21 +592,16 @@ class GuardedTrigger(_Guarded):
 
     Parameters
     ----------
-    alpha : float
-        Relative threshold ``α >= 0`` on the position channel (the paper's α).
-    beta : float
-        Relative threshold ``β >= 0`` on the velocity channel (the paper's β).
-    deadband_sigmas : float
-        Absolute dead-band in units of the estimate's 1-σ, ``>= 0``. If successive
-        estimates had independent Gaussian errors of σ per axis (2-D), the hold error of
-        a still robot would exceed ``d·σ`` on a fraction ``exp(-d²/4)`` of the frames:
-        37 % for d = 2, 10.5 % for d = 3, 1.8 % for d = 4. Filtered estimates are
-        correlated from frame to frame and fire less.
-    heartbeat_s : float [s]
-        Maximum silence, ``> 0`` (``math.inf``: none); lets neighbours tell a quiet robot
-        from a dead one and bounds the age of what they hold.
-    min_interval_s : float [s]
-        Minimum time between two broadcasts, ``0 <= min_interval_s <= heartbeat_s``.
+    spec : TriggerSpec
+        ``alpha``, ``beta``: the relative thresholds α, β on the position and velocity
+        channels (the paper's); ``deadband_sigmas``: the absolute dead-band d in units of
+        the estimate's 1-σ. If successive estimates had independent Gaussian errors of σ
+        per axis (2-D), the hold error of a still robot would exceed ``d·σ`` on a
+        fraction ``exp(-d²/4)`` of the frames: 37 % for d = 2, 10.5 % for d = 3, 1.8 %
+        for d = 4; filtered estimates are correlated from frame to frame and fire less.
+        ``heartbeat_s``: maximum silence, which lets neighbours tell a quiet robot from a
+        dead one and bounds the age of what they hold; ``min_interval_s``: minimum time
+        between two broadcasts.
 
     Notes
     -----
@@ -688,18 +622,6 @@ class GuardedTrigger(_Guarded):
     """
 
     _reasons = ("first", "threshold", "heartbeat")
-
-    def __init__(
-        self,
-        alpha: float = 0.2,
-        beta: float = 0.2,
-        deadband_sigmas: float = 3.0,
-        heartbeat_s: float = 10.0,
-        min_interval_s: float = 0.0,
-    ) -> None:
-        super().__init__(
-            _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
-        )
 
     def thresholds(self, inp: TriggerInput) -> tuple[float, float] | None:
         """The hold-error thresholds at this frame.
@@ -778,23 +700,15 @@ class DynamicTrigger(_Guarded):
 
     Parameters
     ----------
-    alpha, beta : float
-        Relative thresholds ``>= 0``; ``α²`` and ``β²`` play the role of Girard's σ in
-        ``σ‖δ‖² - ‖e‖²``.
-    deadband_sigmas : float
-        Absolute dead-band in units of the estimate's 1-σ, ``>= 0`` (see GuardedTrigger).
-    heartbeat_s : float [s]
-        Maximum silence, ``> 0`` (``math.inf``: none).
-    min_interval_s : float [s]
-        Minimum time between broadcasts, ``<= heartbeat_s``.
-    dynamic_lambda : float [1/s]
-        Decay rate ``λ > 0`` of η: how fast the budget saved during quiet periods is
-        forgotten (its memory is about ``1/λ`` seconds).
-    dynamic_theta : float [s]
-        Weight ``θ > 0`` of the instantaneous condition. ``θ → ∞`` gives back the static
-        (guarded) rule; small θ lets η absorb longer or larger threshold violations.
+    spec : TriggerSpec
+        As for :class:`GuardedTrigger` (``α²`` and ``β²`` play the role of Girard's σ in
+        ``σ‖δ‖² - ‖e‖²``), and ``dynamic_lambda``: the decay rate ``λ`` of η [1/s], how
+        fast the budget saved during quiet periods is forgotten (its memory is about
+        ``1/λ`` seconds); ``dynamic_theta``: the weight ``θ`` of the instantaneous
+        condition [s]. ``θ → ∞`` gives back the static (guarded) rule; small θ lets η
+        absorb longer or larger threshold violations.
     eta0 : float
-        Initial ``η_x = η_v >= 0`` [m², m²/s²].
+        Initial ``η_x = η_v >= 0`` [m², m²/s²] (a state, not a setting: 0 at the start).
 
     Notes
     -----
@@ -812,23 +726,11 @@ class DynamicTrigger(_Guarded):
 
     _reasons = ("first", "threshold", "heartbeat")
 
-    def __init__(
-        self,
-        alpha: float = 0.2,
-        beta: float = 0.2,
-        deadband_sigmas: float = 3.0,
-        heartbeat_s: float = 10.0,
-        min_interval_s: float = 0.0,
-        dynamic_lambda: float = 1.0,
-        dynamic_theta: float = 1.0,
-        eta0: float = 0.0,
-    ) -> None:
-        super().__init__(
-            _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
-        )
-        self.dynamic_lambda, self.dynamic_theta, e0 = _dynamic_params(
-            dynamic_lambda, dynamic_theta, eta0
-        )
+    def __init__(self, spec: TriggerSpec, eta0: float = 0.0) -> None:
+        super().__init__(spec)
+        self.dynamic_lambda = spec.dynamic_lambda
+        self.dynamic_theta = spec.dynamic_theta
+        e0 = _nonneg(eta0, "eta0", "m²")
         self._eta = np.array([e0, e0], dtype=np.float64)
         self._w_prev = np.zeros(2, dtype=np.float64)
 
@@ -909,53 +811,20 @@ class PeriodicTrigger(_Base):
         return self._fire(inp, "first" if self.last is None else "periodic")
 
 
-def make_trigger(
-    rule: str,
-    *,
-    alpha: float = 0.2,
-    beta: float = 0.2,
-    heartbeat_s: float = 10.0,
-    deadband_sigmas: float = 3.0,
-    min_interval_s: float = 0.0,
-    dynamic_lambda: float = 1.0,
-    dynamic_theta: float = 1.0,
-    dynamic_eta0: float = 0.0,
-    noise_sigmas: float = 3.0,
-) -> Trigger:
-    """Build a trigger by rule name.
+def make_trigger(spec: TriggerSpec) -> Trigger:
+    """Build the trigger of ``spec.rule``.
 
     Parameters
     ----------
-    rule : {"paper", "eq14", "guarded", "dynamic", "periodic"}
-        Which rule (see the module docstring).
-    alpha, beta : float
-        Relative thresholds of eqs. (12)-(13); > 0 for "paper", >= 0 otherwise.
-    heartbeat_s : float [s]
-        Maximum silence of "eq14", "guarded" and "dynamic" (``math.inf``: none).
-    deadband_sigmas : float
-        Dead-band of "guarded" and "dynamic", in 1-σ of the estimate.
-    min_interval_s : float [s]
-        Minimum time between broadcasts of "eq14", "guarded" and "dynamic".
-    dynamic_lambda : float [1/s]
-        Decay rate λ of "dynamic".
-    dynamic_theta : float [s]
-        Weight θ of "dynamic".
-    dynamic_eta0 : float
-        Initial η of "dynamic".
-    noise_sigmas : float
-        Factor d of the noise term ε = d σ_δ of "eq14", in 1-σ of δ.
+    spec : TriggerSpec
+        The rule and its parameters, validated at load (``protocol.scenario``: bounds,
+        ``min_interval_s <= heartbeat_s``, α, β > 0 for "paper"); parameters the rule does
+        not use are ignored, so one record can build any rule.
 
     Returns
     -------
     Trigger
         A fresh trigger (one per robot).
-
-    Raises
-    ------
-    ValueError
-        Unknown rule, or any parameter out of its range. Every parameter is validated,
-        also those the chosen rule does not use (they are then ignored), so one
-        configuration record can build any rule.
 
     Notes
     -----
@@ -963,19 +832,11 @@ def make_trigger(
     (:class:`Eq14Trigger`) and the variants documented in :class:`GuardedTrigger` and
     :class:`DynamicTrigger`.
     """
-    if rule not in RULES:
-        raise ValueError(f"unknown trigger rule {rule!r}; expected one of {RULES}")
-    # Validate everything up front, whatever the rule (without building the others).
-    guard = _GuardParams.check(alpha, beta, deadband_sigmas, heartbeat_s, min_interval_s)
-    lam, theta, eta0 = _dynamic_params(dynamic_lambda, dynamic_theta, dynamic_eta0)
-    noise = _nonneg(noise_sigmas, "noise_sigmas", "σ")
-    if rule == "paper":
-        return PaperTrigger(alpha, beta)
-    g = (guard.alpha, guard.beta, guard.deadband_sigmas, guard.heartbeat_s, guard.min_interval_s)
-    if rule == "eq14":
-        return Eq14Trigger(guard.alpha, guard.beta, noise, guard.heartbeat_s, guard.min_interval_s)
-    if rule == "guarded":
-        return GuardedTrigger(*g)
-    if rule == "dynamic":
-        return DynamicTrigger(*g, lam, theta, eta0)
-    return PeriodicTrigger()
+    rules: dict[str, Callable[[TriggerSpec], Trigger]] = {
+        "paper": PaperTrigger,
+        "eq14": Eq14Trigger,
+        "guarded": GuardedTrigger,
+        "dynamic": DynamicTrigger,
+        "periodic": lambda _spec: PeriodicTrigger(),
+    }
+    return rules[spec.rule](spec)

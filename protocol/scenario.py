@@ -378,12 +378,23 @@ class TriggerSpec(_Spec, frozen=True):
             "paper's rule on δ plus the noise term `noise_sigmas` σ_δ and the heartbeat"
         ),
     ] = "guarded"
-    alpha: Annotated[NonNeg, about("eq. (12) relative threshold on δ_ix")] = 0.2
-    beta: Annotated[NonNeg, about("eq. (13) relative threshold on δ_iv")] = 0.2
+    alpha: Annotated[
+        NonNeg, about('eq. (12) relative threshold on δ_ix (> 0 for rule "paper")')
+    ] = 0.2
+    beta: Annotated[NonNeg, about('eq. (13) relative threshold on δ_iv (> 0 for rule "paper")')] = (
+        0.2
+    )
     deadband_sigmas: Annotated[NonNeg, about("absolute dead-band, in σ of the estimate")] = 3.0
-    heartbeat_s: Annotated[Pos, about("maximum silence [s]", "s")] = 10.0
+    heartbeat_s: Annotated[
+        Pos, about("maximum silence [s] (finite; a longer one than the run means none)", "s")
+    ] = 10.0
     min_interval_s: Annotated[
-        NonNeg, about("never two broadcasts closer than this [s] (frames bound it by h)", "s")
+        NonNeg,
+        about(
+            "never two broadcasts closer than this [s] (frames bound it by h), <= heartbeat_s; "
+            "a mode switch is broadcast at once whatever it says",
+            "s",
+        ),
     ] = 0.0
     dynamic_lambda: Annotated[Pos, about("dynamic rule: decay rate of η [1/s]", "1/s")] = 1.0
     dynamic_theta: Annotated[Pos, about("dynamic rule: weight of η in the condition")] = 1.0

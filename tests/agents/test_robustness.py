@@ -4,7 +4,6 @@ cannot run are refused when loaded."""
 
 from __future__ import annotations
 
-import inspect
 import math
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,14 @@ from agents.algorithms import BehaviourBased, ConsensusLaw, VirtualStructure
 from agents.brain import Brain
 from agents.estimation import RangeEkf
 from agents.supervisor import Situation, Supervisor
-from agents.trigger import DynamicTrigger, GuardedTrigger, PaperTrigger, make_trigger
+from agents.trigger import (
+    DynamicTrigger,
+    Eq14Trigger,
+    GuardedTrigger,
+    PaperTrigger,
+    PeriodicTrigger,
+    make_trigger,
+)
 from protocol.messages import AnchorRange, LidarScan, RobotRange, SensorFrame, StateBroadcast
 from protocol.scenario import (
     AvoidanceSpec,
@@ -225,59 +231,40 @@ def test_agent_sections_refuse_nan_and_infinity_everywhere(spec: type, bad: floa
     assert checked
 
 
-_GRID = [
-    {"rule": r, "alpha": a, "beta": b, "heartbeat_s": hb, "min_interval_s": mi}
-    for r in ("paper", "guarded", "dynamic", "periodic")
-    for a in (0.0, 0.2)
-    for b in (0.0, 0.3)
-    for hb, mi in ((10.0, 0.0), (2.0, 2.0), (1.0, 3.0))
-]
-
-
-@pytest.mark.parametrize("fields", _GRID)
-def test_trigger_spec_accepts_exactly_what_make_trigger_builds(fields: dict[str, Any]) -> None:
-    """eqs. (12)-(14): the loader and :func:`make_trigger` agree on every combination."""
-    try:
-        spec = msgspec.convert(fields, TriggerSpec)
-    except msgspec.ValidationError:
-        spec = None
-    try:
-        make_trigger(
-            fields["rule"],
-            alpha=fields["alpha"],
-            beta=fields["beta"],
-            heartbeat_s=fields["heartbeat_s"],
-            min_interval_s=fields["min_interval_s"],
-        )
-        built = True
-    except ValueError:
-        built = False
-    assert (spec is not None) == built
-    if spec is not None:
-        sc = msgspec.structs.replace(load_scenario("circle"), trigger=spec)
-        Brain(sc, 1)
+@pytest.mark.parametrize(
+    ("rule", "cls"),
+    [
+        ("paper", PaperTrigger),
+        ("eq14", Eq14Trigger),
+        ("guarded", GuardedTrigger),
+        ("dynamic", DynamicTrigger),
+        ("periodic", PeriodicTrigger),
+    ],
+)
+def test_every_valid_trigger_spec_builds_its_rule(rule: str, cls: type) -> None:
+    """eqs. (12)-(14): what the schema accepts, every rule builds; unused fields are ignored."""
+    sc = load_scenario("circle").with_overrides(
+        trigger={"rule": rule, "heartbeat_s": 2.0, "min_interval_s": 2.0}
+    )
+    assert type(make_trigger(sc.trigger)) is cls
+    assert type(Brain(sc, 1).trigger) is cls
 
 
 def test_make_trigger_builds_only_the_rule_asked_for(monkeypatch: pytest.MonkeyPatch) -> None:
-    """eqs. (12)-(14): validation needs no throw-away triggers."""
+    """eqs. (12)-(14): no throw-away triggers are built."""
 
     def boom(*_: Any, **__: Any) -> None:
         raise AssertionError("built a trigger that was not asked for")
 
     for cls in (GuardedTrigger, DynamicTrigger, PaperTrigger):
         monkeypatch.setattr(cls, "__init__", boom)
-    make_trigger("periodic")
-    with pytest.raises(ValueError, match="min_interval_s"):
-        make_trigger("periodic", heartbeat_s=1.0, min_interval_s=2.0)  # still validated
-    with pytest.raises(ValueError, match="dynamic_theta"):
-        make_trigger("periodic", dynamic_theta=0.0)
+    make_trigger(TriggerSpec(rule="periodic"))
 
 
 def test_mode_switches_skip_the_minimum_interval_documented() -> None:
     """§3 + eq. (14): a mode switch is always broadcast at once; the schema says so."""
-    src = inspect.getsource(TriggerSpec)
-    line = next(ln for ln in src.splitlines() if "#:" in ln and "mode switch" in ln)
-    assert "min_interval_s" in src[src.index(line) :].splitlines()[1]
+    props = msgspec.json.schema(TriggerSpec)["$defs"]["TriggerSpec"]["properties"]
+    assert "a mode switch is broadcast at once" in props["min_interval_s"]["description"]
 
 
 def test_mode_switch_is_broadcast_despite_min_interval_section_3(loop: Any, scen: Any) -> None:

@@ -28,8 +28,10 @@ from agents.trigger import (
     delta_sigma,
     make_trigger,
 )
+from protocol.scenario import ScenarioError, TriggerSpec, load_scenario
 
 H = 0.1  # [s] frame period
+NEVER = 1e9  # [s] a heartbeat longer than any test: none (the schema has no infinity)
 DURATION = 600.0  # [s]
 N_FRAMES = round(DURATION / H)
 SIGMA_X = 0.05  # [m]
@@ -113,8 +115,10 @@ def assert_counts_add_up(trigger: Trigger, fired: list[tuple[float, str]]) -> No
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_guarded_on_noise_is_sparse_bounded_and_heartbeats(seed: int) -> None:
     signal = noisy_signal(seed)
-    paper = PaperTrigger(alpha=0.2, beta=0.2)
-    guarded = GuardedTrigger(alpha=0.2, beta=0.2, deadband_sigmas=3.0, heartbeat_s=10.0)
+    paper = PaperTrigger(TriggerSpec(alpha=0.2, beta=0.2))
+    guarded = GuardedTrigger(
+        TriggerSpec(alpha=0.2, beta=0.2, deadband_sigmas=3.0, heartbeat_s=10.0)
+    )
     fired_p = run(paper, signal)
     fired_g = run(guarded, signal)
 
@@ -138,7 +142,7 @@ def test_guarded_with_strong_deadband_only_heartbeats_on_exact_frames() -> None:
     # Time accumulated by repeated addition drifts (100 * 0.1 != 10.0): the epsilon in the
     # comparison must still catch the heartbeat on the 100th frame, not the 101st.
     rng = np.random.default_rng(5)
-    g = GuardedTrigger(deadband_sigmas=50.0, heartbeat_s=10.0)
+    g = GuardedTrigger(TriggerSpec(deadband_sigmas=50.0, heartbeat_s=10.0))
     t = 0.0
     fired: list[tuple[float, str]] = []
     for k in range(3001):
@@ -156,7 +160,9 @@ def test_guarded_with_strong_deadband_only_heartbeats_on_exact_frames() -> None:
 @pytest.mark.parametrize("min_interval", [0.1, 0.5, 2.0])
 def test_guarded_min_interval(min_interval: float) -> None:
     signal = noisy_signal(9, n=2000)
-    g = GuardedTrigger(deadband_sigmas=0.0, alpha=0.0, beta=0.0, min_interval_s=min_interval)
+    g = GuardedTrigger(
+        TriggerSpec(deadband_sigmas=0.0, alpha=0.0, beta=0.0, min_interval_s=min_interval)
+    )
     fired = run(g, signal)
     assert gaps(fired).min() >= min_interval - 1e-9
     # With no dead-band at all it fires as often as it may: every min_interval.
@@ -164,7 +170,7 @@ def test_guarded_min_interval(min_interval: float) -> None:
 
 
 def test_guarded_without_heartbeat_can_stay_silent() -> None:
-    g = GuardedTrigger(heartbeat_s=math.inf)
+    g = GuardedTrigger(TriggerSpec(heartbeat_s=NEVER))
     fired = run(g, [inp(k * H) for k in range(1000)])
     assert fired == [(0.0, "first")]
 
@@ -181,7 +187,7 @@ def test_step_change_fires_guarded_at_that_frame(seed: int) -> None:
         direction /= np.linalg.norm(direction)
         for min_interval in (0.0, H):
             signal = noisy_signal(seed, n=k_jump + 5, step_at=k_jump, step=10 * SIGMA_X * direction)
-            g = GuardedTrigger(min_interval_s=min_interval)
+            g = GuardedTrigger(TriggerSpec(min_interval_s=min_interval))
             for i in signal[:k_jump]:
                 g.decide(i)
             f = g.decide(signal[k_jump])
@@ -192,7 +198,7 @@ def test_step_change_fires_guarded_at_that_frame(seed: int) -> None:
 def test_velocity_step_fires_guarded_and_dynamic() -> None:
     k = 700
     signal = noisy_signal(4, n=k + 1, step_at=k, step_v=(10 * SIGMA_V, 0.0))
-    for trig in (GuardedTrigger(), DynamicTrigger()):
+    for trig in (GuardedTrigger(TriggerSpec()), DynamicTrigger(TriggerSpec())):
         fired = run(trig, signal)
         assert fired[-1] == (signal[k].t, "threshold")
 
@@ -201,7 +207,7 @@ def test_velocity_step_fires_guarded_and_dynamic() -> None:
 def test_step_change_fires_dynamic_at_that_frame(seed: int) -> None:
     k_jump = 1234 + 17 * seed
     signal = noisy_signal(seed, n=k_jump + 1, step_at=k_jump, step=(0.0, -10 * SIGMA_X))
-    d = DynamicTrigger()
+    d = DynamicTrigger(TriggerSpec())
     fired = run(d, signal)
     assert fired[-1] == (signal[k_jump].t, "threshold")
 
@@ -210,7 +216,7 @@ def test_step_change_fires_dynamic_at_that_frame(seed: int) -> None:
 
 
 def test_paper_rule_exact_values() -> None:
-    p = PaperTrigger(alpha=0.5, beta=0.5)
+    p = PaperTrigger(TriggerSpec(alpha=0.5, beta=0.5))
     assert p.margins(inp(0.0)) is None
     assert p.decide(inp(0.0, dx=(1.0, 0.0))) == Firing("first")
     # e = 0.4, α‖δ(t_k)‖ = 0.5: f_x = -0.1; δ_v unchanged at 0: f_v = 0, not > 0.
@@ -237,14 +243,14 @@ def test_paper_rule_exact_values() -> None:
 
 
 def test_paper_rule_uses_delta_not_state() -> None:
-    p = PaperTrigger(alpha=0.1, beta=0.1)
+    p = PaperTrigger(TriggerSpec(alpha=0.1, beta=0.1))
     p.decide(inp(0.0, dx=(1.0, 1.0), dv=(1.0, 1.0)))
     # The broadcast state moves a lot but δ does not: the paper's rule does not fire.
     assert p.decide(inp(0.1, dx=(1.0, 1.0), dv=(1.0, 1.0), x=(5.0, 5.0), v=(3.0, 0.0))) is None
 
 
 def test_paper_rule_never_fires_again_on_a_constant_delta() -> None:
-    p = PaperTrigger(alpha=0.2, beta=0.2)
+    p = PaperTrigger(TriggerSpec(alpha=0.2, beta=0.2))
     fired = run(p, [inp(k * H, dx=(0.3, 0.1), dv=(0.0, 0.0)) for k in range(500)])
     assert fired == [(0.0, "first")]
 
@@ -262,7 +268,7 @@ pair = st.tuples(finite, finite)
 def test_paper_rule_fires_exactly_when_f_positive(
     seq: list[tuple[tuple[float, float], tuple[float, float]]], alpha: float, beta: float
 ) -> None:
-    p = PaperTrigger(alpha, beta)
+    p = PaperTrigger(TriggerSpec(alpha=alpha, beta=beta))
     held: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     for k, (dx, dv) in enumerate(seq):
         i = inp(k * H, dx=dx, dv=dv)
@@ -323,7 +329,7 @@ def test_delta_sigma_matches_the_spread_of_eq_11_on_sampled_estimates() -> None:
 
 def test_eq14_exact_values() -> None:
     """f = ‖e‖ - α‖δ(t_k)‖ - d σ_δ, e = δ(t) - δ(t_k): hand-computed thresholds."""
-    e = Eq14Trigger(alpha=0.2, beta=0.5, noise_sigmas=3.0, heartbeat_s=10.0)
+    e = Eq14Trigger(TriggerSpec(alpha=0.2, beta=0.5, noise_sigmas=3.0, heartbeat_s=10.0))
     assert e.margins(inp(0.0)) is None
     assert e.decide(inp(0.0, dx=(0.3, 0.4), dv=(0.0, 0.2), sdx=0.01, sdv=0.002)) == Firing("first")
     # x: α‖δ(t_k)‖ = 0.2 * 0.5 = 0.1, ε_x = 3 * 0.01 = 0.03: threshold 0.13.
@@ -350,7 +356,10 @@ def test_eq14_exact_values() -> None:
 
 def test_eq14_fires_when_a_neighbour_broadcast_moves_delta() -> None:
     """As in the paper, e_ix moves with a neighbour's broadcast; the guarded rule does not."""
-    e, g = Eq14Trigger(noise_sigmas=3.0), GuardedTrigger(deadband_sigmas=3.0)
+    e, g = (
+        Eq14Trigger(TriggerSpec(noise_sigmas=3.0)),
+        GuardedTrigger(TriggerSpec(deadband_sigmas=3.0)),
+    )
     first = inp(0.0, dx=(0.05, 0.0), sx=0.01, sdx=0.015)
     moved = inp(0.1, dx=(0.15, 0.0), sx=0.01, sdx=0.015)  # own x̄ unchanged, δ by 0.1
     for trig in (e, g):
@@ -369,8 +378,8 @@ def test_eq14_without_noise_term_or_heartbeat_is_the_paper_rule(
     seq: list[tuple[tuple[float, float], tuple[float, float]]], alpha: float, beta: float
 ) -> None:
     """d = 0 and no heartbeat: exactly eqs. (12)-(14) as PaperTrigger implements them."""
-    e = Eq14Trigger(alpha, beta, noise_sigmas=0.0, heartbeat_s=math.inf)
-    p = PaperTrigger(alpha, beta)
+    e = Eq14Trigger(TriggerSpec(alpha=alpha, beta=beta, noise_sigmas=0.0, heartbeat_s=NEVER))
+    p = PaperTrigger(TriggerSpec(alpha=alpha, beta=beta))
     for k, (dx, dv) in enumerate(seq):
         i = inp(k * H, dx=dx, dv=dv, sdx=0.3, sdv=0.3)  # σ_δ ignored when d = 0
         assert e.decide(i) == p.decide(i)
@@ -386,7 +395,7 @@ def test_eq14_noise_term_false_alarm_rate_is_as_stated(d: float, seed: int) -> N
     rng = np.random.default_rng(seed)
     n, s = 30_000, 0.02
     dx = rng.normal(0.0, s, (n, 2))
-    e = Eq14Trigger(alpha=0.0, beta=0.0, noise_sigmas=d, heartbeat_s=math.inf)
+    e = Eq14Trigger(TriggerSpec(alpha=0.0, beta=0.0, noise_sigmas=d, heartbeat_s=NEVER))
     fired = run(e, (inp(k * H, dx=dx[k], sdx=s, sdv=s) for k in range(n)))
     rate = (len(fired) - 1) / (n - 1)
     assert rate == pytest.approx(math.exp(-(d**2) / 4.0), rel=0.1)
@@ -394,34 +403,33 @@ def test_eq14_noise_term_false_alarm_rate_is_as_stated(d: float, seed: int) -> N
 
 def test_eq14_heartbeat_and_min_interval() -> None:
     """A robot whose δ never changes still broadcasts every heartbeat_s (it is not dead)."""
-    e = Eq14Trigger(heartbeat_s=2.0, min_interval_s=0.5)
+    e = Eq14Trigger(TriggerSpec(heartbeat_s=2.0, min_interval_s=0.5))
     fired = run(e, [inp(k * H, dx=(0.3, 0.1), sdx=0.01) for k in range(101)])
     assert fired == [
         (0.0, "first"),
         *[(pytest.approx(2.0 * j), "heartbeat") for j in (1, 2, 3, 4, 5)],
     ]
     # A jump 0.2 s after a broadcast waits for min_interval_s, then fires.
-    e2 = Eq14Trigger(heartbeat_s=2.0, min_interval_s=0.5)
+    e2 = Eq14Trigger(TriggerSpec(heartbeat_s=2.0, min_interval_s=0.5))
     e2.decide(inp(0.0))
     assert e2.decide(inp(0.2, dx=(1.0, 0.0))) is None
     assert e2.decide(inp(0.5, dx=(1.0, 0.0))) == Firing("threshold")
-    with pytest.raises(ValueError, match="noise_sigmas"):
-        Eq14Trigger(noise_sigmas=-1.0)
 
 
 def test_make_trigger_builds_eq14_with_its_own_noise_factor() -> None:
-    e = make_trigger("eq14", alpha=0.3, noise_sigmas=2.5, deadband_sigmas=9.0, heartbeat_s=4.0)
+    spec = TriggerSpec(
+        rule="eq14", alpha=0.3, noise_sigmas=2.5, deadband_sigmas=9.0, heartbeat_s=4.0
+    )
+    e = make_trigger(spec)
     assert isinstance(e, Eq14Trigger)
     assert (e.alpha, e.noise_sigmas, e.heartbeat_s) == (0.3, 2.5, 4.0)
-    with pytest.raises(ValueError, match="noise_sigmas"):
-        make_trigger("guarded", noise_sigmas=-1.0)
 
 
 # --------------------------------------------------------------------------- guarded: exact
 
 
 def test_guarded_threshold_exact_values() -> None:
-    g = GuardedTrigger(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0)
+    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
     assert g.decide(inp(0.0, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) == Firing("first")
     # threshold_x = 0.5 * 0.2 + 2 * 0.05 = 0.2; threshold_v = 0 + 2 * 0.01 = 0.02
     i = inp(0.1, dx=(0.2, 0.0), x=(1.0, 1.15), sx=0.05, sv=0.01)
@@ -441,7 +449,7 @@ def test_guarded_threshold_exact_values() -> None:
 
 
 def test_guarded_threshold_takes_precedence_over_heartbeat_and_min_interval_blocks_both() -> None:
-    g = GuardedTrigger(deadband_sigmas=1.0, heartbeat_s=1.0, min_interval_s=0.5)
+    g = GuardedTrigger(TriggerSpec(deadband_sigmas=1.0, heartbeat_s=1.0, min_interval_s=0.5))
     g.decide(inp(0.0, sx=0.1))
     assert g.decide(inp(0.3, x=(5.0, 0.0), sx=0.1)) is None  # too soon
     assert g.decide(inp(0.5, x=(5.0, 0.0), sx=0.1)) == Firing("threshold")
@@ -455,9 +463,9 @@ def test_guarded_threshold_takes_precedence_over_heartbeat_and_min_interval_bloc
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_dynamic_on_noise(seed: int) -> None:
     signal = noisy_signal(seed)
-    paper = PaperTrigger(alpha=0.2, beta=0.2)
-    guarded = GuardedTrigger(alpha=0.2, beta=0.2)
-    dynamic = DynamicTrigger(alpha=0.2, beta=0.2)
+    paper = PaperTrigger(TriggerSpec(alpha=0.2, beta=0.2))
+    guarded = GuardedTrigger(TriggerSpec(alpha=0.2, beta=0.2))
+    dynamic = DynamicTrigger(TriggerSpec(alpha=0.2, beta=0.2))
     fired_p = run(paper, signal)
     fired_g = run(guarded, signal)
 
@@ -492,15 +500,17 @@ def test_dynamic_on_noise(seed: int) -> None:
 
 def test_dynamic_with_huge_theta_is_the_guarded_rule() -> None:
     signal = noisy_signal(8, n=3000)
-    fired_g = run(GuardedTrigger(), signal)
-    fired_d = run(DynamicTrigger(dynamic_theta=1e12), signal)
+    fired_g = run(GuardedTrigger(TriggerSpec()), signal)
+    fired_d = run(DynamicTrigger(TriggerSpec(dynamic_theta=1e12)), signal)
     assert fired_d == fired_g
 
 
 def test_dynamic_eta_stays_nonnegative_with_coarse_steps() -> None:
     # h (λ + 1/θ) = 0.5 * (10 + 10) = 10 > 1: the Euler step overshoots and is projected.
     rng = np.random.default_rng(1)
-    d = DynamicTrigger(dynamic_lambda=10.0, dynamic_theta=0.1, eta0=1.0, deadband_sigmas=1.0)
+    d = DynamicTrigger(
+        TriggerSpec(dynamic_lambda=10.0, dynamic_theta=0.1, deadband_sigmas=1.0), eta0=1.0
+    )
     for k in range(2000):
         x = rng.normal(0.0, SIGMA_X, 2)
         d.decide(TriggerInput(0.5 * k, x, x, x, x, SIGMA_X, SIGMA_V))
@@ -510,9 +520,9 @@ def test_dynamic_eta_stays_nonnegative_with_coarse_steps() -> None:
 def test_dynamic_budget_absorbs_a_marginal_crossing() -> None:
     # After a quiet period η has saved budget; a small crossing of the threshold passes,
     # where the guarded rule fires at once.
-    kw = {"alpha": 0.0, "beta": 0.0, "deadband_sigmas": 1.0, "heartbeat_s": math.inf}
-    d = DynamicTrigger(**kw, dynamic_lambda=0.1, dynamic_theta=1.0)
-    g = GuardedTrigger(**kw)
+    kw = {"alpha": 0.0, "beta": 0.0, "deadband_sigmas": 1.0, "heartbeat_s": NEVER}
+    d = DynamicTrigger(TriggerSpec(**kw, dynamic_lambda=0.1, dynamic_theta=1.0))
+    g = GuardedTrigger(TriggerSpec(**kw))
     seq = [inp(k * H, sx=0.1, sv=0.1) for k in range(100)]
     seq.append(inp(100 * H, x=(0.11, 0.0), sx=0.1, sv=0.1))
     fired_d = run(d, seq)
@@ -544,7 +554,7 @@ def test_periodic_fires_every_frame() -> None:
 
 @pytest.mark.parametrize("rule", RULES)
 def test_make_trigger_builds_every_rule(rule: str) -> None:
-    trig = make_trigger(rule)
+    trig = make_trigger(TriggerSpec(rule=rule))
     assert trig.decide(inp(0.0)) == Firing("first")
     assert trig.counts["first"] == 1
     expected = {
@@ -558,19 +568,26 @@ def test_make_trigger_builds_every_rule(rule: str) -> None:
 
 
 def test_make_trigger_passes_parameters() -> None:
-    g = make_trigger("guarded", alpha=0.3, heartbeat_s=4.0, deadband_sigmas=1.5, min_interval_s=1)
+    g = make_trigger(
+        TriggerSpec(
+            rule="guarded", alpha=0.3, heartbeat_s=4.0, deadband_sigmas=1.5, min_interval_s=1
+        )
+    )
     assert isinstance(g, GuardedTrigger)
     assert (g.alpha, g.heartbeat_s, g.deadband_sigmas, g.min_interval_s) == (0.3, 4.0, 1.5, 1.0)
-    d = make_trigger("dynamic", dynamic_lambda=2.0, dynamic_theta=0.5, dynamic_eta0=0.1)
+    d = make_trigger(TriggerSpec(rule="dynamic", dynamic_lambda=2.0, dynamic_theta=0.5))
     assert isinstance(d, DynamicTrigger)
-    assert (d.dynamic_lambda, d.dynamic_theta, d.eta) == (2.0, 0.5, (0.1, 0.1))
+    assert (d.dynamic_lambda, d.dynamic_theta, d.eta) == (2.0, 0.5, (0.0, 0.0))
+    assert DynamicTrigger(TriggerSpec(), eta0=0.1).eta == (0.1, 0.1)
+    with pytest.raises(ValueError, match="eta0"):
+        DynamicTrigger(TriggerSpec(), eta0=-1.0)
 
 
 @pytest.mark.parametrize(
     ("rule", "kwargs", "match"),
     [
-        ("zeno", {}, "unknown trigger rule"),
-        ("Paper", {}, "unknown trigger rule"),
+        ("zeno", {}, "rule"),
+        ("Paper", {}, "rule"),
         ("paper", {"alpha": 0.0}, "alpha"),
         ("paper", {"beta": -1.0}, "beta"),
         ("guarded", {"alpha": -0.1}, "alpha"),
@@ -583,18 +600,30 @@ def test_make_trigger_passes_parameters() -> None:
         ("dynamic", {"dynamic_lambda": 0.0}, "dynamic_lambda"),
         ("dynamic", {"dynamic_theta": -1.0}, "dynamic_theta"),
         ("dynamic", {"dynamic_theta": math.inf}, "dynamic_theta"),
-        ("dynamic", {"dynamic_eta0": -1.0}, "eta0"),
+        ("guarded", {"heartbeat_s": math.inf}, "heartbeat_s"),
         # Parameters another rule would use are validated too.
         ("paper", {"heartbeat_s": -1.0}, "heartbeat_s"),
         ("periodic", {"dynamic_lambda": -1.0}, "dynamic_lambda"),
     ],
 )
-def test_make_trigger_errors(rule: str, kwargs: dict[str, float], match: str) -> None:
-    with pytest.raises(ValueError, match=match):
-        make_trigger(rule, **kwargs)
+def test_trigger_schema_refuses(rule: str, kwargs: dict[str, float], match: str) -> None:
+    """The one validation of the trigger's settings: the schema, at load and on override.
+
+    Every field is checked whatever the rule, so one record can build any rule; the rules
+    themselves (and :func:`make_trigger`) check nothing again.
+    """
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario("circle").with_overrides(trigger={"rule": rule, **kwargs})
 
 
-@pytest.mark.parametrize("trig", [PaperTrigger(0.1, 0.1), GuardedTrigger(), PeriodicTrigger()])
+@pytest.mark.parametrize(
+    "trig",
+    [
+        PaperTrigger(TriggerSpec(alpha=0.1, beta=0.1)),
+        GuardedTrigger(TriggerSpec()),
+        PeriodicTrigger(),
+    ],
+)
 def test_time_must_increase(trig: Trigger) -> None:
     trig.decide(inp(1.0))
     with pytest.raises(ValueError, match="increase"):
@@ -604,7 +633,7 @@ def test_time_must_increase(trig: Trigger) -> None:
 
 
 def test_state_dimension_must_not_change() -> None:
-    g = GuardedTrigger()
+    g = GuardedTrigger(TriggerSpec())
     g.decide(inp(0.0))
     three = vec(0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="dimension"):
@@ -644,7 +673,7 @@ def test_trigger_input_copies_and_freezes_arrays() -> None:
     assert i.state_x[0] == 1.0
     with pytest.raises(ValueError):
         i.state_x[0] = 5.0
-    g = GuardedTrigger()
+    g = GuardedTrigger(TriggerSpec())
     g.decide(i)
     assert g.last is not None and g.last.state_x.tolist() == [1.0, 2.0]
 
@@ -661,7 +690,7 @@ def test_time_eps_is_small() -> None:
 @pytest.mark.parametrize("rule", RULES)
 def test_forced_mode_broadcast_is_a_trigger_instant(rule: str) -> None:
     """eq. (14) + §3: a supervisor switch broadcasts; the hold error restarts from it."""
-    trig = make_trigger(rule)
+    trig = make_trigger(TriggerSpec(rule=rule))
     trig.decide(inp(0.0, x=(0.0, 0.0)))
     moved = inp(0.1, x=(0.001, 0.0), sx=0.01, sv=0.01)
     if trig.decide(moved) is None:
