@@ -23,7 +23,7 @@ Pure numpy; no clock, no I/O.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -82,7 +82,7 @@ class Peer:
         return np.asarray(self.x_bar + self.ref, dtype=np.float64)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Context:
     """Everything an algorithm may use at one frame, for robot i.
 
@@ -111,6 +111,9 @@ class Context:
         Robot-robot collision avoidance parameters.
     weights : (4,)
         Behaviour-based blend: goal, formation, obstacle, collision.
+
+    The settings (gains, avoidance parameters, weights) have no defaults here: they come
+    from the scenario's ``control`` and ``avoidance`` sections, whose schema holds them.
     """
 
     x_bar: FloatArray
@@ -121,16 +124,16 @@ class Context:
     heading: float = 0.0
     neighbours: tuple[Peer, ...] = ()
     pin: Peer | None = None
-    pinning: float = 1.0
-    k1: float = 1.0
-    k2: float = 1.8
+    pinning: float
+    k1: float
+    k2: float
     obstacle: Obstacle | None = None
-    safety_distance: float = 1.5
-    avoid_gain: float = 1.0
-    tangential_gain: float = 0.5
-    robot_safety: float = 0.6
-    robot_gain: float = 1.0
-    weights: FloatArray = field(default_factory=lambda: np.ones(4))
+    safety_distance: float
+    avoid_gain: float
+    tangential_gain: float
+    robot_safety: float
+    robot_gain: float
+    weights: FloatArray
 
     @property
     def position(self) -> FloatArray:

@@ -46,7 +46,7 @@ class RangeEkf:
     range_sigma: float
     odom_sigma: float
     accel_sigma: float
-    gate_sigmas: float = 5.0
+    gate_sigmas: float
 
     def __post_init__(self) -> None:
         self.x: FloatArray = np.zeros(4)

@@ -49,7 +49,7 @@ BoolArray = NDArray[np.bool_]
 _TRAVEL_MIN_SPEED = 0.02
 
 
-def wheel_matrix(wheel_radius: float, wheel_base: float, wheel_angle: float = 0.0) -> FloatArray:
+def wheel_matrix(wheel_radius: float, wheel_base: float, wheel_angle: float) -> FloatArray:
     """The inverse-kinematics matrix J of a 3-wheel omni robot.
 
     Parameters

@@ -19,7 +19,9 @@ from agents.algorithms import (
     make_algorithm,
 )
 from agents.avoidance import Obstacle
+from protocol.scenario import AvoidanceSpec, ControlSpec
 
+CTL, AV = ControlSpec(), AvoidanceSpec()
 REF = np.array([1.2, 0.0])  # own slot: leader at the origin + offset (1.2, 0)
 LEADER_REF = np.zeros(2)
 
@@ -35,6 +37,15 @@ def _ctx(x: np.ndarray, v: np.ndarray, **kw: object) -> Context:
         "ref": REF,
         "v_ref": np.array([0.2, 0.0]),
         "a_ref": np.zeros(2),
+        "pinning": CTL.pinning,
+        "k1": CTL.k1,
+        "k2": CTL.k2,
+        "safety_distance": AV.safety_distance_m,
+        "avoid_gain": AV.gain,
+        "tangential_gain": AV.tangential_gain,
+        "robot_safety": AV.robot_safety_m,
+        "robot_gain": AV.robot_gain,
+        "weights": np.ones(4),  # an even blend, so each behaviour's share is visible
     }
     base.update(kw)
     return Context(**base)  # type: ignore[arg-type]

@@ -7,7 +7,9 @@ import numpy as np
 
 from agents.estimation import RangeEkf
 from protocol.robot import module_offsets
+from protocol.scenario import EstimatorSpec
 
+GATE = EstimatorSpec().gate_sigmas
 ANCHORS = np.array([[-8.0, -8.0], [8.0, -8.0], [8.0, 8.0], [-8.0, 8.0]])
 L0 = 0.3
 
@@ -22,7 +24,7 @@ def _anchor_update(ekf: RangeEkf, p: np.ndarray, rng: np.random.Generator, sigma
 
 def test_predict_is_the_exact_double_integrator_eq_8() -> None:
     """eq. (8): x' = v, v' = u, discretised exactly over h."""
-    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
     ekf.start_at(np.array([1.0, 2.0]), 0.1)
     ekf.x[2:] = [0.3, -0.1]
     u, h = np.array([0.5, 1.0]), 0.2
@@ -35,7 +37,7 @@ def test_predict_is_the_exact_double_integrator_eq_8() -> None:
 def test_anchor_fusion_over_time_beats_one_fix() -> None:
     """>=3 modules (§2) fused over time (Fig. 2): far below the single-range noise."""
     rng = np.random.default_rng(3)
-    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
     p = np.array([1.5, -2.0])
     for _ in range(100):
         ekf.predict(np.zeros(2), 0.1)
@@ -50,7 +52,7 @@ def test_neighbour_ranges_locate_the_robot_without_anchors() -> None:
     rng = np.random.default_rng(4)
     truth = np.array([0.0, 0.0])
     peers = np.array([[1.2, 0.0], [-0.6, 1.04], [-0.6, -1.04]])
-    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
     ekf.start_at(truth + np.array([0.3, -0.25]), 0.3)
     offs = module_offsets(0.0, L0)
     for _ in range(100):
@@ -69,7 +71,7 @@ def test_neighbour_ranges_locate_the_robot_without_anchors() -> None:
 def test_outliers_are_gated_and_counted() -> None:
     """§2 ranging with NLOS/outliers: the innovation gate rejects and counts them."""
     rng = np.random.default_rng(5)
-    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
     p = np.array([0.5, 0.5])
     for _ in range(50):
         ekf.predict(np.zeros(2), 0.1)
@@ -89,7 +91,7 @@ def test_outliers_are_gated_and_counted() -> None:
 
 def test_no_anchor_prior_and_non_finite_ranges() -> None:
     """Fig. 2 without anchors: a prior start; NaN ranges are skipped, not fused."""
-    ekf = RangeEkf(0.1, 0.02, 0.1)
+    ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
     ekf.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(2))
     assert not ekf.initialised
     ekf.start_at(np.array([3.0, 4.0]), 0.2)

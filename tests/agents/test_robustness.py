@@ -293,7 +293,7 @@ def test_one_module_layout_and_no_dead_state() -> None:
     """§2 / Fig. 1: the module layout lives in protocol.robot only; no unused counters,
     no unbounded switch history (§3: the log is bounded by supervisor.log_size)."""
     assert not hasattr(agents.estimation, "module_offsets")
-    assert not hasattr(RangeEkf(0.1, 0.02, 0.1), "restarts")
+    assert not hasattr(RangeEkf(0.1, 0.02, 0.1, EstimatorSpec().gate_sigmas), "restarts")
     s = Supervisor(SupervisorSpec(min_dwell_s=0.0, log_size=4), AvoidanceSpec())
     for k in range(40):
         s.update(Situation(t=k * 0.1, is_leader=True, obstacle_distance=1.0 + (k % 2)))
@@ -310,7 +310,7 @@ def test_first_fix_uses_every_range_in_one_multilateration_section_2() -> None:
     pts = np.repeat(anchors, 2, axis=0)
     o = np.tile(offs, (4, 1))
     r = np.linalg.norm(p + o - pts, axis=1)
-    ekf = RangeEkf(0.05, 0.02, 0.1)
+    ekf = RangeEkf(0.05, 0.02, 0.1, EstimatorSpec().gate_sigmas)
     ekf.update(pts[:3], r[:3], o[:3], None)  # three ranges, two modules, two anchors
     assert ekf.initialised
     np.testing.assert_allclose(ekf.position, p, atol=1e-6)
