@@ -17,7 +17,6 @@ from protocol.stability import sampled_spectral_radius
 __all__ = [
     "consensus_errors",
     "delayed_feedback",
-    "error_dynamics_matrix",
     "formation_input",
     "sampled_spectral_radius",
     "saturate",
@@ -149,34 +148,3 @@ def delayed_feedback(current: FloatArray, previous: FloatArray, tau: float, h: f
         raise ValueError(f"delay τ must satisfy 0 <= τ <= h = {h}, got {tau}")
     r = tau / h if h > 0 else 0.0
     return np.asarray((1.0 - r) * current + r * previous, dtype=np.float64)
-
-
-def error_dynamics_matrix(H: FloatArray, k1: float, k2: float) -> FloatArray:
-    """The closed-loop error dynamics of eq. (16) with τ = 0 and no trigger error.
-
-    Parameters
-    ----------
-    H : (N, N)
-        ``L + C``, the pinned Laplacian of the followers (:func:`agents.topology.
-        pinned_laplacian`).
-    k1, k2 : float
-        Gains of eq. (11).
-
-    Returns
-    -------
-    (2N, 2N)
-        ``M`` with ``d/dt [x̄; v̄] = M [x̄; v̄]``, ``M = [[0, I], [-k1 H, -k2 H]]`` (per
-        axis: the two axes decouple).
-
-    Notes
-    -----
-    Eqs. (15)-(16) of the paper. For each eigenvalue μ of H the characteristic
-    polynomial is ``λ² + k2 μ λ + k1 μ``: the loop is stable iff every μ has a positive
-    real part (for symmetric A: the followers are connected to the leader) and
-    k1, k2 > 0; every real μ > 0 gives roots with real part ``<= -min(k2 μ, k1/k2) / 2``.
-    """
-    h = np.asarray(H, dtype=np.float64)
-    n = h.shape[0]
-    top = np.hstack([np.zeros((n, n)), np.eye(n)])
-    bot = np.hstack([-k1 * h, -k2 * h])
-    return np.vstack([top, bot])

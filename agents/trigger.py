@@ -623,31 +623,8 @@ class GuardedTrigger(_Guarded):
 
     _reasons = ("first", "threshold", "heartbeat")
 
-    def thresholds(self, inp: TriggerInput) -> tuple[float, float] | None:
-        """The hold-error thresholds at this frame.
-
-        Parameters
-        ----------
-        inp : TriggerInput
-            This frame's signals (its ``sigma_x``, ``sigma_v`` set the dead-band).
-
-        Returns
-        -------
-        (thr_x [m], thr_v [m/s]) or None
-            ``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)``; None before the first
-            broadcast.
-
-        Notes
-        -----
-        The relative thresholds of eqs. (12)-(13) of the paper plus the dead-band.
-        """
-        last = self.last
-        if last is None:
-            return None
-        return self._limits(inp, last)
-
     def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
-        """Hold errors minus :meth:`thresholds`, without recording anything.
+        """Hold errors minus their thresholds, without recording anything.
 
         Parameters
         ----------
@@ -657,7 +634,8 @@ class GuardedTrigger(_Guarded):
         Returns
         -------
         (m_x [m], m_v [m/s]) or None
-            ``‖x̄_i(t) - x̄_i(t_k)‖ - thr_x`` and ``‖v̄_i(t) - v̄_i(t_k)‖ - thr_v``; a
+            ``‖x̄_i(t) - x̄_i(t_k)‖ - thr_x`` and ``‖v̄_i(t) - v̄_i(t_k)‖ - thr_v`` with
+            ``(thr_x, thr_v) = (α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)``; a
             positive value fires (heartbeat and minimum interval aside). None before the
             first broadcast.
 
@@ -687,7 +665,7 @@ class DynamicTrigger(_Guarded):
     """Girard's dynamic event trigger on the guarded rule's quantities.
 
     Per channel, with the hold error of the broadcast state and the guarded rule's
-    threshold (:meth:`GuardedTrigger.thresholds`),
+    threshold (:meth:`GuardedTrigger.margins`),
 
     ``W_x = (α‖δ_ix(t_k)‖ + d σ_x)² - ‖x̄_i(t) - x̄_i(t_k)‖²``  [m²],
     ``W_v = (β‖δ_iv(t_k)‖ + d σ_v)² - ‖v̄_i(t) - v̄_i(t_k)‖²``  [m²/s²],

@@ -153,20 +153,6 @@ def _spawn(endpoint: str, path: str, count: int, echo: bool) -> subprocess.Popen
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
 
 
-def _wait_key(session: Any, key: str, timeout: float = 30.0) -> bytes:
-    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(16))
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            s = sub.try_recv()
-            if s is not None:
-                return bytes(s.payload.to_bytes())
-            time.sleep(0.002)
-        raise TimeoutError(f"no message on {key} within {timeout:.0f} s")
-    finally:
-        sub.undeclare()
-
-
 def _raw_throughput(session: Any, endpoint: str, count: int, express: bool) -> float:
     ready = session.declare_subscriber(_READY, zenoh.handlers.FifoChannel(16))
     done = session.declare_subscriber(_DONE, zenoh.handlers.FifoChannel(16))

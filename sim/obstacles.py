@@ -177,11 +177,6 @@ class Obstacles:
             out[s[hit]] = True
         return out
 
-    def blocked_all(self, a: FloatArray, b: FloatArray) -> BoolArray:
-        """:meth:`blocked` against every obstacle (no broad phase): for small batches, tests."""
-        s, o = expand(np.full(a.shape[0], len(self), dtype=np.int64))
-        return self.blocked(a, b, s, o)
-
     def raycast(
         self,
         origin: FloatArray,

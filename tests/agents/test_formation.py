@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from graphs import adjacency, error_dynamics_matrix, pinned_laplacian
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -15,11 +16,9 @@ from agents.brain import Brain
 from agents.formation import (
     consensus_errors,
     delayed_feedback,
-    error_dynamics_matrix,
     formation_input,
     sampled_spectral_radius,
 )
-from agents.topology import adjacency, pinned_laplacian
 
 OFFSETS = np.array([[1.2, 0.0], [-0.6, 1.04], [-0.6, -1.04]])
 

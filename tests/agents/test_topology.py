@@ -1,27 +1,26 @@
-"""Tests of agents.topology: eqs. (9)-(10) of the paper."""
+"""Tests of eqs. (9)-(10) of the paper: a robot's own row (agents.topology) and the
+matrix form the other tests use as their reference model (tests/agents/graphs.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
-from numpy.typing import NDArray
-
-from agents.topology import (
-    KDTREE_MIN_N,
-    MAX_DENSE_N,
+from graphs import (
     adjacency,
     convex_laplacian,
     is_connected_to_leader,
     laplacian,
-    neighbour_lists,
     neighbours,
     pinned_laplacian,
     pinning_matrix,
     reachable_from_leader,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from numpy.typing import NDArray
+
+from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
 
 # --------------------------------------------------------------------------- strategies
 
@@ -42,19 +41,6 @@ def symmetric_adjacency(draw: st.DrawFn, max_n: int = 8) -> NDArray[np.float64]:
     keep = draw(hnp.arrays(np.bool_, (n, n)))
     a = np.triu(np.where(keep, w, 0.0), k=1)
     out: NDArray[np.float64] = a + a.T
-    return out
-
-
-def brute_neighbours(p: NDArray[np.float64], r: float, alive: NDArray[np.bool_]) -> list[list[int]]:
-    out: list[list[int]] = []
-    for i in range(p.shape[0]):
-        row = []
-        for j in range(p.shape[0]):
-            if i != j and alive[i] and alive[j]:
-                dx, dy = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
-                if np.sqrt(dx * dx + dy * dy) <= r:
-                    row.append(j)
-        out.append(row)
     return out
 
 
@@ -133,47 +119,8 @@ def test_dead_robots_may_have_nan_positions() -> None:
     alive = np.array([True, False, True])
     a = adjacency(p, 2.0, alive=alive)
     np.testing.assert_array_equal(a, [[0, 0, 1], [0, 0, 0], [1, 0, 0]])
-    lists = neighbour_lists(p, 2.0, alive=alive)
-    assert [x.tolist() for x in lists] == [[2], [], [0]]
     with pytest.raises(ValueError, match="finite"):
         adjacency(p, 2.0)
-
-
-def test_kdtree_path_equals_brute_force_path() -> None:
-    rng = np.random.default_rng(7)
-    n = KDTREE_MIN_N + 50
-    r = 5.0
-    p = rng.uniform(0.0, 100.0, size=(n, 2))
-    p[1] = p[0] + np.array([3.0, 4.0])  # exactly at the range: where the paths could differ
-    alive = rng.random(n) > 0.1
-    alive[:2] = True
-    q = np.where(alive[:, None], p, 0.0)
-    dx = q[:, None, 0] - q[None, :, 0]
-    dy = q[:, None, 1] - q[None, :, 1]
-    d = np.sqrt(dx * dx + dy * dy)
-    inside = (d <= r) & alive[:, None] & alive[None, :]
-    np.fill_diagonal(inside, False)
-
-    binary = adjacency(p, r, alive=alive)  # k-d tree path
-    np.testing.assert_array_equal(binary, inside.astype(np.float64))
-    assert binary[0, 1] == 1.0
-
-    smooth = adjacency(p, r, alive=alive, weight="distance")
-    s = np.clip((d - 0.5 * r) / (0.5 * r), 0.0, 1.0)
-    expected = np.where(inside, 0.5 * (1.0 + np.cos(np.pi * s)), 0.0)
-    np.testing.assert_allclose(smooth, expected, rtol=0.0, atol=1e-15)
-
-    # The brute-force path on a subset gives the sub-matrix of the k-d tree path.
-    k = KDTREE_MIN_N - 1
-    for weight, full in (("binary", binary), ("distance", smooth)):
-        small = adjacency(p[:k], r, alive=alive[:k], weight=weight)  # type: ignore[arg-type]
-        np.testing.assert_array_equal(small, full[:k, :k])
-
-
-def test_dense_limit() -> None:
-    p = np.zeros((MAX_DENSE_N + 1, 2))
-    with pytest.raises(ValueError, match="neighbour_lists"):
-        adjacency(p, 1.0)
 
 
 @pytest.mark.parametrize(
@@ -194,55 +141,6 @@ def test_dense_limit() -> None:
 def test_adjacency_rejects_bad_input(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         adjacency(**kwargs)  # type: ignore[arg-type]
-
-
-# --------------------------------------------------------------------------- neighbour lists
-
-
-@settings(max_examples=80, deadline=None, database=None)
-@given(point_sets(max_n=40), st.floats(0.5, 30.0), st.data())
-def test_neighbour_lists_equal_brute_force(
-    p: NDArray[np.float64], r: float, data: st.DataObject
-) -> None:
-    alive = data.draw(hnp.arrays(np.bool_, (p.shape[0],)))
-    lists = neighbour_lists(p, r, alive=alive)
-    assert [x.tolist() for x in lists] == brute_neighbours(p, r, alive)
-    assert all(x.dtype == np.int64 for x in lists)
-    a = adjacency(p, r, alive=alive)
-    assert all(np.array_equal(lists[i], neighbours(a, i)) for i in range(p.shape[0]))
-
-
-def test_neighbour_lists_large_random_equal_brute_force() -> None:
-    rng = np.random.default_rng(3)
-    p = rng.uniform(0.0, 60.0, size=(400, 2))
-    p[5] = p[4] + np.array([0.0, 2.5])  # exactly at the range
-    alive = np.ones(400, dtype=bool)
-    lists = neighbour_lists(p, 2.5, alive)
-    assert [x.tolist() for x in lists] == brute_neighbours(p, 2.5, alive)
-    assert 5 in lists[4].tolist()
-    a = adjacency(p, 2.5)
-    assert all(np.array_equal(lists[i], neighbours(a, i)) for i in range(400))
-
-
-def test_neighbour_lists_scales_beyond_dense_limit() -> None:
-    rng = np.random.default_rng(11)
-    n = 5000
-    p = rng.uniform(0.0, 500.0, size=(n, 2))
-    lists = neighbour_lists(p, 5.0)
-    assert len(lists) == n
-    # symmetric relation
-    pairs = {(i, int(j)) for i, row in enumerate(lists) for j in row}
-    assert all((j, i) in pairs for (i, j) in pairs)
-    i = 17
-    d = np.linalg.norm(p - p[i], axis=1)
-    expected = np.flatnonzero(d <= 5.0)
-    assert lists[i].tolist() == [j for j in expected.tolist() if j != i]
-
-
-def test_neighbour_lists_empty_and_single() -> None:
-    assert neighbour_lists(np.zeros((0, 2)), 1.0) == []
-    out = neighbour_lists(np.zeros((1, 2)), 1.0)
-    assert len(out) == 1 and out[0].size == 0
 
 
 # --------------------------------------------------------------------------- Laplacian
@@ -358,20 +256,6 @@ def test_reachability_edge_cases() -> None:
     assert is_connected_to_leader(np.zeros((2, 2)), np.ones(2))
 
 
-def test_reachability_long_path_is_fast() -> None:
-    n = 2000
-    a = np.zeros((n, n))
-    idx = np.arange(n - 1)
-    a[idx + 1, idx] = 1.0
-    a[idx, idx + 1] = 1.0
-    c = np.zeros(n)
-    c[0] = 1.0
-    assert is_connected_to_leader(a, c)
-    a[1000, 999] = a[999, 1000] = 0.0
-    r = reachable_from_leader(a, c)
-    assert r[:1000].all() and not r[1000:].any()
-
-
 # --------------------------------------------------------------------------- eq. (10)
 
 
@@ -449,21 +333,17 @@ def test_neighbours() -> None:
 
 def test_edge_weights_one_row_of_the_adjacency_eq_9() -> None:
     """eq. (9): a robot's own a_ij(t) from its measured ranges equal the adjacency's row."""
-    from agents.topology import edge_weights
-
     pos = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 7.0], [12.0, 0.0]])
     for weight in ("binary", "distance"):
         a = adjacency(pos, 10.0, weight=weight)  # type: ignore[arg-type]
         d = np.linalg.norm(pos[1:] - pos[0], axis=1)
         np.testing.assert_allclose(edge_weights(d, 10.0, weight), a[0, 1:])  # type: ignore[arg-type]
-    assert edge_weights(np.array([np.nan, np.inf]), 10.0).tolist() == [0.0, 0.0]
+    assert edge_weights(np.array([np.nan, np.inf]), 10.0, "binary").tolist() == [0.0, 0.0]
     with pytest.raises(ValueError, match="unknown weight"):
         edge_weights(np.ones(1), 1.0, "x")  # type: ignore[arg-type]
 
 
 def test_cap_total_weight_shrinks_only_above_the_cap() -> None:
-    from agents.topology import cap_total_weight
-
     w = np.full(3, 0.25)
     np.testing.assert_array_equal(cap_total_weight(w, 0.75), w)  # 4 robots: untouched
     many = cap_total_weight(np.full(19, 0.25), 0.75)
@@ -475,8 +355,6 @@ def test_cap_total_weight_shrinks_only_above_the_cap() -> None:
 
 
 def test_nearest_neighbours_keeps_the_k_nearest_in_their_order() -> None:
-    from agents.topology import nearest_neighbours
-
     d = [5.0, 1.0, 3.0, 1.0, 9.0]
     assert nearest_neighbours(d, 0).tolist() == [0, 1, 2, 3, 4]  # 0: no limit
     assert nearest_neighbours(d, 2).tolist() == [1, 3]

@@ -432,10 +432,9 @@ def test_guarded_threshold_exact_values() -> None:
     g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
     assert g.decide(inp(0.0, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) == Firing("first")
     # threshold_x = 0.5 * 0.2 + 2 * 0.05 = 0.2; threshold_v = 0 + 2 * 0.01 = 0.02
+    still = inp(0.1, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)  # no hold error
+    assert g.margins(still) == pytest.approx((-0.2, -0.02))  # minus the thresholds
     i = inp(0.1, dx=(0.2, 0.0), x=(1.0, 1.15), sx=0.05, sv=0.01)
-    thr = g.thresholds(i)
-    assert thr is not None
-    assert thr == pytest.approx((0.2, 0.02))
     m = g.margins(i)
     assert m is not None and m[0] == pytest.approx(-0.05)
     assert g.decide(i) is None

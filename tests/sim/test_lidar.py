@@ -10,7 +10,7 @@ import pytest
 
 from protocol.scenario import LidarSpec, ObstacleSpec, Scenario
 from sim.lidar import ray_angles, scan
-from sim.obstacles import Obstacles
+from sim.obstacles import Obstacles, expand
 from sim.world import World
 
 SQUARE = ObstacleSpec(kind="polygon", points=[(4.0, -1.0), (6.0, -1.0), (6.0, 1.0), (4.0, 1.0)])
@@ -161,7 +161,8 @@ def test_segment_blocking() -> None:
     obs = Obstacles([SQUARE, POST])
     a = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [5.0, -3.0], [3.0, 3.0]])
     b = np.array([[8.0, 0.0], [0.0, 8.0], [3.9, 0.0], [-3.0, 3.0], [5.0, 3.0], [-3.0, 3.0]])
-    np.testing.assert_array_equal(obs.blocked_all(a, b), [True, True, False, False, True, True])
+    s, o = expand(np.full(a.shape[0], len(obs), dtype=np.int64))  # every segment, every obstacle
+    np.testing.assert_array_equal(obs.blocked(a, b, s, o), [True, True, False, False, True, True])
 
 
 def test_world_scans_only_carriers_and_frames_carry_it() -> None:
