@@ -1,8 +1,11 @@
-"""A tiny pure closed loop for brain-level tests: double integrators (eq. (8)), UWB ranges,
-odometry and a synthetic lidar, stepping :class:`agents.brain.Brain` in lockstep.
+"""Brain-level tests on the real simulator: :class:`sim.world.World` senses and moves the
+robots, :func:`sim.shell.sensor_frames` builds their wire frames, and N
+:class:`agents.brain.Brain` instances close the loop in lockstep.
 
-It mirrors the sim's contract (frame k's broadcasts are delivered before frame k+1) without
-importing ``sim`` (agents and sim never import each other).
+The runtime never imports agents and sim into one process (tests/test_layers.py); a test
+may, and then it runs the robots on exactly the sensor and motion models ``swarm run``
+uses (omni dynamics, heading, NLOS, dropouts: whatever the scenario says), with the sim's
+contract that frame k's broadcasts are delivered before frame k+1.
 """
 
 from __future__ import annotations
@@ -10,151 +13,160 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import msgspec
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
 from agents.brain import Brain, Step
-from protocol.messages import AnchorRange, LidarScan, RobotRange, SensorFrame, StateBroadcast
+from protocol.messages import LidarScan, SensorFrame, StateBroadcast
 from protocol.paths import formation_reference
-from protocol.robot import module_offsets
-from protocol.scenario import Scenario, load_scenario
+from protocol.scenario import LidarSpec, ObstacleSpec, Scenario, load_scenario
+from sim.kinematics import OmniState
+from sim.lidar import ray_angles
+from sim.obstacles import Obstacles
+from sim.shell import sensor_frames
+from sim.world import World
 
 FloatArray = NDArray[np.float64]
+Circle = tuple[tuple[float, float], float]
+
+#: the sim's noise and imperfections, all off (``Loop(noise=False)``)
+NOISE_FREE: dict[str, dict[str, float]] = {
+    "uwb": {
+        "sigma_m": 0.0,
+        "nlos_probability": 0.0,
+        "outlier_probability": 0.0,
+        "dropout_probability": 0.0,
+        "nlos_detection_probability": 0.0,
+        "nlos_false_alarm_probability": 0.0,
+    },
+    "odometry": {"sigma_v": 0.0, "heading_sigma_rad": 0.0},
+    "lidar": {"sigma_m": 0.0, "dropout_probability": 0.0},
+}
 
 
-def scenario_with(base: str | Scenario = "circle", **sections: dict[str, Any]) -> Scenario:
-    """The built-in scenario with some fields replaced, e.g. ``trigger={"rule": "paper"}``.
+def scenario_with(base: str | Scenario = "circle", **sections: Any) -> Scenario:
+    """The built-in scenario with some fields changed, e.g. ``trigger={"rule": "paper"}``.
 
-    Followers localise from the anchors unless ``localisation`` is given: the harness's
-    robots never turn, and the numbers pinned here describe the anchor mode.
+    Followers localise from the anchors unless ``localisation`` is given: the numbers
+    pinned by these tests describe the anchor mode (tests/agents/test_relative.py runs
+    the paper's relative mode).
     """
     sc = load_scenario(base) if isinstance(base, str) else base
     sections.setdefault("localisation", {"followers": "anchors"})
-    top: dict[str, Any] = {}
-    for name, fields in sections.items():
-        cur = getattr(sc, name)
-        if isinstance(cur, msgspec.Struct) and isinstance(fields, dict):
-            top[name] = msgspec.structs.replace(cur, **fields)
-        else:
-            top[name] = fields
-    return msgspec.structs.replace(sc, **top)
+    return sc.with_overrides(**sections)
 
 
 def lidar_scan(
     position: FloatArray,
     heading: float,
-    circles: Sequence[tuple[tuple[float, float], float]],
+    circles: Sequence[Circle],
     rays: int = 180,
     max_range: float = 8.0,
 ) -> LidarScan:
-    """A noise-free planar scan from ``position`` of circular obstacles (centre, radius)."""
-    ang = -np.pi + 2.0 * np.pi * np.arange(rays) / rays
-    world = heading + ang
-    d = np.stack([np.cos(world), np.sin(world)], axis=1)
-    out = np.full(rays, max_range)
-    for (cx, cy), r in circles:
-        oc = np.array([cx, cy]) - position
-        b = d @ oc
-        disc = b * b - (oc @ oc - r * r)
-        s = b - np.sqrt(np.maximum(disc, 0.0))
-        hit = (disc >= 0.0) & (s > 0.0)
-        out = np.where(hit, np.minimum(out, s), out)
-    return LidarScan(float(ang[0]), float(2.0 * np.pi / rays), max_range, out.tolist())
+    """The sim's noise-free scan from ``position`` of circular obstacles (centre, radius)."""
+    obstacles = Obstacles([ObstacleSpec(center=c, radius=r) for c, r in circles])
+    amin, step = ray_angles(LidarSpec(rays=rays, max_range_m=max_range))
+    p = np.asarray(position, dtype=np.float64).reshape(1, 2)
+    d = obstacles.raycast(p, np.array([heading]), amin, step, rays, max_range)
+    return LidarScan(amin, step, max_range, d.reshape(-1).tolist())
 
 
 class Loop:
-    """N brains and N double integrators in lockstep.
+    """N brains on the real simulated world, in lockstep.
 
     Parameters
     ----------
     scenario : Scenario
+        What the brains are given; the world runs it too, with the changes below.
     seed : int
-        Noise and initial scatter.
+        The world's one random generator (initial scatter and every sensor's noise).
     obstacles : list of ((x, y), r)
-        Circles the lidar carriers see.
+        Circles added to the scenario's obstacles: the lidar carriers see them and UWB
+        ranges through them are NLOS.
     noise : bool
-        False: exact ranges and odometry.
+        False: the world measures exactly (no range, odometry or lidar noise, no NLOS,
+        outliers or dropouts); the brains still assume the scenario's σ.
+    initial_error : float [m], optional
+        The world's start scatter (``formation.initial_error_m``).
+    headings : (N,) [rad, world], optional
+        Start headings (each kept by omni robots in ``"hold"`` mode).
     """
 
     def __init__(
         self,
         scenario: Scenario,
         seed: int = 0,
-        obstacles: Sequence[tuple[tuple[float, float], float]] = (),
+        obstacles: Sequence[Circle] = (),
         noise: bool = True,
         initial_error: float | None = None,
         headings: Sequence[float] | None = None,
     ) -> None:
         self.sc = scenario
         self.n = scenario.robots
-        self.rng = np.random.default_rng(seed)
-        self.noise = noise
-        self.obstacles = list(obstacles)
+        changes: dict[str, Any] = dict(NOISE_FREE) if not noise else {}
+        if obstacles:
+            extra = [ObstacleSpec(center=c, radius=r) for c, r in obstacles]
+            changes["obstacles"] = [*scenario.obstacles, *extra]
+        if initial_error is not None:
+            changes["formation"] = {"initial_error_m": initial_error}
+        if headings is not None:
+            changes["dynamics"] = {"heading_mode": "hold"}
+        self.world_scenario = scenario.with_overrides(**changes)
+        self.world = World(self.world_scenario, np.random.default_rng(seed))
+        if headings is not None:
+            self.world.heading[:] = np.asarray(headings, dtype=np.float64)
+            self.world.omni = OmniState.zeros(self.n, self.world.heading)
         self.brains = [Brain(scenario, i) for i in range(self.n)]
-        self.p = np.array([formation_reference(scenario, i, 0.0).position for i in range(self.n)])
-        e = scenario.formation.initial_error_m if initial_error is None else initial_error
-        self.p = self.p + self.rng.normal(0.0, e, size=self.p.shape)
-        self.v = np.zeros((self.n, 2))
-        self.alive = np.ones(self.n, dtype=bool)
         self.k = 0
         self.pending: list[StateBroadcast] = []
         self.steps: list[list[Step | None]] = []
         self.broadcasts = np.zeros(self.n, dtype=np.int64)
-        self.anchors = np.asarray(scenario.arena.anchors, dtype=np.float64).reshape(-1, 2)
-        #: (N,) [rad, world], fixed (the robots translate only)
-        self.heading = np.zeros(self.n) if headings is None else np.asarray(headings, float)
 
     @property
     def t(self) -> float:
         return self.k * self.sc.period_s
 
-    def _r(self, true: FloatArray) -> FloatArray:
-        if not self.noise:
-            return true
-        return np.abs(true + self.rng.normal(0.0, self.sc.uwb.sigma_m, size=true.shape))
+    @property
+    def p(self) -> FloatArray:
+        """(N, 2) [m, world]: the world's true positions (assignable)."""
+        return self.world.p
 
-    def modules(self, i: int) -> FloatArray:
-        return self.p[i] + module_offsets(self.heading[i], self.sc.uwb.baseline_m)
+    @p.setter
+    def p(self, value: FloatArray) -> None:
+        self.world.p[:] = value
+
+    @property
+    def v(self) -> FloatArray:
+        """(N, 2) [m/s, world]: the world's true velocities (assignable; an omni robot's
+        odometry reads its wheels, which this does not set)."""
+        return self.world.v
+
+    @v.setter
+    def v(self, value: FloatArray) -> None:
+        self.world.v[:] = value
+
+    @property
+    def heading(self) -> FloatArray:
+        """(N,) [rad, world]: the world's true headings."""
+        return self.world.heading
+
+    @property
+    def alive(self) -> NDArray[np.bool_]:
+        return self.world.active
+
+    def frames(self) -> dict[int, SensorFrame]:
+        """This frame's sensing of every live robot, as the sim sends it."""
+        live = np.flatnonzero(self.world.active).tolist()
+        return sensor_frames(self.world.sense(self.t), self.k, live)
 
     def frame(self, i: int) -> SensorFrame:
-        mi = self.modules(i)
-        anchors = []
-        if len(self.anchors):
-            d = np.linalg.norm(mi[:, None, :] - self.anchors[None], axis=-1)
-            r = self._r(d)
-            na = len(self.anchors)
-            anchors = [AnchorRange(m, a, float(r[m, a])) for m in range(2) for a in range(na)]
-        ranges = []
-        for j in range(self.n):
-            if j == i or not self.alive[j]:
-                continue
-            mj = self.modules(j)
-            d = np.linalg.norm(mi[:, None, :] - mj[None], axis=-1)
-            if d.mean() > self.sc.uwb.max_range_m:
-                continue
-            r = self._r(d)
-            ranges += [RobotRange(a, j, b, float(r[a, b])) for a in range(2) for b in range(2)]
-        odom = self.v[i] + (self.rng.normal(0.0, self.sc.odometry.sigma_v, 2) if self.noise else 0)
-        lidar = None
-        if i in self.sc.lidar.carriers and self.obstacles:
-            lidar = lidar_scan(self.p[i], float(self.heading[i]), self.obstacles)
-        return SensorFrame(
-            robot=i,
-            frame=self.k,
-            t=self.t,
-            robot_ranges=ranges,
-            anchor_ranges=anchors,
-            odom_v=(float(odom[0]), float(odom[1])),
-            heading=float(self.heading[i]),
-            lidar=lidar,
-        )
+        """Robot i's frame now (senses the whole world once more)."""
+        return self.frames()[i]
 
     def lose(self, i: int) -> None:
         """Robot i disappears: it stops, stops ranging, and every brain is told."""
-        self.alive[i] = False
-        self.v[i] = 0.0
+        self.world.deactivate(i)
         for j, b in enumerate(self.brains):
             if j != i:
                 b.mark_lost(i)
@@ -165,26 +177,21 @@ class Loop:
                 if self.alive[j]:
                     b.receive(msg)
         self.pending = []
+        frames = self.frames()
         out: list[Step | None] = []
         u = np.zeros((self.n, 2))
         for i, b in enumerate(self.brains):
-            if not self.alive[i]:
+            if i not in frames:
                 out.append(None)
                 continue
-            st = b.step(self.frame(i))
+            st = b.step(frames[i])
             assert st is not None  # frames here always move on
             out.append(st)
             u[i] = st.command.u
             if st.broadcast is not None:
                 self.pending.append(st.broadcast)
                 self.broadcasts[i] += 1
-        h = self.sc.period_s
-        u[~self.alive] = 0.0
-        self.p = self.p + self.v * h + 0.5 * u * h * h
-        self.v = self.v + u * h
-        sp = np.linalg.norm(self.v, axis=1, keepdims=True)
-        lim = self.sc.dynamics.max_speed
-        self.v = np.where(sp > lim, self.v * lim / np.maximum(sp, 1e-12), self.v)
+        self.world.step(u, self.sc.period_s)
         self.steps.append(out)
         self.k += 1
         return out
@@ -220,5 +227,5 @@ def scen() -> Callable[..., Scenario]:
 
 @pytest.fixture
 def scan() -> Callable[..., LidarScan]:
-    """``scan(position, heading, circles)``: a synthetic lidar scan."""
+    """``scan(position, heading, circles)``: the sim's noise-free lidar scan."""
     return lidar_scan

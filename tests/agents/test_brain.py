@@ -31,7 +31,7 @@ def test_fig2_loop_holds_the_formation_with_few_broadcasts(loop: Any, scen: Any)
     assert rmse[1:].max() < 0.05
     assert lp.broadcasts.sum() < 0.15 * 300 * 4  # far fewer than periodic
     assert all(b.sources == ["anchors", "robots", "odometry"] for b in lp.brains[1:])
-    assert lp.brains[0].sources == ["anchors", "odometry"]
+    assert lp.brains[0].sources == ["anchors", "odometry", "lidar"]  # the sim scans always
 
 
 def test_broadcast_is_in_error_coordinates_eq_15(loop: Any, scen: Any) -> None:
@@ -43,7 +43,9 @@ def test_broadcast_is_in_error_coordinates_eq_15(loop: Any, scen: Any) -> None:
     ref = formation_reference(lp.sc, 2, st.t)
     np.testing.assert_allclose(st.x_bar, b.ekf.position - ref.position, atol=1e-12)
     np.testing.assert_allclose(st.v_bar, b.ekf.velocity - ref.velocity, atol=1e-12)
-    assert st.mode == "l-phi" and st.heading == 0.0
+    assert st.mode == "l-phi"
+    # The heading it measured: the sim's face_leader heading, held by the yaw controller.
+    assert st.heading != 0.0 and st.heading == pytest.approx(float(lp.heading[2]), abs=0.01)
     assert st.sigma_x == pytest.approx(b.ekf.sigma_position)  # what the dead-band uses
 
 

@@ -189,21 +189,31 @@ def test_followers_steer_by_their_own_fixes_without_anchors(loop: Any, scen: Any
     facing = [0.0, *(math.atan2(*(off[0] - o)[::-1]) for o in off[1:])]
     lp = loop(sc, seed=2, headings=facing)
     shape = []
+    fixed = np.zeros((sc.robots, sc.robots))  # frames in which i fixed j
+    all_four = np.zeros(sc.robots)  # frames in which i's leader fix used both modules' ranges
     for _ in range(400):
         lp.step()
+        for b in lp.brains[1:]:
+            fixed[b.robot, list(b.fixes)] += 1
+            if 0 in b.fixes:
+                assert b.fixes[0].ranges_used in (2, 4)  # one module pair, or both
+                all_four[b.robot] += b.fixes[0].ranges_used == 4
         if lp.t > 10.0:
             shape.append(lp.shape_errors())
     rmse = np.sqrt(np.mean(np.square(shape), axis=0))
     assert rmse[1:].max() < 0.1
     assert lp.broadcasts.sum() < 0.1 * 400 * sc.robots
+    # The sim drops 5 % of the exchanges: every neighbour is still fixed nearly always.
+    others = ~np.eye(sc.robots, dtype=bool)
+    assert fixed[1:][others[1:]].min() > 0.9 * 400
+    # Dropped, outlying or NLOS-flagged ranges leave one module pair on some frames.
+    assert all_four[1:].min() > 0.4 * 400
     for b in lp.brains[1:]:
         assert b.sources == ["robots", "odometry"]
-        assert set(b.fixes) == {j for j in range(sc.robots) if j != b.robot}
-        assert b.fixes[0].ranges_used == 4
         body = rotate(b.tracks[0].r, -lp.heading[b.robot])
         assert abs(math.atan2(body[1], body[0])) < 0.15  # the leader kept broadside
         assert b.tracks[0].updates > 300
-    assert lp.brains[0].sources == ["anchors", "odometry"]
+    assert lp.brains[0].sources == ["anchors", "odometry", "lidar"]  # the sim scans always
     assert lp.brains[0].fixes == {}  # the leader tracks nobody
 
 

@@ -83,8 +83,11 @@ async def rig(scen: Callable[..., Scenario]) -> AsyncIterator[Rig]:
 
 
 def _frames(loop: Any, sc: Scenario, start: int, n: int) -> list[SensorFrame]:
-    """Robot 1's frames ``start .. start+n-1``, every robot exactly on its reference."""
-    lp = loop(sc, seed=1, initial_error=0.0)
+    """Robot 1's frames ``start .. start+n-1``, every robot exactly on its reference.
+
+    The world moves double integrators, whose odometry reads the velocity set here (an
+    omni robot's reads its wheels)."""
+    lp = loop(sc.with_overrides(dynamics={"model": "double_integrator"}), seed=1, initial_error=0.0)
     out = []
     for k in range(start, start + n):
         lp.k = k

@@ -260,7 +260,7 @@ def test_leader_on_the_baseline_axis_switches_to_l_l_with_its_reason_section_3(
     baseline along world y, the leader straight below): its bearing is poor, so it goes
     l-l; follower 2 sees the leader broadside and stays l-φ."""
     offsets = [(0.0, 0.0), (0.0, 1.2), (1.2, 0.0), (-1.2, 0.0)]
-    lp = loop(scen(formation={"offsets": offsets}), seed=4)
+    lp = loop(scen(formation={"offsets": offsets}), seed=4, headings=[0.0] * 4)
     lp.run(15.0)
     one, two = lp.brains[1], lp.brains[2]
     assert one.mode == "l-l" and one.mode_switches >= 1
