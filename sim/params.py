@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,7 +113,7 @@ def _param(section: str, name: str, t: dict[str, Any], value: Any, req: bool) ->
 
 
 def format_params(width: int = 100) -> str:
-    """The catalogue as plain text, one line per field, grouped by section."""
+    """The catalogue as plain text, one entry per field (wrapped at ``width``), by section."""
     lines: list[str] = []
     section = None
     for p in scenario_params():
@@ -123,10 +124,8 @@ def format_params(width: int = 100) -> str:
                 head = "[[obstacles]] (a list: one table per obstacle)"
             lines.append("")
             lines.append(head)
-        line = f"  {p.name} = {p.default}  ({p.type})"
-        if p.help:
-            line += f": {p.help}"
-        lines.append(line if len(line) <= width else line[: width - 1] + "…")
+        text = f"{p.name} = {p.default}  ({p.type}): {p.help}"
+        lines += textwrap.wrap(text, width, initial_indent="  ", subsequent_indent="      ")
     return "\n".join(lines).lstrip("\n")
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from protocol.scenario import (
     ScenarioError,
+    UwbSpec,
     builtin_names,
     decode_scenario,
     encode_scenario,
@@ -95,3 +96,34 @@ def test_resize_generates_distinct_offsets_and_keeps_the_given_ones() -> None:
     # Still a valid scenario.
     assert msgspec.convert(msgspec.to_builtins(big), type(sc)) == big
     assert resize(sc, 2).formation.offsets == sc.formation.offsets[:2]
+
+
+def test_with_overrides_merges_sections_and_keeps_the_rest() -> None:
+    sc = load_scenario("circle")
+    out = sc.with_overrides(seed=7, trigger={"rule": "periodic"}, uwb=UwbSpec(sigma_m=0.2))
+    assert (out.seed, out.trigger.rule, out.uwb.sigma_m) == (7, "periodic", 0.2)
+    assert out.trigger.heartbeat_s == sc.trigger.heartbeat_s  # the section's other fields
+    assert sc.uwb.nlos_probability > 0.0 == out.uwb.nlos_probability  # a whole new section
+    assert out.with_overrides() == out
+    assert out.with_overrides(seed=sc.seed, trigger=sc.trigger, uwb=sc.uwb) == sc
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({"trigger": {"heartbeat_s": -1.0}}, r"field trigger.heartbeat_s: Expected `float` > 0"),
+        ({"trigger": {"min_interval_s": 20.0}}, "must not exceed heartbeat_s"),
+        ({"trigger": {"rulez": "paper"}}, "unknown field `rulez`"),
+        ({"duration_s": 5.0}, "warmup_s must be shorter than duration_s"),
+        ({"control": {"delay_s": 0.5}}, "exceeds period_s"),
+        ({"control": {"k1": 100.0}}, r"eq\. \(16\) unstable"),
+        ({"robots": 2, "lidar": {"carriers": [3]}}, "lidar.carriers names robots"),
+        ({"uwb": {"sigma_m": math.nan}}, r"field uwb.sigma_m: Expected `float` >= 0"),
+        ({"uwb": {"max_range_m": math.inf}}, "must be finite"),
+        ({"seeds": 3}, "unknown scenario field 'seeds'"),
+    ],
+)
+def test_with_overrides_validates_every_change(changes: dict[str, object], reason: str) -> None:
+    """An override is checked as a file is: bounds, unknown fields, cross-field checks."""
+    with pytest.raises(ScenarioError, match=rf"override: .*{reason}"):
+        load_scenario("circle").with_overrides(**changes)
