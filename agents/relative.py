@@ -118,8 +118,8 @@ class RelativeTrack:
 
     position: FloatArray
     sigma: float
-    velocity_sigma: float = 0.05
-    gate_sigmas: float = 4.0
+    velocity_sigma: float
+    gate_sigmas: float
     r: FloatArray = field(init=False)
     P: FloatArray = field(init=False)
     rejected: int = field(default=0, init=False)
