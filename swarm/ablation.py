@@ -23,6 +23,8 @@ import msgspec
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Summary
+from swarm.table import Column, format_rows
 
 __all__ = ["CONFIGS", "ablation", "best_single", "format_table", "variant"]
 
@@ -47,16 +49,15 @@ def variant(scenario: Scenario, fixed_mode: str) -> Scenario:
     return rep(scenario, supervisor=sup)
 
 
-def _row(label: str, summary: dict[str, Any]) -> dict[str, Any]:
-    tot = summary["totals"]
-    followers = [r for r in summary["robots"] if r["role"] == "follower"]
-    switches = [int(r["mode_switches"] or 0) for r in followers]
+def _row(label: str, summary: Summary) -> dict[str, Any]:
+    tot = summary.totals
+    switches = [r.mode_switches or 0 for r in summary.robots if r.role == "follower"]
     return {
         "config": label,
-        "formation_rmse_m": tot.get("follower_formation_rmse_m"),
-        "tracking_rmse_m": tot.get("follower_rmse_m"),
-        "state_messages": tot["state_messages"],
-        "message_ratio": tot.get("message_ratio"),
+        "formation_rmse_m": tot.follower_formation_rmse_m,
+        "tracking_rmse_m": tot.follower_rmse_m,
+        "state_messages": tot.state_messages,
+        "message_ratio": tot.message_ratio,
         "switches": sum(switches),
         "switches_per_follower": switches,
     }
@@ -122,26 +123,33 @@ def best_single(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _fmt(x: Any) -> str:
-    return f"{x:.3f}" if isinstance(x, float) else "-" if x is None else str(x)
+COLUMNS = (
+    Column("config", width=18, left=True),
+    Column("formation_m", ".3f"),
+    Column("tracking_m", ".3f"),
+    Column("state_msgs"),
+    Column("switches"),
+    Column("per follower", left=True),
+)
 
 
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
     """The ablation as fixed-width text."""
-    lines = []
-    if header:
-        lines.append(
-            f"{'config':<18} {'formation_m':>11} {'tracking_m':>10} {'state_msgs':>10} "
-            f"{'switches':>8}  per follower"
-        )
-    for r in rows:
-        per = "/".join(str(s) for s in r["switches_per_follower"])
-        lines.append(
-            f"{r['config']:<18} {_fmt(r['formation_rmse_m']):>11} "
-            f"{_fmt(r['tracking_rmse_m']):>10} {r['state_messages']:>10} "
-            f"{r['switches']:>8}  {per}"
-        )
-    return "\n".join(lines)
+    return format_rows(
+        COLUMNS,
+        [
+            (
+                r["config"],
+                r["formation_rmse_m"],
+                r["tracking_rmse_m"],
+                r["state_messages"],
+                r["switches"],
+                "/".join(str(s) for s in r["switches_per_follower"]),
+            )
+            for r in rows
+        ],
+        header=header,
+    )
 
 
 def verdict(rows: list[dict[str, Any]]) -> str:

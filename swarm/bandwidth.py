@@ -27,6 +27,8 @@ import msgspec
 from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Summary
+from swarm.table import Column, format_rows
 
 __all__ = [
     "DEFAULT_SIZES",
@@ -63,29 +65,30 @@ def variant(scenario: Scenario, robots: int, duration_s: float, trigger: str) ->
     return msgspec.convert(msgspec.to_builtins(sc), Scenario)
 
 
-def _row(n: int, trigger: str, s: dict[str, Any], base: dict[str, Any] | None) -> dict[str, Any]:
-    t = s["totals"]
-    msgs = t["state_messages"] / n
-    rmse, form = t["follower_rmse_m"], t["follower_formation_rmse_m"]
-    bt = base["totals"] if base else None
+def _row(n: int, trigger: str, s: Summary, base: Summary | None) -> dict[str, Any]:
+    t = s.totals
+    msgs = t.state_messages / n
+    rmse, form = t.follower_rmse_m, t.follower_formation_rmse_m
+    bt = base.totals if base else None
 
     def ratio(a: float | None, b: float | None) -> float | None:
         return round(a / b, 4) if a is not None and b else None
 
-    agents = [v for k, v in s.get("process_peak_rss_mb", {}).items() if k.startswith("agent")]
+    rss = s.process_peak_rss_mb or {}
+    agents = [v for k, v in rss.items() if k.startswith("agent")]
     return {
         "robots": n,
         "trigger": trigger,
         "messages_per_robot": round(msgs, 2),
-        "bytes_per_robot": round(t["state_bytes"] / n, 1),
-        "bytes_per_s_per_robot": round(t["state_bytes"] / n / s["duration_s"], 2),
+        "bytes_per_robot": round(t.state_bytes / n, 1),
+        "bytes_per_s_per_robot": round(t.state_bytes / n / s.duration_s, 2),
         "rmse_m": rmse,
         "formation_rmse_m": form,
-        "message_ratio": ratio(t["state_messages"], bt["state_messages"] if bt else None),
-        "rmse_ratio": ratio(rmse, bt["follower_rmse_m"] if bt else None),
-        "formation_rmse_ratio": ratio(form, bt["follower_formation_rmse_m"] if bt else None),
-        "wall_s": t["wall_s"],
-        "rtf": t.get("rtf"),
+        "message_ratio": ratio(t.state_messages, bt.state_messages if bt else None),
+        "rmse_ratio": ratio(rmse, bt.follower_rmse_m if bt else None),
+        "formation_rmse_ratio": ratio(form, bt.follower_formation_rmse_m if bt else None),
+        "wall_s": t.wall_s,
+        "rtf": t.rtf,
         "agent_processes": len(agents),
         "agent_peak_rss_mb": max(agents) if agents else None,
     }
@@ -110,7 +113,7 @@ def run_bandwidth(
     rows: list[dict[str, Any]] = []
     done = 0
     for n in sizes:
-        base: dict[str, Any] | None = None
+        base: Summary | None = None
         for trig in order:
             done += 1
             per = hosts_per_process(n, hosts)
@@ -163,29 +166,27 @@ def check_goals(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
+#: (column, the row's key)
+COLUMNS = (
+    (Column("robots", width=6), "robots"),
+    (Column("trigger", width=8, left=True), "trigger"),
+    (Column("msgs/robot", ".1f"), "messages_per_robot"),
+    (Column("bytes/robot", ".0f"), "bytes_per_robot"),
+    (Column("B/s/robot", ".1f"), "bytes_per_s_per_robot"),
+    (Column("msg_ratio", ".4f"), "message_ratio"),
+    (Column("rmse_m", ".4f", 7), "rmse_m"),
+    (Column("rmse_ratio", ".2f"), "rmse_ratio"),
+    (Column("form_m", ".4f", 7), "formation_rmse_m"),
+    (Column("form_ratio", ".2f"), "formation_rmse_ratio"),
+    (Column("wall_s", ".1f", 7), "wall_s"),
+    (Column("rtf", ".2f", 6), "rtf"),
+)
+
+
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-
-    def f(x: Any, spec: str) -> str:
-        return "-" if x is None else format(x, spec)
-
-    lines = []
-    if header:
-        lines.append(
-            f"{'robots':>6} {'trigger':<8} {'msgs/robot':>10} {'bytes/robot':>11} {'B/s/robot':>9} "
-            f"{'msg_ratio':>9} {'rmse_m':>7} {'rmse_ratio':>10} {'form_m':>7} {'form_ratio':>10} "
-            f"{'wall_s':>7} {'rtf':>6}"
-        )
-    for r in rows:
-        lines.append(
-            f"{r['robots']:>6} {r['trigger']:<8} {r['messages_per_robot']:>10.1f} "
-            f"{r['bytes_per_robot']:>11.0f} {r['bytes_per_s_per_robot']:>9.1f} "
-            f"{f(r['message_ratio'], '.4f'):>9} {f(r['rmse_m'], '.4f'):>7} "
-            f"{f(r['rmse_ratio'], '.2f'):>10} {f(r['formation_rmse_m'], '.4f'):>7} "
-            f"{f(r['formation_rmse_ratio'], '.2f'):>10} {r['wall_s']:>7.1f} "
-            f"{f(r['rtf'], '.2f'):>6}"
-        )
-    return "\n".join(lines)
+    columns = [c for c, _ in COLUMNS]
+    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> Path:

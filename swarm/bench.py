@@ -40,6 +40,7 @@ from protocol.scenario import (
     UwbSpec,
 )
 from sim.world import World
+from swarm.table import Column, format_rows
 
 __all__ = [
     "DEFAULT_SIZES",
@@ -161,23 +162,40 @@ def time_world(robots: int, *, min_reps: int = 10, min_time_s: float = 1.0) -> d
     }
 
 
+COLUMNS = (
+    Column("robots", width=7),
+    Column("step_ms", ".3f", 9),
+    Column("ratio", ".2f", 6),
+    Column("sense_ms", ".3f", 9),
+    Column("physics_ms", ".3f", 10),
+    Column("module_ranges", width=13),
+    Column("anchor_rngs", width=11),
+    Column("lidar_rays", width=10),
+    Column("reps", width=5),
+)
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The rows as a text table with the ratio to the previous size."""
-    head = (
-        f"{'robots':>7} {'step_ms':>9} {'ratio':>6} {'sense_ms':>9} {'physics_ms':>10} "
-        f"{'module_ranges':>13} {'anchor_rngs':>11} {'lidar_rays':>10} {'reps':>5}"
+    prev = [None, *(r["step_ms"] for r in rows)]
+    return format_rows(
+        COLUMNS,
+        [
+            (
+                r["robots"],
+                r["step_ms"],
+                r["step_ms"] / p if p else None,
+                r["sense_ms"],
+                r["physics_ms"],
+                r["module_ranges"],
+                r["anchor_ranges"],
+                r["lidar_rays"],
+                r["reps"],
+            )
+            for r, p in zip(rows, prev, strict=False)
+        ],
+        rule=True,
     )
-    lines = [head, "-" * len(head)]
-    prev: float | None = None
-    for r in rows:
-        ratio = f"{r['step_ms'] / prev:6.2f}" if prev else f"{'-':>6}"
-        lines.append(
-            f"{r['robots']:>7} {r['step_ms']:>9.3f} {ratio} {r['sense_ms']:>9.3f} "
-            f"{r['physics_ms']:>10.3f} {r['module_ranges']:>13} {r['anchor_ranges']:>11} "
-            f"{r['lidar_rays']:>10} {r['reps']:>5}"
-        )
-        prev = r["step_ms"]
-    return "\n".join(lines)
 
 
 #: issue 4's targets: step time per size [ms], and the most a 10x in robots may cost

@@ -23,6 +23,7 @@ from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
+from swarm.table import Column, format_rows
 from swarm.trigger_bench import (
     CONFIGS,
     DEFAULT_CASES,
@@ -731,16 +732,28 @@ def cmd_bench_transport(args: argparse.Namespace) -> int:
         flush=True,
     )
     r = measure(args.messages, args.pings, args.repeats)
-    print(f"{'path':<28} {'msgs/s':>9} {'rtt_p50_us':>10} {'rtt_p99_us':>10}")
-    print(
-        f"{'raw zenoh (BLOCK, express)':<28} {r['raw_msgs_per_s']:>9} "
-        f"{r['raw_rtt_us_p50']:>10.1f} {r['raw_rtt_us_p99']:>10.1f}"
+    columns = (
+        Column("path", width=28, left=True),
+        Column("msgs/s", width=9),
+        Column("rtt_p50_us", ".1f"),
+        Column("rtt_p99_us", ".1f"),
     )
-    print(f"{'raw zenoh (batched)':<28} {r['raw_batched_msgs_per_s']:>9} {'-':>10} {'-':>10}")
-    print(
-        f"{'protocol (encode..asyncio)':<28} {r['protocol_msgs_per_s']:>9} "
-        f"{r['protocol_rtt_us_p50']:>10.1f} {r['protocol_rtt_us_p99']:>10.1f}"
-    )
+    rows = [
+        (
+            "raw zenoh (BLOCK, express)",
+            r["raw_msgs_per_s"],
+            r["raw_rtt_us_p50"],
+            r["raw_rtt_us_p99"],
+        ),
+        ("raw zenoh (batched)", r["raw_batched_msgs_per_s"], None, None),
+        (
+            "protocol (encode..asyncio)",
+            r["protocol_msgs_per_s"],
+            r["protocol_rtt_us_p50"],
+            r["protocol_rtt_us_p99"],
+        ),
+    ]
+    print(format_rows(columns, rows))
     ratio = r["throughput_ratio"]
     ok = "met" if ratio is not None and ratio >= 0.5 else "MISSED"
     print(f"goal protocol throughput >= 50% of raw zenoh (same QoS): {ratio:.0%}, {ok}")

@@ -33,6 +33,8 @@ from swarm.launcher import RECORDING, RunOptions, run_swarm_tap
 from swarm.plots import plot_run
 from swarm.replay import replay
 from swarm.report import write_summary
+from swarm.summary import Summary
+from swarm.table import Column, cell, format_markdown
 
 __all__ = [
     "EXPERIMENTS",
@@ -84,8 +86,8 @@ class ExperimentResult:
     name: str
     paper: PaperTable
     out_dir: Path
-    event: dict[str, Any]
-    periodic: dict[str, Any]
+    event: Summary
+    periodic: Summary
     wall_s: float
     files: list[Path] = field(default_factory=list)
     #: per run ("event", "periodic"): did `swarm replay` of its run.mcap give the same robots
@@ -125,7 +127,7 @@ def run_experiment(
     """
     paper = EXPERIMENTS[name]
     started = time.monotonic()
-    summaries: dict[str, dict[str, Any]] = {}
+    summaries: dict[str, Summary] = {}
     identical: dict[str, bool] = {}
     files: list[Path] = []
     for k, (kind, sc) in enumerate(variants(load_scenario(name), seed, duration_s).items()):
@@ -142,12 +144,13 @@ def run_experiment(
         files.append(write_summary(summary, run_dir))
         files.append(run_dir / RECORDING)
         files += plot_run(sc, tap, summary, run_dir, f"Fig. {paper.figure}")
-        identical[kind] = replay(run_dir / RECORDING)[0]["robots"] == summary["robots"]
-        tot = summary["totals"]
+        identical[kind] = replay(run_dir / RECORDING)[0].robots == summary.robots
+        tot = summary.totals
         log(
             f"[{step[0] + k}/{step[1]}] done in {time.monotonic() - t0:.1f} s: "
-            f"{tot['state_messages']} state messages, follower RMSE "
-            f"{_f(tot['follower_rmse_m'])} m, formation {_f(tot['follower_formation_rmse_m'])} m; "
+            f"{tot.state_messages} state messages, follower RMSE "
+            f"{cell(tot.follower_rmse_m, '.3f')} m, formation "
+            f"{cell(tot.follower_formation_rmse_m, '.3f')} m; "
             + ("replay of run.mcap identical" if identical[kind] else "REPLAY OF run.mcap DIFFERS")
         )
     return ExperimentResult(
@@ -162,47 +165,52 @@ def run_experiment(
     )
 
 
-def _f(x: Any, spec: str = ".3f") -> str:
-    if x is None:
-        return "-"
-    return format(x, spec) if spec else str(x)
-
-
 def _pair(a: Any, b: Any, spec: str = "") -> str:
     """``"event / periodic"``."""
-    return f"{_f(a, spec)} / {_f(b, spec)}"
+    return f"{cell(a, spec)} / {cell(b, spec)}"
+
+
+#: the experiment's table beside the paper's (markdown)
+COLUMNS = (
+    Column("follower", left=True),
+    Column("paper: state switching times"),
+    Column("mode switches"),
+    Column("state broadcasts"),
+    Column("paper: RMSE [m]", ".3f"),
+    Column("RMSE [m]"),
+    Column("formation RMSE [m]"),
+)
 
 
 def format_table(result: ExperimentResult) -> str:
     """The experiment's table beside the paper's, as markdown (pasteable into the README)."""
     p, ev, pe = result.paper, result.event, result.periodic
-    lines = [
-        f"**Table {p.table}, {p.title}** (`{result.name}`, seed {ev['seed']}, "
-        f"{ev['duration_s']:g} s, {ev['trigger_rule']} trigger vs periodic, {ev['transport']})",
-        "",
-        "| follower | paper: state switching times | mode switches | state broadcasts "
-        "| paper: RMSE [m] | RMSE [m] | formation RMSE [m] |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for k, (re, rp) in enumerate(zip(ev["robots"][1:], pe["robots"][1:], strict=True)):
-        paper_sw = str(p.switches[k]) if k < len(p.switches) else "-"
-        paper_rmse = f"{p.rmse_m[k]:.3f}" if p.rmse_m and k < len(p.rmse_m) else "-"
-        lines.append(
-            f"| robot {re['id']} | {paper_sw} | {_pair(re['mode_switches'], rp['mode_switches'])} "
-            f"| {_pair(re['state_messages'], rp['state_messages'])} | {paper_rmse} "
-            f"| {_pair(re['rmse_m'], rp['rmse_m'], '.3f')} "
-            f"| {_pair(re.get('formation_rmse_m'), rp.get('formation_rmse_m'), '.3f')} |"
+    rows = [
+        (
+            f"robot {re.id}",
+            p.switches[k] if k < len(p.switches) else None,
+            _pair(re.mode_switches, rp.mode_switches),
+            _pair(re.state_messages, rp.state_messages),
+            p.rmse_m[k] if p.rmse_m and k < len(p.rmse_m) else None,
+            _pair(re.rmse_m, rp.rmse_m, ".3f"),
+            _pair(re.formation_rmse_m, rp.formation_rmse_m, ".3f"),
         )
-    te, tp = ev["totals"], pe["totals"]
-    leader = ev["robots"][0]
-    ratio = te["state_messages"] / max(tp["state_messages"], 1)
-    lines += [
+        for k, (re, rp) in enumerate(zip(ev.robots[1:], pe.robots[1:], strict=True))
+    ]
+    te, tp = ev.totals, pe.totals
+    leader = ev.robots[0]
+    ratio = te.state_messages / max(tp.state_messages, 1)
+    lines = [
+        f"**Table {p.table}, {p.title}** (`{result.name}`, seed {ev.seed}, "
+        f"{ev.duration_s:g} s, {ev.trigger_rule} trigger vs periodic, {ev.transport})",
         "",
-        f"All {ev['robots_count']} robots: {te['state_messages']} state broadcasts "
-        f"event-triggered against {tp['state_messages']} periodic ({ratio:.1%}), "
-        f"{te['state_bytes']} against {tp['state_bytes']} bytes; the leader (not in the "
-        f"paper's table) sent {leader['state_messages']} and switched mode "
-        f"{leader['mode_switches']} times.",
+        format_markdown(COLUMNS, rows),
+        "",
+        f"All {ev.robots_count} robots: {te.state_messages} state broadcasts "
+        f"event-triggered against {tp.state_messages} periodic ({ratio:.1%}), "
+        f"{te.state_bytes} against {tp.state_bytes} bytes; the leader (not in the "
+        f"paper's table) sent {leader.state_messages} and switched mode "
+        f"{leader.mode_switches} times.",
     ]
     return "\n".join(lines)
 

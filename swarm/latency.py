@@ -32,6 +32,8 @@ from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Totals
+from swarm.table import Column, format_rows
 
 __all__ = ["GOAL_P99_MS", "format_table", "latencies_ms", "run_latency"]
 
@@ -107,11 +109,11 @@ def _measure(
         hosts_per_process=hosts,
     )
     error: str | None = None
-    t: dict[str, Any] = {}
+    t: Totals | None = None
     try:
         summary = asyncio.run(run_swarm(sc, opts))
         write_summary(summary, opts.out_dir)
-        t = summary["totals"]
+        t = summary.totals
     except RunError as exc:
         # Seen at 30 robots on the realtime clock through an external router: every final
         # status arrives but the sim's report, its last message before it closes, does not.
@@ -133,25 +135,26 @@ def _measure(
         "p99_ms": round(float(np.percentile(lat, 99)), 3),
         "max_ms": round(float(lat.max()), 3),
         "samples": int(lat.size),
-        "deadline_misses": t.get("deadline_misses"),
-        "sim_command_delay_max_ms": ms(t.get("command_delay_max_s")),
-        "sim_behind_max_ms": ms(t.get("sim_behind_max_s")),
+        "deadline_misses": t.deadline_misses if t else None,
+        "sim_command_delay_max_ms": ms(t.command_delay_max_s if t else None),
+        "sim_behind_max_ms": ms(t.sim_behind_max_s if t else None),
         "run_error": error,
     }
 
 
+#: (column, the row's key)
+COLUMNS = (
+    (Column("robots"), "robots"),
+    (Column("p50_ms", ".3f", 7), "p50_ms"),
+    (Column("p99_ms", ".3f", 7), "p99_ms"),
+    (Column("max_ms", ".3f", 7), "max_ms"),
+    (Column("samples"), "samples"),
+    (Column("misses"), "deadline_misses"),
+    (Column("sim_delay_max_ms", ".3f"), "sim_command_delay_max_ms"),
+)
+
+
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
-    lines = []
-    if header:
-        lines.append(
-            f"{'robots':>6} {'p50_ms':>7} {'p99_ms':>7} {'max_ms':>7} {'samples':>7} "
-            f"{'misses':>6} {'sim_delay_max_ms':>16}"
-        )
-    for r in rows:
-        sim = r["sim_command_delay_max_ms"]
-        lines.append(
-            f"{r['robots']:>6} {r['p50_ms']:>7.3f} {r['p99_ms']:>7.3f} {r['max_ms']:>7.3f} "
-            f"{r['samples']:>7} {'-' if r['deadline_misses'] is None else r['deadline_misses']:>6} "
-            f"{'-' if sim is None else format(sim, '.3f'):>16}"
-        )
-    return "\n".join(lines)
+    """The rows as fixed-width text."""
+    columns = [c for c, _ in COLUMNS]
+    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)

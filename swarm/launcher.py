@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from agents.shell import run_agent
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -40,6 +42,7 @@ from sim.shell import run_sim
 from swarm.recording import Recorder
 from swarm.report import build_summary
 from swarm.secure import render_json5, router_config, write_credentials
+from swarm.summary import Summary
 from swarm.tap import Tap
 
 __all__ = [
@@ -187,13 +190,13 @@ class Progress:
                 )
 
 
-async def run_swarm(scenario: Scenario, opts: RunOptions) -> dict[str, Any]:
+async def run_swarm(scenario: Scenario, opts: RunOptions) -> Summary:
     """Run the scenario to the end and return its summary (see :mod:`swarm.report`)."""
     summary, _ = await run_swarm_tap(scenario, opts)
     return summary
 
 
-async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[dict[str, Any], Tap]:
+async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, Tap]:
     """:func:`run_swarm`, also returning the tap (its time series feed the pictures)."""
     keys = Keys(opts.swarm_id or f"run-{secrets.token_hex(4)}")
     opts.out_dir.mkdir(parents=True, exist_ok=True)
@@ -211,9 +214,9 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[dict[str,
         facts = {
             "swarm_id": keys.swarm_id,
             "transport": opts.transport,
-            "wall_s": summary["totals"]["wall_s"],
-            "process_exit_codes": summary["process_exit_codes"],
-            "tap_overflowed": summary["totals"]["tap_overflowed"],
+            "wall_s": summary.totals.wall_s,
+            "process_exit_codes": summary.process_exit_codes,
+            "tap_overflowed": summary.totals.tap_overflowed,
         }
     finally:
         if recorder is not None:
@@ -226,7 +229,7 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[dict[str,
     return summary, tap
 
 
-async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> dict[str, Any]:
+async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> Summary:
     started = time.monotonic()
     exit_codes: dict[str, int | None] = {}
     peak_rss: dict[str, float] = {}
@@ -241,10 +244,9 @@ async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> di
     summary = build_summary(
         scenario, tap, transport=opts.transport, wall_s=time.monotonic() - started
     )
-    summary["swarm_id"] = keys.swarm_id
-    summary["process_exit_codes"] = exit_codes
-    summary["process_peak_rss_mb"] = peak_rss
-    return summary
+    return msgspec.structs.replace(
+        summary, swarm_id=keys.swarm_id, process_exit_codes=exit_codes, process_peak_rss_mb=peak_rss
+    )
 
 
 async def _await_finals(tap: Tap, timeout: float) -> None:

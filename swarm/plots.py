@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from protocol.paths import formation_reference
 from protocol.scenario import Scenario
 from swarm.metrics import formation_errors, tracking_errors
+from swarm.summary import RobotResult, Summary
 from swarm.tap import Tap
 
 __all__ = ["plot_errors", "plot_events", "plot_run", "plot_trajectories", "switch_times"]
@@ -144,12 +145,12 @@ def _formation_outline(ax: Axes, p: FloatArray, n: int) -> None:
             ax.plot(seg[:, 0], seg[:, 1], "-", color="0.6", lw=0.8, zorder=3)
 
 
-def plot_errors(scenario: Scenario, tap: Tap, path: Path, robots: list[dict[str, Any]]) -> Path:
+def plot_errors(scenario: Scenario, tap: Tap, path: Path, robots: list[RobotResult]) -> Path:
     """Tracking error of every robot and formation error of every follower over time.
 
     ``robots`` is the summary's per-robot list: the legends show each robot's RMSE.
     """
-    lost_at = [r["lost_at_s"] for r in robots]
+    lost_at = [r.lost_at_s for r in robots]
     t = _times(scenario, tap)
     whole = msgspec.structs.replace(scenario, warmup_s=0.0)  # draw the warm-up too
     te = tracking_errors(whole, t, tap.truth_p, lost_at).error
@@ -157,10 +158,10 @@ def plot_errors(scenario: Scenario, tap: Tap, path: Path, robots: list[dict[str,
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), dpi=DPI, sharex=True)
     for i in range(scenario.robots):
         r = robots[i]
-        label = f"{_label(i)}, RMSE {_rmse(r['rmse_m'])}"
+        label = f"{_label(i)}, RMSE {_rmse(r.rmse_m)}"
         ax1.plot(t, te[:, i], color=_colour(i), lw=1.2, label=label)
         if i:
-            label = f"{_label(i)}, RMSE {_rmse(r.get('formation_rmse_m'))}"
+            label = f"{_label(i)}, RMSE {_rmse(r.formation_rmse_m)}"
             ax2.plot(t, fe[:, i], color=_colour(i), lw=1.2, label=label)
     for ax in (ax1, ax2):
         ax.axvspan(0, scenario.warmup_s, color="0.9", label="warm-up (not in the RMSE)")
@@ -208,7 +209,7 @@ def switch_times(log: list[str]) -> list[tuple[float, str]]:
     return out
 
 
-def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: dict[str, Any]) -> Path:
+def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: Summary) -> Path:
     """Each robot's state broadcasts (ticks, by reason) and mode switches (labelled)."""
     n = scenario.robots
     fig, ax = plt.subplots(figsize=(10, 1.2 + 1.1 * n), dpi=DPI)
@@ -222,8 +223,7 @@ def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: dict[str, Any
             ts = [t for t, r in by_robot[i] if r == reason]
             ax.vlines(ts, y - 0.3, y + 0.3, color=_REASON_COLOURS.get(reason, "black"), lw=1.0)
             reasons_seen.add(reason)
-        robot = summary["robots"][i]
-        for t, change in switch_times(robot.get("switch_log", [])):
+        for t, change in switch_times(summary.robots[i].switch_log):
             ax.plot(t, y + 0.38, "v", color="black", ms=6)
             ax.annotate(
                 "→ " + change.partition("->")[2],
@@ -236,8 +236,7 @@ def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: dict[str, Any
     ax.set_yticks(
         range(n),
         [
-            f"{_label(i)}\n{len(by_robot[i])} sent, "
-            f"{summary['robots'][i].get('mode_switches') or 0} switches"
+            f"{_label(i)}\n{len(by_robot[i])} sent, {summary.robots[i].mode_switches or 0} switches"
             for i in reversed(range(n))
         ],
         fontsize=8,
@@ -258,12 +257,12 @@ def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: dict[str, Any
 
 
 def plot_run(
-    scenario: Scenario, tap: Tap, summary: dict[str, Any], out_dir: Path, figure: str = ""
+    scenario: Scenario, tap: Tap, summary: Summary, out_dir: Path, figure: str = ""
 ) -> list[Path]:
     """trajectories.png, error.png and events.png of one run in ``out_dir``."""
     return [
         plot_trajectories(scenario, tap, out_dir / "trajectories.png", figure),
-        plot_errors(scenario, tap, out_dir / "error.png", summary["robots"]),
+        plot_errors(scenario, tap, out_dir / "error.png", summary.robots),
         plot_events(scenario, tap, out_dir / "events.png", summary),
     ]
 

@@ -11,11 +11,13 @@ process knew (wall time, exit codes, inbox overflow) comes from the recording's
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+
+import msgspec
 
 from protocol.keys import Keys
 from swarm.recording import Recording, read_recording
 from swarm.report import build_summary
+from swarm.summary import Summary
 from swarm.tap import INVALID, Tap
 
 __all__ = ["replay", "replay_tap"]
@@ -30,7 +32,7 @@ def replay_tap(recording: Recording) -> Tap:
     return tap
 
 
-def replay(path: Path) -> tuple[dict[str, Any], Tap, Recording]:
+def replay(path: Path) -> tuple[Summary, Tap, Recording]:
     """The summary of the run recorded in ``path``, the replayed tap, and the recording."""
     rec = read_recording(path)
     tap = replay_tap(rec)
@@ -41,8 +43,12 @@ def replay(path: Path) -> tuple[dict[str, Any], Tap, Recording]:
         transport=str(run.get("transport", "unknown")),
         wall_s=float(run.get("wall_s", 0.0)),
     )
-    summary["swarm_id"] = tap.keys.swarm_id
-    summary["process_exit_codes"] = run.get("process_exit_codes", {})
-    summary["totals"]["tap_overflowed"] = int(run.get("tap_overflowed", 0))
-    summary["replayed_from"] = str(path)
+    rep = msgspec.structs.replace
+    summary = rep(
+        summary,
+        swarm_id=tap.keys.swarm_id,
+        process_exit_codes=run.get("process_exit_codes", {}),
+        totals=rep(summary.totals, tap_overflowed=int(run.get("tap_overflowed", 0))),
+        replayed_from=str(path),
+    )
     return summary, tap, rec

@@ -2,27 +2,25 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from protocol.scenario import Scenario
 from swarm.metrics import formation_errors, tracking_errors
+from swarm.summary import RobotResult, Summary, Totals, encode_summary
+from swarm.table import Column, cell, format_rows
 from swarm.tap import Tap
 
-__all__ = ["SCHEMA", "build_summary", "format_table", "write_summary"]
-
-SCHEMA = "swarm.summary/1"
+__all__ = ["build_summary", "format_table", "write_summary"]
 
 
 def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else round(float(x), 6)
 
 
-def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float) -> dict[str, Any]:
+def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float) -> Summary:
     """The summary of a finished run, from what the tap counted and recorded.
 
     ``periodic_messages`` is what broadcasting every frame would have sent: one state
@@ -45,116 +43,134 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
         alive_frames = frames if lost is None else round(lost / scenario.period_s)
         periodic += alive_frames
         robots.append(
-            {
-                "id": i,
-                "role": "leader" if i == 0 else "follower",
-                "rmse_m": _num(te.rmse_m[i]),
-                "max_error_m": _num(te.max_error_m[i]),
-                "state_messages": int(tap.state_messages[i]),
-                "state_bytes": int(tap.state_bytes[i]),
-                "triggers": st.triggers if st else None,
-                "heartbeats": st.heartbeats if st else None,
-                "mode_switches": st.mode_switches if st else None,
-                "dropped_messages": st.dropped_messages if st else None,
-                "deadline_misses": int(report.deadline_misses[i]) if report else None,
-                "lost_at_s": lost_at[i],
-                "final_status": bool(st and st.final),
-                "sources": list(st.sources) if st else [],
-                "rejected_ranges": st.rejected_ranges if st else None,
-                "switch_log": list(st.switch_log) if st else [],
-                "formation_rmse_m": _num(fe.rmse_m[i]),
-                "formation_max_m": _num(fe.max_error_m[i]),
-            }
+            RobotResult(
+                id=i,
+                role="leader" if i == 0 else "follower",
+                rmse_m=_num(te.rmse_m[i]),
+                max_error_m=_num(te.max_error_m[i]),
+                state_messages=int(tap.state_messages[i]),
+                state_bytes=int(tap.state_bytes[i]),
+                triggers=st.triggers if st else None,
+                heartbeats=st.heartbeats if st else None,
+                mode_switches=st.mode_switches if st else None,
+                dropped_messages=st.dropped_messages if st else None,
+                deadline_misses=int(report.deadline_misses[i]) if report else None,
+                lost_at_s=lost_at[i],
+                final_status=bool(st and st.final),
+                sources=list(st.sources) if st else [],
+                rejected_ranges=st.rejected_ranges if st else None,
+                switch_log=list(st.switch_log) if st else [],
+                formation_rmse_m=_num(fe.rmse_m[i]),
+                formation_max_m=_num(fe.max_error_m[i]),
+            )
         )
     total_msgs = int(tap.state_messages.sum())
     follower_rmse = [float(x) for x in te.rmse_m[1:] if np.isfinite(x)]
     formation_rmse = [float(x) for x in fe.rmse_m[1:] if np.isfinite(x)]
-    return {
-        "schema": SCHEMA,
-        "scenario": scenario.name,
-        "trigger": "periodic" if scenario.trigger.rule == "periodic" else "event",
-        "trigger_rule": scenario.trigger.rule,
-        "seed": scenario.seed,
-        "robots_count": n,
-        "duration_s": scenario.duration_s,
-        "period_s": scenario.period_s,
-        "transport": transport,
-        "clock": scenario.clock.mode,
-        "uwb_sigma_m": scenario.uwb.sigma_m,
-        "error_reference": "reference path (absolute, anchors present)"
+    return Summary(
+        scenario=scenario.name,
+        trigger="periodic" if scenario.trigger.rule == "periodic" else "event",
+        trigger_rule=scenario.trigger.rule,
+        seed=scenario.seed,
+        robots_count=n,
+        duration_s=scenario.duration_s,
+        period_s=scenario.period_s,
+        transport=transport,
+        clock=scenario.clock.mode,
+        uwb_sigma_m=scenario.uwb.sigma_m,
+        error_reference="reference path (absolute, anchors present)"
         if scenario.arena.anchors
         else "reference path (no anchors: absolute position unobservable)",
-        "robots": robots,
-        "totals": {
-            "state_messages": total_msgs,
-            "state_bytes": int(tap.state_bytes.sum()),
-            "periodic_messages": periodic,
-            "message_ratio": round(total_msgs / periodic, 6) if periodic else None,
-            "follower_rmse_m": _num(float(np.mean(follower_rmse))) if follower_rmse else None,
-            "sensor_messages": tap.sensor_messages,
-            "sensor_bytes": tap.sensor_bytes,
-            "command_messages": tap.command_messages,
-            "frames_recorded": int(seen.sum()),
-            "frames": frames,
-            "invalid_messages_at_tap": tap.invalid,
-            "tap_overflowed": tap.overflowed,
-            "sim_dropped_messages": report.dropped_messages if report else None,
-            "deadline_misses": int(sum(report.deadline_misses)) if report else None,
-            "sim_wall_s": round(report.wall_s, 3) if report else None,
-            "sim_behind_max_s": round(report.behind_max_s, 4) if report else None,
-            "command_delay_max_s": round(report.delay_max_s, 4) if report else None,
-            "wall_s": round(wall_s, 3),
-            "follower_formation_rmse_m": _num(float(np.mean(formation_rmse)))
+        robots=robots,
+        totals=Totals(
+            state_messages=total_msgs,
+            state_bytes=int(tap.state_bytes.sum()),
+            periodic_messages=periodic,
+            message_ratio=round(total_msgs / periodic, 6) if periodic else None,
+            follower_rmse_m=_num(float(np.mean(follower_rmse))) if follower_rmse else None,
+            sensor_messages=tap.sensor_messages,
+            sensor_bytes=tap.sensor_bytes,
+            command_messages=tap.command_messages,
+            frames_recorded=int(seen.sum()),
+            frames=frames,
+            invalid_messages_at_tap=tap.invalid,
+            tap_overflowed=tap.overflowed,
+            sim_dropped_messages=report.dropped_messages if report else None,
+            deadline_misses=int(sum(report.deadline_misses)) if report else None,
+            sim_wall_s=round(report.wall_s, 3) if report else None,
+            sim_behind_max_s=round(report.behind_max_s, 4) if report else None,
+            command_delay_max_s=round(report.delay_max_s, 4) if report else None,
+            wall_s=round(wall_s, 3),
+            follower_formation_rmse_m=_num(float(np.mean(formation_rmse)))
             if formation_rmse
             else None,
             # real-time factor: simulated seconds per wall second of the sim's stepping loop
-            "rtf": round(scenario.duration_s / report.wall_s, 3)
+            rtf=round(scenario.duration_s / report.wall_s, 3)
             if report and report.wall_s > 0
             else None,
-        },
-        #: every sample the tap counted, per key (a recording's per-topic counts match it)
-        "messages_by_key": dict(sorted(tap.messages_by_key.items())),
-    }
+        ),
+        # every sample the tap counted, per key (a recording's per-topic counts match it)
+        messages_by_key=dict(sorted(tap.messages_by_key.items())),
+    )
 
 
-def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
+def write_summary(summary: Summary, out_dir: Path) -> Path:
+    """``out_dir/summary.json``; returns its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "summary.json"
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    path.write_bytes(encode_summary(summary))
     return path
 
 
-def _fmt(x: Any, spec: str = "") -> str:
-    if x is None:
-        return "-"
-    return format(x, spec) if spec else str(x)
+#: the per-robot table of ``swarm run`` (README "What `make run` shows" is its output)
+ROBOT_COLUMNS = (
+    Column("robot", width=5),
+    Column("role", width=8, left=True),
+    Column("rmse_m", ".3f", 7),
+    Column("max_m", ".3f", 7),
+    Column("form_m", ".3f", 7),
+    Column("state_msgs", width=10),
+    Column("bytes", width=8),
+    Column("triggers", width=8),
+    Column("heartb", width=6),
+    Column("switches", width=8),
+    Column("dropped", width=7),
+    Column("misses", width=6),
+    Column("lost_at_s", width=9),
+)
 
 
-def format_table(summary: dict[str, Any]) -> str:
+def format_table(summary: Summary) -> str:
     """A fixed-width per-robot table with the totals underneath."""
-    head = (
-        f"{'robot':>5} {'role':<8} {'rmse_m':>7} {'max_m':>7} {'form_m':>7} {'state_msgs':>10} "
-        f"{'bytes':>8} {'triggers':>8} {'heartb':>6} {'switches':>8} {'dropped':>7} "
-        f"{'misses':>6} {'lost_at_s':>9}"
-    )
-    lines = [head, "-" * len(head)]
-    for r in summary["robots"]:
-        lines.append(
-            f"{r['id']:>5} {r['role']:<8} {_fmt(r['rmse_m'], '.3f'):>7} "
-            f"{_fmt(r['max_error_m'], '.3f'):>7} {_fmt(r.get('formation_rmse_m'), '.3f'):>7} "
-            f"{r['state_messages']:>10} "
-            f"{r['state_bytes']:>8} {_fmt(r['triggers']):>8} {_fmt(r['heartbeats']):>6} "
-            f"{_fmt(r['mode_switches']):>8} {_fmt(r['dropped_messages']):>7} "
-            f"{_fmt(r['deadline_misses']):>6} {_fmt(r['lost_at_s']):>9}"
+    rows = [
+        (
+            r.id,
+            r.role,
+            r.rmse_m,
+            r.max_error_m,
+            r.formation_rmse_m,
+            r.state_messages,
+            r.state_bytes,
+            r.triggers,
+            r.heartbeats,
+            r.mode_switches,
+            r.dropped_messages,
+            r.deadline_misses,
+            r.lost_at_s,
         )
-    tot = summary["totals"]
-    lines.append("-" * len(head))
-    lines.append(
-        f"state messages {tot['state_messages']} of {tot['periodic_messages']} periodic "
-        f"(ratio {_fmt(tot['message_ratio'], '.4f')}), {tot['state_bytes']} bytes; "
-        f"follower RMSE {_fmt(tot['follower_rmse_m'], '.3f')} m, formation "
-        f"{_fmt(tot.get('follower_formation_rmse_m'), '.3f')} m "
-        f"[{summary['trigger_rule']} trigger, {summary['transport']}, {summary['clock']}, "
-        f"seed {summary['seed']}]"
+        for r in summary.robots
+    ]
+    table = format_rows(ROBOT_COLUMNS, rows, rule=True)
+    tot = summary.totals
+    return "\n".join(
+        [
+            table,
+            "-" * len(table.splitlines()[0]),
+            f"state messages {tot.state_messages} of {tot.periodic_messages} periodic "
+            f"(ratio {cell(tot.message_ratio, '.4f')}), {tot.state_bytes} bytes; "
+            f"follower RMSE {cell(tot.follower_rmse_m, '.3f')} m, formation "
+            f"{cell(tot.follower_formation_rmse_m, '.3f')} m "
+            f"[{summary.trigger_rule} trigger, {summary.transport}, {summary.clock}, "
+            f"seed {summary.seed}]",
+        ]
     )
-    return "\n".join(lines)

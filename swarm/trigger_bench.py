@@ -30,6 +30,8 @@ import msgspec
 from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Summary
+from swarm.table import Column, format_rows
 
 __all__ = [
     "CONFIGS",
@@ -95,20 +97,20 @@ CONFIGS: dict[str, Callable[[Scenario], Scenario]] = {
 """Each configuration as a change to the scenario."""
 
 
-def _row(case: str, config: str, summary: dict[str, Any]) -> dict[str, Any]:
-    tot = summary["totals"]
-    followers = [r for r in summary["robots"] if r["role"] == "follower"]
+def _row(case: str, config: str, summary: Summary) -> dict[str, Any]:
+    tot = summary.totals
+    followers = [r for r in summary.robots if r.role == "follower"]
     return {
         "case": case,
         "config": config,
-        "robots": summary["robots_count"],
-        "state_messages": tot["state_messages"],
-        "message_ratio": tot["message_ratio"],
-        "heartbeats": sum(r["heartbeats"] or 0 for r in summary["robots"]),
-        "follower_rmse_m": tot["follower_rmse_m"],
-        "follower_max_m": max((r["max_error_m"] or 0.0 for r in followers), default=None),
-        "formation_rmse_m": tot["follower_formation_rmse_m"],
-        "transport": summary["transport"],
+        "robots": summary.robots_count,
+        "state_messages": tot.state_messages,
+        "message_ratio": tot.message_ratio,
+        "heartbeats": sum(r.heartbeats or 0 for r in summary.robots),
+        "follower_rmse_m": tot.follower_rmse_m,
+        "follower_max_m": max((r.max_error_m or 0.0 for r in followers), default=None),
+        "formation_rmse_m": tot.follower_formation_rmse_m,
+        "transport": summary.transport,
     }
 
 
@@ -200,26 +202,23 @@ def verdict(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {"cases": out, "within_tolerance": ok if out else None, "tolerance": TOLERANCE}
 
 
-def _f(x: Any, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+#: (column, the row's key)
+COLUMNS = (
+    (Column("case", width=12, left=True), "case"),
+    (Column("config", width=13, left=True), "config"),
+    (Column("state_msgs"), "state_messages"),
+    (Column("ratio", ".4f", 7), "message_ratio"),
+    (Column("heartb"), "heartbeats"),
+    (Column("rmse_m", ".3f", 7), "follower_rmse_m"),
+    (Column("max_m", ".3f", 7), "follower_max_m"),
+    (Column("form_m", ".3f", 7), "formation_rmse_m"),
+)
 
 
 def format_table(rows: Sequence[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-    lines = []
-    if header:
-        lines.append(
-            f"{'case':<12} {'config':<13} {'state_msgs':>10} {'ratio':>7} {'heartb':>6} "
-            f"{'rmse_m':>7} {'max_m':>7} {'form_m':>7}"
-        )
-    for r in rows:
-        lines.append(
-            f"{r['case']:<12} {r['config']:<13} {r['state_messages']:>10} "
-            f"{_f(r['message_ratio'], '.4f'):>7} {r['heartbeats']:>6} "
-            f"{_f(r['follower_rmse_m'], '.3f'):>7} {_f(r['follower_max_m'], '.3f'):>7} "
-            f"{_f(r['formation_rmse_m'], '.3f'):>7}"
-        )
-    return "\n".join(lines)
+    columns = [c for c, _ in COLUMNS]
+    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)
 
 
 def format_verdict(v: dict[str, Any]) -> str:

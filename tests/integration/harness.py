@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import secrets
 import signal
@@ -11,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from swarm.summary import Summary, read_summary
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 
@@ -57,8 +58,9 @@ def wait_until(pred: Any, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
-def run_swarm(out: Path, *args: str, timeout: float = 180) -> dict[str, Any]:
-    """Run ``swarm run ... --out out`` to completion; return summary.json."""
+def run_swarm(out: Path, *args: str, timeout: float = 180) -> Summary:
+    """Run ``swarm run ... --out out`` to completion; return summary.json (checked against
+    its schema on the way in)."""
     proc = subprocess.run(
         [*SWARM, "run", *args, "--quiet", "--out", str(out)],
         capture_output=True,
@@ -68,8 +70,7 @@ def run_swarm(out: Path, *args: str, timeout: float = 180) -> dict[str, Any]:
     )
     assert proc.returncode == 0, f"swarm run failed ({proc.returncode}):\n{proc.stderr}"
     assert "state messages" in proc.stdout  # the table was printed
-    summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
-    return summary
+    return read_summary(out / "summary.json")
 
 
 def start_run(out: Path, swarm_id: str, *args: str) -> subprocess.Popen[str]:
@@ -106,7 +107,7 @@ def stop(proc: subprocess.Popen[str]) -> None:
     proc.communicate()
 
 
-def kill_robot_mid_run(out: Path, robot: int, duration_s: float) -> tuple[dict[str, Any], str]:
+def kill_robot_mid_run(out: Path, robot: int, duration_s: float) -> tuple[Summary, str]:
     """A realtime `swarm run circle` whose robot ``robot`` is SIGKILLed at 20% of the run.
 
     Returns the summary and the run's stderr; asserts the run itself still succeeded and
@@ -120,7 +121,6 @@ def kill_robot_mid_run(out: Path, robot: int, duration_s: float) -> tuple[dict[s
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert processes_with(sid) == []
-        summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
-        return summary, err
+        return read_summary(out / "summary.json"), err
     finally:
         stop(proc)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import signal
 import subprocess
 from pathlib import Path
@@ -14,6 +13,7 @@ from protocol.codec import encode
 from protocol.keys import Keys
 from protocol.messages import Command, StateBroadcast
 from protocol.zenoh_bus import ZenohBus, free_endpoint
+from swarm.summary import read_summary
 
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]
 
@@ -89,15 +89,15 @@ def test_malformed_and_nan_messages_are_dropped_and_counted(tmp_path: Path) -> N
         sent = asyncio.run(_inject(endpoint, keys, rounds=10))
         _, err = run.communicate(timeout=60)
         assert run.returncode == 0, err
-        s = json.loads((tmp_path / "summary.json").read_text())
-        for r in s["robots"]:
+        s = read_summary(tmp_path / "summary.json")
+        for r in s.robots:
             # Every agent subscribes to every robot's state: each saw all the junk.
-            assert r["dropped_messages"] == sent, r
-            assert r["state_messages"] == r["triggers"], r  # junk is not counted as state
-            assert r["final_status"]
-        assert s["totals"]["invalid_messages_at_tap"] == sent  # commands are the sim's to check
-        assert s["totals"]["sim_dropped_messages"] == 20
-        assert all(r["rmse_m"] < 0.5 for r in s["robots"][1:])
+            assert r.dropped_messages == sent, r
+            assert r.state_messages == r.triggers, r  # junk is not counted as state
+            assert r.final_status
+        assert s.totals.invalid_messages_at_tap == sent  # commands are the sim's to check
+        assert s.totals.sim_dropped_messages == 20
+        assert all(r.rmse_m < 0.5 for r in s.robots[1:])
     finally:
         run.kill()
         run.communicate()

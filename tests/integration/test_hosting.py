@@ -15,18 +15,18 @@ def test_hosted_robots_are_participants_of_their_own_and_match_one_process_each(
     hosted = run_swarm(tmp_path / "h", *args, "--hosts-per-process", "2", "--swarm-id", sid)
     alone = run_swarm(tmp_path / "m", *args, "--transport", "memory")
     # Three agent processes (0-1, 2-3, 4), each exiting cleanly.
-    assert hosted["process_exit_codes"] == {
+    assert hosted.process_exit_codes == {
         "sim": 0,
         "agents 0-1": 0,
         "agents 2-3": 0,
         "agent 4": 0,
     }
-    for rh, ra in zip(hosted["robots"], alone["robots"], strict=True):
+    for rh, ra in zip(hosted.robots, alone.robots, strict=True):
         # Own keys and status: the tap counts each robot's messages and final status apart.
-        assert rh["final_status"] and rh["state_messages"] == rh["triggers"] > 0, rh
-        assert rh["dropped_messages"] == 0 and rh["deadline_misses"] == 0, rh
+        assert rh.final_status and rh.state_messages == rh.triggers > 0, rh
+        assert rh.dropped_messages == 0 and rh.deadline_misses == 0, rh
         # Same closed loop as one robot per process (memory transport): bit for bit.
-        assert (rh["triggers"], rh["rmse_m"]) == (ra["triggers"], ra["rmse_m"])
-    assert hosted["totals"]["rtf"] > 0
-    assert set(hosted["process_peak_rss_mb"]) == {"sim", "agents 0-1", "agents 2-3", "agent 4"}
+        assert (rh.triggers, rh.rmse_m) == (ra.triggers, ra.rmse_m)
+    assert hosted.totals.rtf > 0
+    assert set(hosted.process_peak_rss_mb) == {"sim", "agents 0-1", "agents 2-3", "agent 4"}
     assert processes_with(sid) == []

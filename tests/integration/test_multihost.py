@@ -15,7 +15,6 @@ ssh or a script would: they must live on their own.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -29,6 +28,7 @@ from deployment import DEPLOY, PROGRAMS, TLS_OVERLAY, load_compose, service
 from harness import running, wait_until
 
 from swarm.secure import write_credentials
+from swarm.summary import read_summary
 
 pytestmark = pytest.mark.netns
 SUBNET = "10.213.0"
@@ -169,14 +169,14 @@ def test_the_compose_swarm_one_host_per_service(
             starter.exit()  # the services are orphans from here on
         _, err = tap.communicate(timeout=240)
         assert tap.returncode == 0, err
-        s = json.loads((tmp_path / "runs" / "circle" / "summary.json").read_text())
-        assert s["swarm_id"] == "compose"
-        assert s["totals"]["frames_recorded"] == s["totals"]["frames"] == 600
-        for r in s["robots"]:
-            assert r["final_status"] and r["state_messages"] == r["triggers"] > 0, r
-            assert r["deadline_misses"] == 0
-        assert all(r["rmse_m"] < 0.5 for r in s["robots"][1:])
-        assert 0 < s["totals"]["message_ratio"] < 1
+        s = read_summary(tmp_path / "runs" / "circle" / "summary.json")
+        assert s.swarm_id == "compose"
+        assert s.totals.frames_recorded == s.totals.frames == 600
+        for r in s.robots:
+            assert r.final_status and r.state_messages == r.triggers > 0, r
+            assert r.deadline_misses == 0
+        assert all(r.rmse_m < 0.5 for r in s.robots[1:])
+        assert 0 < s.totals.message_ratio < 1
         # The run ended, and with it the sim and the robots, by themselves; the router
         # serves on although the shell that started it exited long ago.
         wait_until(lambda: not any(running(pids[n]) for n in ["sim", *robots]), 30, "the end")

@@ -12,6 +12,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from harness import run_swarm
 
 README = Path(__file__).resolve().parents[2] / "README.md"
@@ -84,18 +85,18 @@ def test_readme_examples_match_a_real_run(tmp_path: Path) -> None:
     summary = run_swarm(tmp_path, "circle")
     section = _section("## What `make run` shows")
     rows, totals = _table(_blocks(section, "")[0])
-    assert [int(r["robot"]) for r in rows] == [r["id"] for r in summary["robots"]]
+    assert [int(r["robot"]) for r in rows] == [r.id for r in summary.robots]
     wrong = [
-        f"robot {row['robot']} {col}: README {row[col]}, run {actual[field]}"
-        for row, actual in zip(rows, summary["robots"], strict=True)
+        f"robot {row['robot']} {col}: README {row[col]}, run {getattr(actual, field)}"
+        for row, actual in zip(rows, summary.robots, strict=True)
         for col, field in COLUMNS.items()
-        if col in row and not _same(row[col], actual[field])
+        if col in row and not _same(row[col], getattr(actual, field))
     ]
     assert not wrong, wrong
-    tot = summary["totals"]
-    assert f"state messages {tot['state_messages']} of {tot['periodic_messages']}" in totals
-    assert f"(ratio {tot['message_ratio']:.4f})" in totals
+    tot = summary.totals
+    assert f"state messages {tot.state_messages} of {tot.periodic_messages}" in totals
+    assert f"(ratio {tot.message_ratio:.4f})" in totals
 
     excerpt = json.loads(_blocks(_section("## summary.json"), "json")[0])
-    wrong = _subset(excerpt, summary)
+    wrong = _subset(excerpt, msgspec.to_builtins(summary))
     assert not wrong, wrong

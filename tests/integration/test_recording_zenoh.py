@@ -6,21 +6,22 @@ import collections
 import json
 import subprocess
 from pathlib import Path
-from typing import Any
 
 import pytest
 from harness import SWARM, run_swarm
 from mcap.reader import make_reader
 
+from swarm.summary import Summary, read_summary
+
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Summary, Path]:
     out = tmp_path_factory.mktemp("zrec")
     return run_swarm(out, "circle", "--duration", "10"), out
 
 
 def test_replay_of_the_recording_reproduces_the_robots_exactly(
-    recorded: tuple[dict[str, Any], Path],
+    recorded: tuple[Summary, Path],
 ) -> None:
     summary, out = recorded
     proc = subprocess.run(
@@ -31,13 +32,13 @@ def test_replay_of_the_recording_reproduces_the_robots_exactly(
         stdin=subprocess.DEVNULL,
     )
     assert proc.returncode == 0, proc.stderr
-    again = json.loads((out / "replay" / "summary.json").read_text())
-    assert summary["transport"] == again["transport"] == "zenoh"
-    assert again["robots"] == summary["robots"]
-    assert again["messages_by_key"] == summary["messages_by_key"]
+    again = read_summary(out / "replay" / "summary.json")
+    assert summary.transport == again.transport == "zenoh"
+    assert again.robots == summary.robots
+    assert again.messages_by_key == summary.messages_by_key
 
 
-def test_the_recording_reads_back_complete(recorded: tuple[dict[str, Any], Path]) -> None:
+def test_the_recording_reads_back_complete(recorded: tuple[Summary, Path]) -> None:
     summary, out = recorded
     counts: collections.Counter[str] = collections.Counter()
     seqs: dict[str, list[int]] = collections.defaultdict(list)
@@ -53,16 +54,14 @@ def test_the_recording_reads_back_complete(recorded: tuple[dict[str, Any], Path]
                 seqs[channel.topic].append(obj["seq"])
             if schema.name == "swarm.Truth":
                 truth_frames.append(obj["frame"])
-    assert counts == collections.Counter(summary["messages_by_key"])
-    assert summary["totals"]["tap_overflowed"] == 0
-    frames, robots = summary["totals"]["frames"], summary["robots_count"]
+    assert counts == collections.Counter(summary.messages_by_key)
+    assert summary.totals.tap_overflowed == 0
+    frames, robots = summary.totals.frames, summary.robots_count
     # No message lost: every truth frame, every sensor frame, every broadcast in sequence.
     assert sorted(truth_frames) == list(range(frames))
     assert sum(n for k, n in counts.items() if k.endswith("/sensors")) == frames * robots
     assert len(seqs) == robots
     for topic, seq in seqs.items():
         assert seq == list(range(1, len(seq) + 1)), topic
-    for r in summary["robots"]:
-        assert r["state_messages"] == len(
-            seqs[f"swarm/v1/{summary['swarm_id']}/robot/{r['id']}/state"]
-        )
+    for r in summary.robots:
+        assert r.state_messages == len(seqs[f"swarm/v1/{summary.swarm_id}/robot/{r.id}/state"])

@@ -267,17 +267,13 @@ async def test_tls_variant_refuses_a_client_without_a_certificate(tmp_path: Path
         _stop_router(router)
 
 
-def _per_robot(summary: dict[str, Any]) -> list[dict[str, Any]]:
-    return [{k: v for k, v in r.items() if "wall" not in k} for r in summary["robots"]]
-
-
 def test_secure_run_gives_the_same_per_robot_results(tmp_path: Path) -> None:
     args = ["circle", "--duration", "10", "--seed", "7", "--clock", "lockstep"]
     plain = run_swarm(tmp_path / "plain", *args)
     secure = run_swarm(tmp_path / "secure", *args, "--secure")
-    assert _per_robot(secure) == _per_robot(plain)
-    assert secure["totals"]["state_messages"] == plain["totals"]["state_messages"] > 0
-    assert all(r["final_status"] for r in secure["robots"])
+    assert secure.robots == plain.robots
+    assert secure.totals.state_messages == plain.totals.state_messages > 0
+    assert all(r.final_status for r in secure.robots)
     # Fresh per-run credentials, private to the user who ran it.
     secrets_dir = tmp_path / "secure" / "secure" / "secrets"
     assert sorted(p.name for p in secrets_dir.iterdir()) == sorted(

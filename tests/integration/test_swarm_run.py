@@ -21,23 +21,23 @@ from harness import (
 def test_tap_counts_equal_agents_trigger_counts_over_real_zenoh(tmp_path: Path) -> None:
     sid = new_swarm_id()
     s = run_swarm(tmp_path, "circle", "--duration", "30", "--swarm-id", sid)
-    assert s["transport"] == "zenoh" and s["clock"] == "lockstep" and len(s["robots"]) == 4
-    for r in s["robots"]:
+    assert s.transport == "zenoh" and s.clock == "lockstep" and len(s.robots) == 4
+    for r in s.robots:
         # Nothing lost on loopback: what the tap saw is what each agent says it sent.
-        assert r["final_status"], r
-        assert r["state_messages"] == r["triggers"] > 0, r
-        assert r["dropped_messages"] == 0 and r["deadline_misses"] == 0, r
-    assert all(r["rmse_m"] < 0.5 for r in s["robots"] if r["role"] == "follower")
-    assert 0 < s["totals"]["message_ratio"] < 1
-    assert s["process_exit_codes"] == {"sim": 0, **{f"agent {i}": 0 for i in range(4)}}
+        assert r.final_status, r
+        assert r.state_messages == r.triggers > 0, r
+        assert r.dropped_messages == 0 and r.deadline_misses == 0, r
+    assert all(r.rmse_m < 0.5 for r in s.robots if r.role == "follower")
+    assert 0 < s.totals.message_ratio < 1
+    assert s.process_exit_codes == {"sim": 0, **{f"agent {i}": 0 for i in range(4)}}
     assert processes_with(sid) == []
 
 
 def test_periodic_baseline_sends_every_frame(tmp_path: Path) -> None:
     s = run_swarm(tmp_path, "circle", "--duration", "10", "--trigger", "periodic")
-    assert s["trigger"] == "periodic"
-    assert s["totals"]["message_ratio"] == 1.0
-    assert all(r["state_messages"] == 100 for r in s["robots"])
+    assert s.trigger == "periodic"
+    assert s.totals.message_ratio == 1.0
+    assert all(r.state_messages == 100 for r in s.robots)
 
 
 @pytest.mark.parametrize("localisation", ["relative", "anchors"])
@@ -45,19 +45,19 @@ def test_memory_and_zenoh_transports_agree_exactly(tmp_path: Path, localisation:
     args = ("circle", "--duration", "20", "--seed", "3", "--localisation", localisation)
     z = run_swarm(tmp_path / "z", *args, "--transport", "zenoh")
     m = run_swarm(tmp_path / "m", *args, "--transport", "memory")
-    for rz, rm in zip(z["robots"], m["robots"], strict=True):
-        assert rz["triggers"] == rm["triggers"]
-        assert rz["mode_switches"] == rm["mode_switches"]
-        assert rz["rmse_m"] == rm["rmse_m"]
-        assert rz["formation_rmse_m"] == rm["formation_rmse_m"]
-        assert rz["state_messages"] == rm["state_messages"]
-        assert rz["sources"] == rm["sources"]
-    followers = [r for r in z["robots"] if r["role"] == "follower"]
+    for rz, rm in zip(z.robots, m.robots, strict=True):
+        assert rz.triggers == rm.triggers
+        assert rz.mode_switches == rm.mode_switches
+        assert rz.rmse_m == rm.rmse_m
+        assert rz.formation_rmse_m == rm.formation_rmse_m
+        assert rz.state_messages == rm.state_messages
+        assert rz.sources == rm.sources
+    followers = [r for r in z.robots if r.role == "follower"]
     if localisation == "relative":
-        assert all(r["sources"] == ["robots", "odometry"] for r in followers)
+        assert all(r.sources == ["robots", "odometry"] for r in followers)
     else:
-        assert all("anchors" in r["sources"] for r in followers)
-    assert z["robots"][0]["sources"] == ["anchors", "odometry", "lidar"]  # the leader
+        assert all("anchors" in r.sources for r in followers)
+    assert z.robots[0].sources == ["anchors", "odometry", "lidar"]  # the leader
 
 
 def _start(tmp_path: Path, sid: str) -> subprocess.Popen[str]:
@@ -99,7 +99,7 @@ def test_killing_the_launcher_orphans_nothing(tmp_path: Path) -> None:
 def test_a_dead_agent_is_a_lost_robot_and_the_run_ends_cleanly(tmp_path: Path) -> None:
     s, err = kill_robot_mid_run(tmp_path, 2, 8.0)
     assert "agent 2 exited with code -9" in err
-    lost = s["robots"][2]["lost_at_s"]
+    lost = s.robots[2].lost_at_s
     assert lost is not None and 1.5 < lost < 6.0
-    assert s["robots"][1]["lost_at_s"] is None and s["robots"][1]["final_status"]
-    assert s["totals"]["periodic_messages"] == 3 * 80 + round(lost / 0.1)
+    assert s.robots[1].lost_at_s is None and s.robots[1].final_status
+    assert s.totals.periodic_messages == 3 * 80 + round(lost / 0.1)

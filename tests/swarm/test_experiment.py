@@ -5,11 +5,15 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import msgspec
 import pytest
 
+from protocol.keys import Keys
 from protocol.scenario import load_scenario
 from swarm.cli import main
 from swarm.experiment import EXPERIMENTS, format_table, run_experiments, variants
+from swarm.report import build_summary
+from swarm.tap import Tap
 
 
 def test_variants_share_the_seed_and_differ_only_in_the_trigger() -> None:
@@ -87,23 +91,11 @@ def test_experiment_prints_tables_and_wall_time(
 
 
 def test_format_table_shows_missing_values_as_dashes() -> None:
-    robot = {
-        "id": 1,
-        "rmse_m": None,
-        "formation_rmse_m": None,
-        "mode_switches": None,
-        "state_messages": 0,
-    }
-    summary = {
-        "robots": [dict(robot, id=0), robot],
-        "seed": 1,
-        "duration_s": 1.0,
-        "trigger_rule": "guarded",
-        "transport": "memory",
-        "robots_count": 2,
-        "totals": {"state_messages": 0, "state_bytes": 0},
-    }
     from swarm.experiment import ExperimentResult
+
+    sc = msgspec.structs.replace(load_scenario("obstacle"), robots=2)
+    # a tap that saw nothing: no status, no sim report, no truth
+    summary = build_summary(sc, Tap(Keys("t"), 2, sc.frames), transport="memory", wall_s=1.0)
 
     res = ExperimentResult("obstacle", EXPERIMENTS["obstacle"], Path("."), summary, summary, 0.0)
     table = format_table(res)

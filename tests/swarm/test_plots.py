@@ -13,10 +13,11 @@ import pytest
 from protocol.scenario import load_scenario
 from swarm import plots
 from swarm.launcher import RunOptions, run_swarm_tap
+from swarm.summary import Summary
 
 
 @pytest.fixture(scope="module")
-def obstacle_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, dict[str, Any]]:
+def obstacle_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Summary]:
     # 25 s: the leader meets the post about 20 s in, so there are mode switches to draw.
     sc = msgspec.structs.replace(load_scenario("obstacle"), duration_s=25.0, warmup_s=5.0)
     opts = RunOptions(
@@ -27,7 +28,7 @@ def obstacle_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, di
 
 
 def test_plot_run_writes_three_readable_pictures(
-    obstacle_run: tuple[Any, Any, dict[str, Any]], tmp_path: Path
+    obstacle_run: tuple[Any, Any, Summary], tmp_path: Path
 ) -> None:
     sc, tap, summary = obstacle_run
     paths = plots.plot_run(sc, tap, summary, tmp_path, "Fig. 8")
@@ -38,7 +39,7 @@ def test_plot_run_writes_three_readable_pictures(
 
 
 def test_figures_have_units_legends_and_obstacles(
-    obstacle_run: tuple[Any, Any, dict[str, Any]],
+    obstacle_run: tuple[Any, Any, Summary],
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -57,7 +58,7 @@ def test_figures_have_units_legends_and_obstacles(
     assert err[1].get_xlabel() == "time t [s]"
     events = figs["events.png"].axes[0]
     labels = [t.get_text() for t in events.texts]
-    switches = sum(r["mode_switches"] for r in summary["robots"])
+    switches = sum(r.mode_switches for r in summary.robots)
     assert switches > 0 and len(labels) == switches, labels
     assert all(label.startswith("→ ") for label in labels)
 

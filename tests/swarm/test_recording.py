@@ -20,6 +20,7 @@ from protocol.scenario import load_scenario
 from swarm.launcher import RECORDING, RunOptions, run_swarm_tap
 from swarm.recording import Recorder, RecordingError, _to_object, _to_wire, read_recording
 from swarm.replay import replay
+from swarm.summary import Summary
 from swarm.tap import Tap
 
 
@@ -29,7 +30,7 @@ def _short(name: str, duration_s: float) -> Any:
 
 
 @pytest.fixture(scope="module")
-def memory_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Tap, Path]:
+def memory_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Summary, Tap, Path]:
     out = tmp_path_factory.mktemp("rec")
     opts = RunOptions(transport="memory", out_dir=out, progress=False)
     summary, tap = asyncio.run(run_swarm_tap(_short("circle", 5.0), opts))
@@ -37,7 +38,7 @@ def memory_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any]
 
 
 def test_every_channel_has_a_json_schema_and_counts_match_the_tap(
-    memory_run: tuple[dict[str, Any], Tap, Path],
+    memory_run: tuple[Summary, Tap, Path],
 ) -> None:
     summary, tap, path = memory_run
     counts: collections.Counter[str] = collections.Counter()
@@ -57,22 +58,22 @@ def test_every_channel_has_a_json_schema_and_counts_match_the_tap(
             assert "$ref" not in schema.data.decode()  # inlined: viewers need not resolve
             assert body["type"] == "object", channel.topic
             assert set(body["required"]) <= set(obj) <= set(body["properties"]), channel.topic
-    assert counts == tap.messages_by_key == collections.Counter(summary["messages_by_key"])
+    assert counts == tap.messages_by_key == collections.Counter(summary.messages_by_key)
     assert sum(counts.values()) == tap.samples
     state = [k for k in counts if k.endswith("/state")]
-    assert sum(counts[k] for k in state) == summary["totals"]["state_messages"] > 0
+    assert sum(counts[k] for k in state) == summary.totals.state_messages > 0
 
 
-def test_replay_reproduces_the_summary(memory_run: tuple[dict[str, Any], Tap, Path]) -> None:
+def test_replay_reproduces_the_summary(memory_run: tuple[Summary, Tap, Path]) -> None:
     summary, _, path = memory_run
     again, _, _ = replay(path)
-    assert again["robots"] == summary["robots"]
-    assert again["totals"] == summary["totals"]
-    assert again["messages_by_key"] == summary["messages_by_key"]
+    assert again.robots == summary.robots
+    assert again.totals == summary.totals
+    assert again.messages_by_key == summary.messages_by_key
 
 
 def test_publish_time_is_sim_time_and_log_time_receive_order(
-    memory_run: tuple[dict[str, Any], Tap, Path],
+    memory_run: tuple[Summary, Tap, Path],
 ) -> None:
     _, _, path = memory_run
     rec = read_recording(path)
@@ -128,7 +129,7 @@ def test_undecodable_payloads_are_recorded_and_counted_on_replay(tmp_path: Path)
     assert replayed.sensor_messages == 1 and replayed.sensor_bytes == tap.sensor_bytes
     assert int(replayed.state_messages[1]) == 1
     assert int(replayed.state_bytes[1]) == len(encode(good))
-    assert again["totals"]["invalid_messages_at_tap"] == 1
+    assert again.totals.invalid_messages_at_tap == 1
 
 
 def test_no_record_writes_no_mcap(tmp_path: Path) -> None:
@@ -165,7 +166,7 @@ def test_a_failing_write_stops_the_recording_not_the_tap(tmp_path: Path) -> None
 
 
 def test_a_truncated_recording_is_a_clear_error(
-    memory_run: tuple[dict[str, Any], Tap, Path], tmp_path: Path
+    memory_run: tuple[Summary, Tap, Path], tmp_path: Path
 ) -> None:
     _, _, path = memory_run
     cut = tmp_path / "cut.mcap"

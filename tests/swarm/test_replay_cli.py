@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
 from swarm.cli import build_parser, main
+from swarm.summary import read_summary
 
 
 def test_run_records_by_default_and_no_record_skips_it(
@@ -23,9 +23,9 @@ def test_run_records_by_default_and_no_record_skips_it(
     assert main(["replay", str(tmp_path / "a" / "run.mcap")]) == 0
     out = capsys.readouterr().out
     assert "state messages" in out and "summary:" in out
-    live = json.loads((tmp_path / "a" / "summary.json").read_text())
-    again = json.loads((tmp_path / "a" / "replay" / "summary.json").read_text())
-    assert again["robots"] == live["robots"]
+    live = read_summary(tmp_path / "a" / "summary.json")
+    again = read_summary(tmp_path / "a" / "replay" / "summary.json")
+    assert again.robots == live.robots
 
 
 def test_replay_of_a_bad_file_is_one_clear_line(

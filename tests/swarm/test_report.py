@@ -1,4 +1,8 @@
+import json
+
+import msgspec
 import numpy as np
+import pytest
 
 from protocol.bus import Sample
 from protocol.codec import encode
@@ -7,7 +11,69 @@ from protocol.messages import AgentStatus, SimEvent, SimReport, StateBroadcast, 
 from protocol.paths import formation_reference
 from protocol.scenario import load_scenario
 from swarm.report import build_summary, format_table
+from swarm.summary import decode_summary, encode_summary, summary_schema
 from swarm.tap import Tap
+
+#: summary.json's keys in order, as they were when the summary was a dict (schema /1)
+SUMMARY_KEYS = [
+    "schema",
+    "scenario",
+    "trigger",
+    "trigger_rule",
+    "seed",
+    "robots_count",
+    "duration_s",
+    "period_s",
+    "transport",
+    "clock",
+    "uwb_sigma_m",
+    "error_reference",
+    "robots",
+    "totals",
+    "messages_by_key",
+]
+ROBOT_KEYS = [
+    "id",
+    "role",
+    "rmse_m",
+    "max_error_m",
+    "state_messages",
+    "state_bytes",
+    "triggers",
+    "heartbeats",
+    "mode_switches",
+    "dropped_messages",
+    "deadline_misses",
+    "lost_at_s",
+    "final_status",
+    "sources",
+    "rejected_ranges",
+    "switch_log",
+    "formation_rmse_m",
+    "formation_max_m",
+]
+TOTALS_KEYS = [
+    "state_messages",
+    "state_bytes",
+    "periodic_messages",
+    "message_ratio",
+    "follower_rmse_m",
+    "sensor_messages",
+    "sensor_bytes",
+    "command_messages",
+    "frames_recorded",
+    "frames",
+    "invalid_messages_at_tap",
+    "tap_overflowed",
+    "sim_dropped_messages",
+    "deadline_misses",
+    "sim_wall_s",
+    "sim_behind_max_s",
+    "command_delay_max_s",
+    "wall_s",
+    "follower_formation_rmse_m",
+    "rtf",
+]
 
 
 def _feed(tap: Tap, keys: Keys, sc, broadcasts: dict[int, int]) -> None:  # type: ignore[no-untyped-def]
@@ -41,29 +107,19 @@ def test_summary_schema_and_counts_come_from_the_tap() -> None:
     _feed(tap, keys, sc, sent)
     assert tap.finals.is_set()
     s = build_summary(sc, tap, transport="memory", wall_s=1.0)
-    assert s["schema"] == "swarm.summary/1"
-    for key in (
-        "scenario",
-        "trigger",
-        "seed",
-        "duration_s",
-        "period_s",
-        "transport",
-        "clock",
-        "uwb_sigma_m",
-        "robots",
-        "totals",
-    ):
-        assert key in s
-    assert [r["state_messages"] for r in s["robots"]] == [6, 30, 12, 0]
-    assert [r["triggers"] for r in s["robots"]] == [6, 30, 12, 0]
-    assert s["robots"][0]["role"] == "leader" and s["robots"][1]["role"] == "follower"
-    assert all(r["rmse_m"] == 0.0 for r in s["robots"])
-    tot = s["totals"]
-    assert tot["state_messages"] == 48
-    assert tot["periodic_messages"] == 4 * sc.frames
-    assert tot["message_ratio"] == round(48 / (4 * sc.frames), 6)
-    assert tot["invalid_messages_at_tap"] == 1
+    doc = json.loads(encode_summary(s))
+    assert list(doc) == SUMMARY_KEYS and doc["schema"] == "swarm.summary/1"
+    assert list(doc["robots"][0]) == ROBOT_KEYS and list(doc["totals"]) == TOTALS_KEYS
+    assert decode_summary(encode_summary(s)) == s
+    assert [r.state_messages for r in s.robots] == [6, 30, 12, 0]
+    assert [r.triggers for r in s.robots] == [6, 30, 12, 0]
+    assert s.robots[0].role == "leader" and s.robots[1].role == "follower"
+    assert all(r.rmse_m == 0.0 for r in s.robots)
+    tot = s.totals
+    assert tot.state_messages == 48
+    assert tot.periodic_messages == 4 * sc.frames
+    assert tot.message_ratio == round(48 / (4 * sc.frames), 6)
+    assert tot.invalid_messages_at_tap == 1
     table = format_table(s)
     assert "follower" in table and "ratio 0.0200" in table
 
@@ -74,6 +130,40 @@ def test_periodic_messages_stop_at_a_robot_s_loss() -> None:
     tap = Tap(keys, sc.robots, sc.frames)
     tap.consume(Sample(keys.clock, encode(SimEvent("lost", 300, 30.0, robot=2))))
     s = build_summary(sc, tap, transport="memory", wall_s=1.0)
-    assert s["robots"][2]["lost_at_s"] == 30.0
-    assert s["totals"]["periodic_messages"] == 3 * sc.frames + 300
-    assert np.isnan(tap.truth_t).all() and s["totals"]["frames_recorded"] == 0
+    assert s.robots[2].lost_at_s == 30.0
+    assert s.totals.periodic_messages == 3 * sc.frames + 300
+    assert np.isnan(tap.truth_t).all() and s.totals.frames_recorded == 0
+
+
+def test_the_run_s_own_fields_follow_and_are_left_out_when_unset() -> None:
+    sc = load_scenario("circle")
+    s = build_summary(sc, Tap(Keys("t"), sc.robots, sc.frames), transport="memory", wall_s=1.0)
+    live = msgspec.structs.replace(
+        s, swarm_id="t", process_exit_codes={}, process_peak_rss_mb={"sim": 50.0}
+    )
+    keys = list(json.loads(encode_summary(live)))
+    assert keys == [*SUMMARY_KEYS, "swarm_id", "process_exit_codes", "process_peak_rss_mb"]
+    assert "replayed_from" not in keys and "swarm_id" not in json.loads(encode_summary(s))
+
+
+def test_a_file_that_is_not_a_summary_is_refused() -> None:
+    sc = load_scenario("circle")
+    doc = json.loads(
+        encode_summary(build_summary(sc, Tap(Keys("t"), 4, sc.frames), transport="m", wall_s=1.0))
+    )
+    doc["totals"]["state_messages"] = -1
+    with pytest.raises(msgspec.ValidationError, match="state_messages"):
+        decode_summary(json.dumps(doc))
+    with pytest.raises(msgspec.ValidationError, match="schema"):
+        decode_summary(json.dumps(dict(doc, schema="swarm.summary/0")))
+
+
+def test_the_schema_describes_every_field() -> None:
+    defs = summary_schema()["$defs"]
+    for name in ("Summary", "RobotResult", "Totals"):
+        props = defs[name]["properties"]
+        undescribed = [
+            k for k, v in props.items() if k != "schema" and "description" not in json.dumps(v)
+        ]
+        assert not undescribed, (name, undescribed)
+    assert defs["Totals"]["properties"]["state_messages"]["minimum"] == 0

@@ -28,9 +28,9 @@ def test_twelve_robots_event_triggered_track_nearly_as_well_as_periodic(
 ) -> None:
     event = _run(tmp_path, 12, "guarded")
     periodic = _run(tmp_path, 12, "periodic")
-    e, p = event["totals"], periodic["totals"]
-    assert p["message_ratio"] == 1.0
-    assert e["message_ratio"] < 0.1
+    e, p = event.totals, periodic.totals
+    assert p.message_ratio == 1.0
+    assert e.message_ratio < 0.1
     # Eleven held neighbour states must not amplify the hold error (cap_total_weight).
-    assert e["follower_rmse_m"] < p["follower_rmse_m"] + 0.02
-    assert max(r["max_error_m"] for r in event["robots"]) < 0.25
+    assert e.follower_rmse_m < p.follower_rmse_m + 0.02
+    assert max(r.max_error_m for r in event.robots) < 0.25

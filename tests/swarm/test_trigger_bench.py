@@ -11,6 +11,7 @@ import pytest
 from protocol.exitcode import ExitCode
 from protocol.scenario import load_scenario
 from swarm.cli import build_parser, main, resolve_scenario
+from swarm.summary import read_summary
 from swarm.trigger_bench import compare_triggers, format_verdict, paper_literal, verdict
 
 
@@ -95,8 +96,8 @@ def test_bench_trigger_runs_and_writes_its_table(tmp_path: Path) -> None:
         ("circle-4", "eq14"),
         ("circle-4", "paper-literal"),
     ]
-    lit = json.loads((tmp_path / "circle-4-paper-literal" / "summary.json").read_text())
-    assert lit["trigger_rule"] == "paper"
+    lit = read_summary(tmp_path / "circle-4-paper-literal" / "summary.json")
+    assert lit.trigger_rule == "paper"
     doc = json.loads((tmp_path / "trigger.json").read_text())
     assert doc["rows"] == rows and doc["verdict"]["within_tolerance"] is None
     assert all(r["state_messages"] > 0 and r["transport"] == "memory" for r in rows)
