@@ -33,7 +33,7 @@ from swarm.trigger_bench import (
     verdict,
 )
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "run_command"]
 
 #: what ``add_subparsers`` returns: add commands to it
 _Commands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     _add_router(sub)
     _add_secure(sub)
+    _add_schema(sub)
     return parser
 
 
@@ -596,6 +597,18 @@ def _add_secure_credentials(secure_sub: _Commands) -> None:
     sec_creds.set_defaults(func=cmd_secure_credentials)
 
 
+def _add_schema(sub: _Commands) -> None:
+    schema = sub.add_parser(
+        "schema",
+        help="print the JSON schema of a file swarm writes (summary.json)",
+        description="Print the JSON schema of summary.json (schema swarm.summary/1), generated "
+        "from the msgspec types the runs write it with: every field's type, bounds, unit and "
+        "meaning.",
+    )
+    schema.add_argument("what", choices=["summary"], help="which file's schema")
+    schema.set_defaults(func=cmd_schema)
+
+
 def resolve_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario with the command line's overrides applied."""
     sc = load_scenario(args.scenario)
@@ -847,9 +860,16 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
-    for name in builtin_names():
-        sc = load_scenario(name)
-        print(f"{name:<12} {sc.description}")
+    columns = (Column("name", width=12, left=True), Column("description", left=True))
+    rows = [(name, load_scenario(name).description) for name in builtin_names()]
+    print(format_rows(columns, rows, header=False))
+    return ExitCode.OK
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from swarm.summary import summary_schema
+
+    print(json.dumps(summary_schema(), indent=2, ensure_ascii=False))
     return ExitCode.OK
 
 
@@ -897,13 +917,20 @@ def cmd_secure_credentials(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # this process (memory transport) and every child it starts
-    args = build_parser().parse_args(argv)
+    return run_command(build_parser().parse_args(argv))
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed command (``args.func``); a known error is one line and its exit code."""
     command: Callable[[argparse.Namespace], int] = args.func
     try:
         return command(args)
     except KeyboardInterrupt:
         print("\nswarm: interrupted; every process stopped", file=sys.stderr)
         return ExitCode.INTERRUPTED
+    except BrokenPipeError:  # the reader of stdout went away (`swarm schema summary | head`)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return ExitCode.FAILED
     except Exception as exc:
         code = _exit_code_of(exc)
         if code is None:

@@ -1,7 +1,10 @@
+import json
+
 import pytest
 
+from protocol.bus import BusError
 from protocol.exitcode import ExitCode
-from swarm.cli import build_parser, main, resolve_scenario
+from swarm.cli import build_parser, main, resolve_scenario, run_command
 
 
 def _resolve(*argv: str):  # type: ignore[no-untyped-def]
@@ -70,3 +73,32 @@ def test_a_malformed_endpoint_is_one_line_and_exit_2(
     assert build_parser().parse_args(["run", "--connect", "tls/router:7447"]).connect == [
         "tls/router:7447"
     ]
+
+
+def test_every_command_has_its_function() -> None:
+    parser = build_parser()
+    for argv in (
+        ["run"],
+        ["scenarios"],
+        ["bench", "sim"],
+        ["bench", "comm"],
+        ["schema", "summary"],
+    ):
+        assert callable(parser.parse_args(argv).func), argv
+
+
+def test_schema_prints_the_summary_schema(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["schema", "summary"]) == ExitCode.OK
+    schema = json.loads(capsys.readouterr().out)
+    assert schema["$defs"]["Summary"]["properties"]["schema"] == {"enum": ["swarm.summary/1"]}
+
+
+def test_a_bus_failure_has_its_own_code(capsys: pytest.CaptureFixture[str]) -> None:
+    def broken(args: object) -> int:
+        raise BusError("cannot open a zenoh session: test")
+
+    parser = build_parser()
+    args = parser.parse_args(["scenarios"])
+    args.func = broken
+    assert run_command(args) == ExitCode.BUS
+    assert capsys.readouterr().err.strip() == "error: cannot open a zenoh session: test"
