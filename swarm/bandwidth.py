@@ -28,7 +28,7 @@ from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
 from swarm.summary import Summary
-from swarm.table import Column, format_rows
+from swarm.table import Column, format_records
 
 __all__ = [
     "DEFAULT_SIZES",
@@ -185,8 +185,7 @@ COLUMNS = (
 
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-    columns = [c for c, _ in COLUMNS]
-    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)
+    return format_records(COLUMNS, rows, header=header)
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> Path:

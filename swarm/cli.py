@@ -936,8 +936,8 @@ def run_command(args: argparse.Namespace) -> int:
         if code is None:
             raise
         # a run's progress line may be open on stderr: end it first
-        during_run = code in (ExitCode.FAILED, ExitCode.BUS)
-        print(f"{chr(10) if during_run else ''}error: {exc}", file=sys.stderr)
+        lead = "\n" if code in (ExitCode.FAILED, ExitCode.BUS) else ""
+        print(f"{lead}error: {exc}", file=sys.stderr)
         return code
 
 

@@ -33,7 +33,7 @@ from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.summary import Totals
-from swarm.table import Column, format_rows
+from swarm.table import Column, format_records
 
 __all__ = ["GOAL_P99_MS", "format_table", "latencies_ms", "run_latency"]
 
@@ -156,5 +156,4 @@ COLUMNS = (
 
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-    columns = [c for c, _ in COLUMNS]
-    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)
+    return format_records(COLUMNS, rows, header=header)

@@ -6,11 +6,11 @@ experiments') is a tuple of :class:`Column` and rows of values; ``None`` is show
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Column", "cell", "format_markdown", "format_rows"]
+__all__ = ["Column", "cell", "format_markdown", "format_records", "format_rows"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,18 @@ def format_rows(
     for row in rows:
         lines.append(" ".join(c.fit(cell(v, c.spec)) for c, v in zip(columns, row, strict=True)))
     return "\n".join(line.rstrip() for line in lines)
+
+
+def format_records(
+    columns: Sequence[tuple[Column, str]],
+    records: Iterable[Mapping[str, Any]],
+    *,
+    header: bool = True,
+) -> str:
+    """:func:`format_rows` of records (a benchmark's rows): each column shows a key's value."""
+    return format_rows(
+        [c for c, _ in columns], [[r[key] for _, key in columns] for r in records], header=header
+    )
 
 
 def format_markdown(columns: Sequence[Column], rows: Iterable[Sequence[Any]]) -> str:

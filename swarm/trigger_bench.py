@@ -31,7 +31,7 @@ from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.summary import Summary
-from swarm.table import Column, format_rows
+from swarm.table import Column, format_records
 
 __all__ = [
     "CONFIGS",
@@ -217,8 +217,7 @@ COLUMNS = (
 
 def format_table(rows: Sequence[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-    columns = [c for c, _ in COLUMNS]
-    return format_rows(columns, [[r[k] for _, k in COLUMNS] for r in rows], header=header)
+    return format_records(COLUMNS, rows, header=header)
 
 
 def format_verdict(v: dict[str, Any]) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.table import Column, cell, format_markdown, format_rows
+from swarm.table import Column, cell, format_markdown, format_records, format_rows
 
 COLUMNS = (Column("name", width=6, left=True), Column("rmse_m", ".3f", 7), Column("n"))
 
@@ -39,3 +39,8 @@ def test_markdown_aligns_numbers_right() -> None:
 
 def test_cell() -> None:
     assert (cell(None), cell(1.5, ".2f"), cell(7)) == ("-", "1.50", "7")
+
+
+def test_records_show_each_column_s_key() -> None:
+    columns = ((Column("robots"), "n"), (Column("rtf", ".1f"), "rtf"))
+    assert format_records(columns, [{"n": 4, "rtf": 2.04, "other": 1}]) == "robots rtf\n     4 2.0"
