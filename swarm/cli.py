@@ -23,6 +23,7 @@ from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
+from swarm.table import Column, format_rows
 from swarm.trigger_bench import (
     CONFIGS,
     DEFAULT_CASES,
@@ -32,7 +33,7 @@ from swarm.trigger_bench import (
     verdict,
 )
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "run_command"]
 
 #: what ``add_subparsers`` returns: add commands to it
 _Commands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
@@ -123,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     _add_router(sub)
     _add_secure(sub)
+    _add_schema(sub)
     return parser
 
 
@@ -595,6 +597,18 @@ def _add_secure_credentials(secure_sub: _Commands) -> None:
     sec_creds.set_defaults(func=cmd_secure_credentials)
 
 
+def _add_schema(sub: _Commands) -> None:
+    schema = sub.add_parser(
+        "schema",
+        help="print the JSON schema of a file swarm writes (summary.json)",
+        description="Print the JSON schema of summary.json (schema swarm.summary/1), generated "
+        "from the msgspec types the runs write it with: every field's type, bounds, unit and "
+        "meaning.",
+    )
+    schema.add_argument("what", choices=["summary"], help="which file's schema")
+    schema.set_defaults(func=cmd_schema)
+
+
 def resolve_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario with the command line's overrides applied."""
     sc = load_scenario(args.scenario)
@@ -729,16 +743,28 @@ def cmd_bench_transport(args: argparse.Namespace) -> int:
         flush=True,
     )
     r = measure(args.messages, args.pings, args.repeats)
-    print(f"{'path':<28} {'msgs/s':>9} {'rtt_p50_us':>10} {'rtt_p99_us':>10}")
-    print(
-        f"{'raw zenoh (BLOCK, express)':<28} {r['raw_msgs_per_s']:>9} "
-        f"{r['raw_rtt_us_p50']:>10.1f} {r['raw_rtt_us_p99']:>10.1f}"
+    columns = (
+        Column("path", width=28, left=True),
+        Column("msgs/s", width=9),
+        Column("rtt_p50_us", ".1f"),
+        Column("rtt_p99_us", ".1f"),
     )
-    print(f"{'raw zenoh (batched)':<28} {r['raw_batched_msgs_per_s']:>9} {'-':>10} {'-':>10}")
-    print(
-        f"{'protocol (encode..asyncio)':<28} {r['protocol_msgs_per_s']:>9} "
-        f"{r['protocol_rtt_us_p50']:>10.1f} {r['protocol_rtt_us_p99']:>10.1f}"
-    )
+    rows = [
+        (
+            "raw zenoh (BLOCK, express)",
+            r["raw_msgs_per_s"],
+            r["raw_rtt_us_p50"],
+            r["raw_rtt_us_p99"],
+        ),
+        ("raw zenoh (batched)", r["raw_batched_msgs_per_s"], None, None),
+        (
+            "protocol (encode..asyncio)",
+            r["protocol_msgs_per_s"],
+            r["protocol_rtt_us_p50"],
+            r["protocol_rtt_us_p99"],
+        ),
+    ]
+    print(format_rows(columns, rows))
     ratio = r["throughput_ratio"]
     ok = "met" if ratio is not None and ratio >= 0.5 else "MISSED"
     print(f"goal protocol throughput >= 50% of raw zenoh (same QoS): {ratio:.0%}, {ok}")
@@ -833,9 +859,16 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
-    for name in builtin_names():
-        sc = load_scenario(name)
-        print(f"{name:<12} {sc.description}")
+    columns = (Column("name", width=12, left=True), Column("description", left=True))
+    rows = [(name, load_scenario(name).description) for name in builtin_names()]
+    print(format_rows(columns, rows, header=False))
+    return ExitCode.OK
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from swarm.summary import summary_schema
+
+    print(json.dumps(summary_schema(), indent=2, ensure_ascii=False))
     return ExitCode.OK
 
 
@@ -883,20 +916,27 @@ def cmd_secure_credentials(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # this process (memory transport) and every child it starts
-    args = build_parser().parse_args(argv)
+    return run_command(build_parser().parse_args(argv))
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed command (``args.func``); a known error is one line and its exit code."""
     command: Callable[[argparse.Namespace], int] = args.func
     try:
         return command(args)
     except KeyboardInterrupt:
         print("\nswarm: interrupted; every process stopped", file=sys.stderr)
         return ExitCode.INTERRUPTED
+    except BrokenPipeError:  # the reader of stdout went away (`swarm schema summary | head`)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return ExitCode.FAILED
     except Exception as exc:
         code = _exit_code_of(exc)
         if code is None:
             raise
         # a run's progress line may be open on stderr: end it first
-        during_run = code in (ExitCode.FAILED, ExitCode.BUS)
-        print(f"{chr(10) if during_run else ''}error: {exc}", file=sys.stderr)
+        lead = "\n" if code in (ExitCode.FAILED, ExitCode.BUS) else ""
+        print(f"{lead}error: {exc}", file=sys.stderr)
         return code
 
 
