@@ -172,3 +172,29 @@ def test_the_algorithm_context_takes_every_setting() -> None:
     settings |= {"robot_safety", "robot_gain", "weights"}
     params = inspect.signature(Context).parameters
     assert all(params[n].default is inspect.Parameter.empty for n in settings)
+
+
+def _replaced_scenarios(path: Path) -> list[str]:
+    """``msgspec.structs.replace(x, ...)`` calls whose ``x`` looks like a scenario or section."""
+    names = {f.name for f in msgspec.structs.fields(scenario.Scenario)}
+    names |= {"sc", "scenario", "base"}
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Assign) and ast.unparse(node.value).endswith("structs.replace"):
+            found.append(f"{path.name}:{node.lineno}: an alias of msgspec.structs.replace")
+        if not (isinstance(node, ast.Call) and ast.unparse(node.func).endswith("structs.replace")):
+            continue
+        target = node.args[0] if node.args else None
+        text = ast.unparse(target) if target is not None else ""
+        last = text.rsplit(".", 1)[-1]
+        if last in names or re.search(r"Spec\(", text):
+            found.append(f"{path.name}:{node.lineno}: structs.replace({text}, ...)")
+    return found
+
+
+@pytest.mark.parametrize("folder", [*PACKAGES, "tests"], ids=lambda f: f"{f}/")
+def test_scenarios_change_only_through_with_overrides(folder: str) -> None:
+    """``msgspec.structs.replace`` skips every check; ``Scenario.with_overrides`` runs them."""
+    files = [p for p in (ROOT / folder).rglob("*.py") if p != Path(__file__).resolve()]
+    found = [hit for p in files for hit in _replaced_scenarios(p)]
+    assert not found, "use Scenario.with_overrides:\n" + "\n".join(found)
