@@ -43,12 +43,14 @@ def replay(path: Path) -> tuple[Summary, Tap, Recording]:
         transport=str(run.get("transport", "unknown")),
         wall_s=float(run.get("wall_s", 0.0)),
     )
-    rep = msgspec.structs.replace
-    summary = rep(
+    totals = msgspec.structs.replace(
+        summary.totals, tap_overflowed=int(run.get("tap_overflowed", 0))
+    )
+    summary = msgspec.structs.replace(
         summary,
         swarm_id=tap.keys.swarm_id,
         process_exit_codes=run.get("process_exit_codes", {}),
-        totals=rep(summary.totals, tap_overflowed=int(run.get("tap_overflowed", 0))),
+        totals=totals,
         replayed_from=str(path),
     )
     return summary, tap, rec
