@@ -906,10 +906,13 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
-        peers = {r.peer for r in frame.robot_ranges if r.peer != self.robot}
+        by_peer: dict[int, list[RobotRange]] = defaultdict(list)
+        for r in frame.robot_ranges:
+            if r.peer != self.robot:
+                by_peer[r.peer].append(r)
         q0 = None
-        for j in sorted(peers | set(self._fix_windows)):
-            q = fix_quality(self.fixes.get(j), frame.robot_ranges, j, sc.uwb.sigma_m)
+        for j in sorted(by_peer.keys() | self._fix_windows.keys()):
+            q = fix_quality(self.fixes.get(j), by_peer.get(j, []), j, sc.uwb.sigma_m)
             self._fix_windows.setdefault(j, FixWindow(self._fix_frames)).add(q)
             if j == 0:
                 q0 = q
