@@ -301,7 +301,9 @@ def test_secure_run_hands_credentials_through_files_not_command_lines(tmp_path: 
             configs.add(Path(config[0]).name)
         assert configs == {"sim.json5", *(f"robot{i}.json5" for i in range(4))}
         proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=30)
-        wait_until(lambda: processes_with(sid) == [], 15, "every child to end")
+        # A hang guard, not a timing assertion: under load (30 on 2 cores) the six
+        # processes' orderly exit has taken over 30 s.
+        proc.communicate(timeout=120)
+        wait_until(lambda: processes_with(sid) == [], 30, "every child to end")
     finally:
         stop(proc)

@@ -75,10 +75,11 @@ def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
     try:
         wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        # A hang guard, not a timing assertion (over 30 s at load 30 on 2 cores).
+        _, err = proc.communicate(timeout=120)
         assert proc.returncode == 130, err
         assert "interrupted" in err
-        wait_until(lambda: processes_with(sid) == [], 10, "every child to end")
+        wait_until(lambda: processes_with(sid) == [], 30, "every child to end")
     finally:
         stop(proc)
 
