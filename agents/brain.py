@@ -170,18 +170,14 @@ class Brain:
     Raises
     ------
     ValueError
-        A robot id outside the scenario, or a delay τ > h.
+        A robot id outside the scenario (the scenario itself was validated at load,
+        e.g. eq. (11)'s 0 <= τ <= h).
     """
 
     def __init__(self, scenario: Scenario, robot: int) -> None:
         if not 0 <= robot < scenario.robots:
             raise ValueError(f"robot id {robot} is outside 0..{scenario.robots - 1}")
         ctl = scenario.control
-        if ctl.delay_s > scenario.period_s + 1e-12:
-            raise ValueError(
-                f"control.delay_s = {ctl.delay_s} s exceeds the frame period h = "
-                f"{scenario.period_s} s (eq. (11) needs 0 <= τ <= h)"
-            )
         self.scenario = scenario
         self.robot = robot
         self.trigger = make_trigger(scenario.trigger)

@@ -1,8 +1,8 @@
 """The formation law, eq. (11), in the error coordinates of eq. (15).
 
 Pure numpy; no clock, no I/O. The sampled loop's stability (eq. (16)),
-:func:`sampled_spectral_radius`, lives in :mod:`protocol.stability` because every loaded
-scenario is checked with it; it is re-exported here beside the law it is about.
+``sampled_spectral_radius``, lives in :mod:`protocol.stability` because every loaded
+scenario is checked with it.
 """
 
 from __future__ import annotations
@@ -12,13 +12,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.stability import sampled_spectral_radius
-
 __all__ = [
     "consensus_errors",
     "delayed_feedback",
     "formation_input",
-    "sampled_spectral_radius",
     "saturate",
 ]
 

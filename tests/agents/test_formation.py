@@ -13,12 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.brain import Brain
-from agents.formation import (
-    consensus_errors,
-    delayed_feedback,
-    formation_input,
-    sampled_spectral_radius,
-)
+from agents.formation import consensus_errors, delayed_feedback, formation_input
+from protocol.stability import sampled_spectral_radius
 
 OFFSETS = np.array([[1.2, 0.0], [-0.6, 1.04], [-0.6, -1.04]])
 

@@ -222,7 +222,9 @@ def test_followers_steer_by_their_own_fixes_without_anchors(loop: Any, scen: Any
 
 def test_scalar_module_fix_is_relative_position_checked() -> None:
     """The per-frame scalar form of eqs. (1)-(7) equals the library's vector form."""
-    from agents.uwb import _module_fix, relative_position_checked
+    from paper_equations import relative_position_checked
+
+    from agents.uwb import _module_fix
 
     rng = np.random.default_rng(11)
     a = rng.uniform(0.0, 3.0, 500)

@@ -210,7 +210,7 @@ def test_bearing_sigma_against_monte_carlo_eqs_1_7() -> None:
 
 
 def _fix_xy(rr: list[RobotRange], pm: int) -> tuple[float, float]:
-    from agents.uwb import relative_position
+    from paper_equations import relative_position
 
     a = next(r.range_m for r in rr if r.module == 0 and r.peer_module == pm)
     b = next(r.range_m for r in rr if r.module == 1 and r.peer_module == pm)

@@ -1,4 +1,4 @@
-"""Tests of agents.uwb: the paper's eqs. (1)-(7), the exact fix, mirrors, multilateration."""
+"""Tests of the paper's eqs. (1)-(7) (tests/agents/paper_equations.py) and of multilaterate."""
 
 from __future__ import annotations
 
@@ -10,12 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
-
-from agents.uwb import (
-    BAD_FIX_VARIANCE,
-    PositionFix,
+from paper_equations import (
     bearing_from_centre,
-    multilaterate,
     multilaterate_modules,
     paper_feedback,
     relative_position,
@@ -23,6 +19,8 @@ from agents.uwb import (
     resolve_mirror_by_history,
     resolve_mirror_by_range,
 )
+
+from agents.uwb import BAD_FIX_VARIANCE, PositionFix, multilaterate
 
 TOL = 1e-9  # [m] / [rad]
 
