@@ -65,7 +65,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.relative import RelativeTrack, held_velocity_sigma, range_matrices, rotate
+from agents.relative import RelativeTrack, held_velocity_sigma, range_rows
 from agents.supervisor import (
     FixWindow,
     Situation,
@@ -76,7 +76,7 @@ from agents.supervisor import (
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
 from agents.trigger import TriggerInput, delta_sigma, make_trigger
-from agents.uwb import RelativeFix, relative_fix
+from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import Reference, formation_reference
 from protocol.robot import module_offsets
@@ -656,7 +656,7 @@ class Brain:
                 )
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
-        for j, ranges in sorted(range_matrices(frame.robot_ranges, sc.robots, self.robot).items()):
+        for j, ranges in sorted(range_rows(frame.robot_ranges, sc.robots, self.robot).items()):
             track = self.tracks.get(j)
             if track is None:
                 slot = self._ref(j).position - own_ref.position
@@ -664,11 +664,11 @@ class Brain:
                     slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas
                 )
             st = held.get(j)
-            fix = relative_fix(
+            fix = relative_fix_ranges(
                 ranges,
                 sc.uwb.baseline_m,
                 max(sc.uwb.sigma_m, 1e-3),
-                prior=rotate(track.r, -frame.heading),
+                prior=track.in_body(frame.heading),
                 prior_sigma=track.sigma_position,
                 peer_heading=None if st is None else st.heading - frame.heading,
             )

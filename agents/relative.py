@@ -24,16 +24,14 @@ Pure numpy; no clock, no I/O.
 from __future__ import annotations
 
 import math
-from collections import defaultdict
-from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from agents.uwb import RelativeFix
 from protocol.messages import RobotRange
 
-__all__ = ["RelativeTrack", "held_velocity_sigma", "range_matrices", "rotate"]
+__all__ = ["RelativeTrack", "held_velocity_sigma", "range_matrices", "range_rows", "rotate"]
 
 #: 1-σ of a robot's unannounced acceleration [m/s²]: how fast a held velocity goes stale
 HELD_ACCEL_SIGMA = 0.01
@@ -58,6 +56,25 @@ def held_velocity_sigma(sigma: float, age: float) -> float:
     return sigma + HELD_ACCEL_SIGMA * max(age, 0.0)
 
 
+def range_rows(ranges: list[RobotRange], robots: int, own: int) -> dict[int, list[float]]:
+    """:func:`range_matrices` as plain lists: ``[A→A', A→B', B→A', B→B']`` per robot.
+
+    The per-frame form (for :func:`agents.uwb.relative_fix_ranges`); the same ranges, the
+    same NaN where not measured or flagged NLOS.
+    """
+    out: dict[int, list[float]] = {}
+    nan = math.nan
+    for r in ranges:
+        j = r.peer
+        usable = j != own and j < robots and r.module < 2 and r.peer_module < 2
+        if usable and math.isfinite(r.range_m) and not r.nlos:
+            row = out.get(j)
+            if row is None:
+                row = out[j] = [nan, nan, nan, nan]
+            row[2 * r.module + r.peer_module] = r.range_m
+    return out
+
+
 def range_matrices(ranges: list[RobotRange], robots: int, own: int) -> dict[int, FloatArray]:
     """This frame's module-to-module ranges per ranged robot.
 
@@ -79,15 +96,12 @@ def range_matrices(ranges: list[RobotRange], robots: int, own: int) -> dict[int,
     -----
     Section 2 of the paper: the four ranges between two robots' modules A, B.
     """
-    out: dict[int, FloatArray] = defaultdict(lambda: np.full((2, 2), np.nan))
-    for r in ranges:
-        usable = r.peer != own and r.peer < robots and r.module < 2 and r.peer_module < 2
-        if usable and math.isfinite(r.range_m) and not r.nlos:
-            out[r.peer][r.module, r.peer_module] = r.range_m
-    return dict(out)
+    return {
+        j: np.array(row, dtype=np.float64).reshape(2, 2)
+        for j, row in range_rows(ranges, robots, own).items()
+    }
 
 
-@dataclass
 class RelativeTrack:
     """A tracking filter of one neighbour's centre relative to the own centre.
 
@@ -114,29 +128,55 @@ class RelativeTrack:
         Fixes fused.
     since_update : float [s]
         Time since the last fused fix.
+
+    Notes
+    -----
+    The state is held as floats and the 2 x 2 algebra written out: one predict and one
+    update per neighbour per frame, where numpy's call overhead would cost more than the
+    arithmetic. ``r`` and ``P`` are arrays built on access.
     """
 
-    position: FloatArray
-    sigma: float
-    velocity_sigma: float
-    gate_sigmas: float
-    r: FloatArray = field(init=False)
-    P: FloatArray = field(init=False)
-    rejected: int = field(default=0, init=False)
-    updates: int = field(default=0, init=False)
-    since_update: float = field(default=0.0, init=False)
-    _refused_in_row: int = field(default=0, init=False, repr=False)
+    def __init__(
+        self, position: ArrayLike, sigma: float, velocity_sigma: float, gate_sigmas: float
+    ) -> None:
+        self.velocity_sigma = velocity_sigma
+        self.gate_sigmas = gate_sigmas
+        self.rejected = 0
+        self.updates = 0
+        self.since_update = 0.0
+        self._refused_in_row = 0
+        rx, ry = np.asarray(position, dtype=np.float64).tolist()
+        self._r = (float(rx), float(ry))
+        var = sigma**2
+        self._p = (var, 0.0, var)  # P's (xx, xy, yy): P is symmetric
 
-    def __post_init__(self) -> None:
-        self.r = np.asarray(self.position, dtype=np.float64).copy()
-        self.P = np.eye(2) * self.sigma**2
+    @property
+    def r(self) -> FloatArray:
+        """The relative position ``x_j - x_i`` [m, world axes], (2,)."""
+        return np.array(self._r)
+
+    @property
+    def P(self) -> FloatArray:
+        """Its covariance [m²], (2, 2)."""
+        pxx, pxy, pyy = self._p
+        return np.array([[pxx, pxy], [pxy, pyy]])
+
+    def in_body(self, heading: float) -> tuple[float, float]:
+        """``R(-heading) r``: the relative position in the own body frame [m]."""
+        c, s = math.cos(heading), math.sin(heading)
+        rx, ry = self._r
+        return c * rx + s * ry, -s * rx + c * ry
 
     @property
     def sigma_position(self) -> float:
         """1-σ of the relative position [m]: the root of P's largest eigenvalue."""
-        return float(math.sqrt(max(np.linalg.eigvalsh(self.P).max(), 0.0)))
+        pxx, pxy, pyy = self._p
+        half = 0.5 * (pxx - pyy)
+        return math.sqrt(max(0.5 * (pxx + pyy) + math.hypot(half, pxy), 0.0))
 
-    def predict(self, v_rel: FloatArray, h: float, velocity_sigma: float | None = None) -> None:
+    def predict(
+        self, v_rel: FloatArray | tuple[float, float], h: float, velocity_sigma: float | None = None
+    ) -> None:
         """Move the estimate with the relative velocity over ``h`` seconds.
 
         Parameters
@@ -154,8 +194,12 @@ class RelativeTrack:
         relative velocity's uncertainty integrated into P.
         """
         s = self.velocity_sigma if velocity_sigma is None else velocity_sigma
-        self.r = self.r + h * np.asarray(v_rel, dtype=np.float64)
-        self.P = self.P + np.eye(2) * (s * h) ** 2
+        vx, vy = float(v_rel[0]), float(v_rel[1])
+        rx, ry = self._r
+        self._r = (rx + h * vx, ry + h * vy)
+        q = (s * h) ** 2
+        pxx, pxy, pyy = self._p
+        self._p = (pxx + q, pxy, pyy + q)
         self.since_update += h
 
     def update(self, fix: RelativeFix, heading: float) -> bool:
@@ -182,27 +226,56 @@ class RelativeTrack:
         the bearing of eq. (5), both are unbiased functions of the ranges, so averaging
         many fixes converges on the truth; the mirror never enters.
         """
-        p = rotate(self.r, -heading) + fix.offset
-        d = max(float(math.hypot(p[0], p[1])), 1.0e-6)
-        innov = np.asarray(fix.measured, dtype=np.float64) - np.array([d, p[1]])
-        # d|p|/dr and dp_y/dr in body axes, then rotated to world axes.
-        H = np.stack(
-            [rotate(np.array([p[0] / d, p[1] / d]), heading), rotate(np.array([0.0, 1.0]), heading)]
-        )
-        R = np.asarray(fix.measured_cov, dtype=np.float64) + np.eye(2) * 1.0e-8
-        S = H @ self.P @ H.T + R
-        if float(innov @ np.linalg.solve(S, innov)) > self.gate_sigmas**2:
+        c, s = math.cos(heading), math.sin(heading)
+        rx, ry = self._r
+        ox, oy = fix.offset.tolist()
+        bx, by = self.in_body(heading)
+        px, py = bx + ox, by + oy  # the measured point in the body frame
+        d = max(math.hypot(px, py), 1.0e-6)
+        zd, zy = fix.measured.tolist()
+        i0, i1 = zd - d, zy - py
+        # H: d|p|/dr and dp_y/dr in body axes, rotated to world axes.
+        ux, uy = px / d, py / d
+        h00, h01 = c * ux - s * uy, s * ux + c * uy
+        h10, h11 = -s, c
+        (m00, m01), (_, m11) = fix.measured_cov.tolist()
+        r00, r01, r11 = m00 + 1.0e-8, m01, m11 + 1.0e-8
+        pxx, pxy, pyy = self._p
+        # HP = H P, S = H P Hᵀ + R (symmetric).
+        a00, a01 = h00 * pxx + h01 * pxy, h00 * pxy + h01 * pyy
+        a10, a11 = h10 * pxx + h11 * pxy, h10 * pxy + h11 * pyy
+        s00 = a00 * h00 + a01 * h01 + r00
+        s01 = a00 * h10 + a01 * h11 + r01
+        s11 = a10 * h10 + a11 * h11 + r11
+        det = s00 * s11 - s01 * s01
+        # S⁻¹ innov
+        w0, w1 = (s11 * i0 - s01 * i1) / det, (s00 * i1 - s01 * i0) / det
+        if i0 * w0 + i1 * w1 > self.gate_sigmas**2:
             self.rejected += 1
             self._refused_in_row += 1
             if self._refused_in_row < 20:
                 return False
-            self.r = rotate(fix.position, heading)
-            self.P = rotate_cov(fix.cov, heading)
+            fx, fy = fix.position.tolist()
+            self._r = (c * fx - s * fy, s * fx + c * fy)
+            cov = rotate_cov(fix.cov, heading)
+            self._p = (float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1]))
         else:
-            K = np.linalg.solve(S, H @ self.P).T
-            self.r = self.r + K @ innov
-            ikh = np.eye(2) - K @ H
-            self.P = ikh @ self.P @ ikh.T + K @ R @ K.T
+            # K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ
+            k00, k10 = (s11 * a00 - s01 * a10) / det, (s11 * a01 - s01 * a11) / det
+            k01, k11 = (s00 * a10 - s01 * a00) / det, (s00 * a11 - s01 * a01) / det
+            self._r = (rx + k00 * i0 + k01 * i1, ry + k10 * i0 + k11 * i1)
+            # Joseph form P = (I - K H) P (I - K H)ᵀ + K R Kᵀ: symmetric, positive.
+            b00, b01 = 1.0 - (k00 * h00 + k01 * h10), -(k00 * h01 + k01 * h11)
+            b10, b11 = -(k10 * h00 + k11 * h10), 1.0 - (k10 * h01 + k11 * h11)
+            e00, e01 = b00 * pxx + b01 * pxy, b00 * pxy + b01 * pyy
+            e10, e11 = b10 * pxx + b11 * pxy, b10 * pxy + b11 * pyy
+            g00, g01 = k00 * r00 + k01 * r01, k00 * r01 + k01 * r11
+            g10, g11 = k10 * r00 + k11 * r01, k10 * r01 + k11 * r11
+            self._p = (
+                e00 * b00 + e01 * b01 + g00 * k00 + g01 * k01,
+                e00 * b10 + e01 * b11 + g00 * k10 + g01 * k11,
+                e10 * b10 + e11 * b11 + g10 * k10 + g11 * k11,
+            )
         self._refused_in_row = 0
         self.updates += 1
         self.since_update = 0.0

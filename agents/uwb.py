@@ -68,6 +68,7 @@ time"), or anchors (:func:`multilaterate`).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +80,7 @@ __all__ = [
     "RelativeFix",
     "multilaterate",
     "relative_fix",
+    "relative_fix_ranges",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -434,7 +436,7 @@ def _module_var_x(a: float, b: float, y: float, x: float, l0: float, sigma: floa
 
 def _measure(
     pairs: list[tuple[float, float]], l0: float, lp: float, sigma: float
-) -> tuple[float, float, FloatArray]:
+) -> tuple[float, float, float, float, float]:
     """Distance ρ and baseline coordinate y of the measured point, and their covariance.
 
     ``pairs`` are the ranges ``(a_n, b_n)`` to each ranged module of the neighbour. Two
@@ -442,7 +444,8 @@ def _measure(
     and ``y = Σ_n (b_n² - a_n²)/(4 l0)`` (eq. (3) from D, averaged). One module:
     ``ρ² = (a² + b²)/2 - l0²/4``, ``y = (b² - a²)/(2 l0)``. ``E[r²] = r² + σ²``, so σ² is
     taken off ρ² and y needs nothing: both unbiased to first order, unlike a bearing.
-    The covariance is ``σ² J Jᵀ``, J the Jacobian of (ρ, y) in the ranges.
+    The covariance is ``σ² J Jᵀ``, J the Jacobian of (ρ, y) in the ranges, returned as
+    its entries ``(ρρ, ρy, yy)``.
     """
     k = len(pairs)
     sq = sum(a * a + b * b for a, b in pairs)
@@ -453,10 +456,13 @@ def _measure(
     # dρ/dr = r / (2 k ρ); dy/da = -a / (k l0), dy/db = b / (k l0).
     cd = 1.0 / (2 * k * max(rho, 1.0e-9))
     cl = 1.0 / (k * l0)
-    dd = sq * cd * cd
-    ll = sq * cl * cl
-    dl = diff * cd * cl
-    return rho, lat, sigma * sigma * np.array([[dd, dl], [dl, ll]])
+    s2 = sigma * sigma
+    return rho, lat, s2 * (sq * cd * cd), s2 * (diff * cd * cl), s2 * (sq * cl * cl)
+
+
+def _quadratic(vx: float, vy: float, cxx: float, cxy: float, cyx: float, cyy: float) -> float:
+    """``vᵀ C v`` for a (2,) vector and a (2, 2) matrix, as floats (no numpy call)."""
+    return (vx * cxx + vy * cyx) * vx + (vx * cxy + vy * cyy) * vy
 
 
 def relative_fix(
@@ -516,17 +522,61 @@ def relative_fix(
         raise ValueError(f"ranges must have shape (2, 2), got {r.shape}")
     if not (math.isfinite(sigma) and sigma >= 0.0):
         raise ValueError(f"sigma must be finite and >= 0, got {sigma!r}")
+    pp = None if prior is None else np.asarray(prior, dtype=np.float64)
+    return relative_fix_ranges(
+        r.ravel().tolist(),
+        l0,
+        sigma,
+        None if pp is None else (float(pp[0]), float(pp[1])),
+        prior_sigma,
+        peer_heading,
+        peer_l0,
+    )
+
+
+def relative_fix_ranges(
+    ranges: Sequence[float],
+    l0: float,
+    sigma: float,
+    prior: tuple[float, float] | None = None,
+    prior_sigma: float = 1.0,
+    peer_heading: float | None = None,
+    peer_l0: float | None = None,
+) -> RelativeFix | None:
+    """:func:`relative_fix` on plain floats, unchecked: the per-frame path.
+
+    Parameters
+    ----------
+    ranges : sequence of 4 floats [m]
+        ``ranges[2 m + n]`` from own module m (0 = A, 1 = B) to the neighbour's module n,
+        the (2, 2) matrix of :func:`relative_fix` row by row; NaN where not measured.
+    l0, sigma, prior_sigma, peer_heading, peer_l0
+        As for :func:`relative_fix` (sigma finite and >= 0 is not checked here).
+    prior : (float, float) [m, own body frame], optional
+
+    Returns
+    -------
+    RelativeFix or None
+        As :func:`relative_fix`.
+
+    Notes
+    -----
+    Section 2 of the paper, eqs. (1)-(7); see :func:`relative_fix`. The 2 x 2 algebra is
+    written out in floats: one fix per ranged neighbour per frame, where numpy's call
+    overhead would cost more than the arithmetic.
+    """
     lp = l0 if peer_l0 is None else peer_l0
-    usable = [n for n in (0, 1) if np.isfinite(r[0, n]) and np.isfinite(r[1, n])]
+    isfinite = math.isfinite
+    usable = [n for n in (0, 1) if isfinite(ranges[n]) and isfinite(ranges[2 + n])]
     if not usable or (len(usable) == 1 and peer_heading is None):
         return None
-    pairs = [(float(r[0, n]), float(r[1, n])) for n in usable]
+    pairs = [(float(ranges[n]), float(ranges[2 + n])) for n in usable]
     mods = [_module_fix(a, b, l0) for a, b in pairs]
     xs = [m[0] for m in mods]
     var_x = [
         _module_var_x(a, b, m[1], m[0], l0, sigma) for (a, b), m in zip(pairs, mods, strict=True)
     ]
-    rho, lat, meas_cov = _measure(pairs, l0, lp, sigma)
+    rho, lat, m00, m01, m11 = _measure(pairs, l0, lp, sigma)
     ax = ay = 0.0
     if peer_heading is not None:
         ax, ay = -math.sin(peer_heading) * lp, math.cos(peer_heading) * lp
@@ -534,7 +584,6 @@ def relative_fix(
     ox, oy = ((0.5 - usable[0]) * ax, (0.5 - usable[0]) * ay) if len(usable) == 1 else (0.0, 0.0)
     lat_c = min(max(lat, -rho), rho)  # noise may put |y| beyond ρ: the point on the line
     x_abs = math.sqrt(max(rho * rho - lat_c * lat_c, 0.0))
-    pp = None if prior is None else np.asarray(prior, dtype=np.float64)
     scores = []
     for sign in (1.0, -1.0):
         cx, cy = sign * x_abs - ox, lat_c - oy
@@ -543,43 +592,36 @@ def relative_fix(
             for k, n in enumerate(usable):
                 miss = abs(cx + (0.5 - n) * ax) - xs[k]
                 score += 0.5 * miss * miss / (var_x[k] + sigma * sigma)
-        if pp is not None:
-            gap2 = (cx - float(pp[0])) ** 2 + (cy - float(pp[1])) ** 2
+        if prior is not None:
+            gap2 = (cx - prior[0]) ** 2 + (cy - prior[1]) ** 2
             score += 0.5 * gap2 / max(prior_sigma * prior_sigma, 1.0e-12)
         scores.append(score)
     sign = 1.0 if scores[0] <= scores[1] else -1.0
-    centre = np.array([sign * x_abs - ox, lat_c - oy])
+    px, py = sign * x_abs - ox, lat_c - oy
     # (x, y) of the measured point from (ρ, y): x = ±sqrt(ρ² - y²), floored near the line.
-    spread = 2.0 * math.sqrt(
-        max(
-            rho * rho * meas_cov[0, 0]
-            - 2 * rho * lat * meas_cov[0, 1]
-            + lat * lat * meas_cov[1, 1],
-            0.0,
-        )
-    )
+    spread = 2.0 * math.sqrt(max(rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11, 0.0))
     xe = max(x_abs, math.sqrt(0.5 * spread), 1.0e-9)
-    to_xy = np.array([[sign * rho / xe, -sign * lat_c / xe], [0.0, 1.0]])
-    cov = to_xy @ meas_cov @ to_xy.T
-    dist = float(math.hypot(centre[0], centre[1]))
-    bearing = float(math.atan2(centre[1], centre[0]))
-    radial = np.array([math.cos(bearing), math.sin(bearing)])
-    across = np.array([-radial[1], radial[0]])
-    worst = max(m[2] for m in mods)
+    # cov = T M Tᵀ with T = [[t0, t1], [0, 1]] the Jacobian of (x, y) in (ρ, y).
+    t0, t1 = sign * rho / xe, -sign * lat_c / xe
+    c00 = (t0 * m00 + t1 * m01) * t0 + (t0 * m01 + t1 * m11) * t1
+    c01 = t0 * m01 + t1 * m11
+    dist = math.hypot(px, py)
+    bearing = math.atan2(py, px)
+    ux, uy = math.cos(bearing), math.sin(bearing)
+    radial_var = m00 if len(usable) == 2 else _quadratic(ux, uy, c00, c01, c01, m11)
+    across_var = _quadratic(-uy, ux, c00, c01, c01, m11)
     return RelativeFix(
-        position=centre,
-        cov=cov,
+        position=np.array([px, py]),
+        cov=np.array([[c00, c01], [c01, m11]]),
         distance=dist,
         bearing=bearing,
-        distance_sigma=math.sqrt(
-            max(float(meas_cov[0, 0] if len(usable) == 2 else radial @ cov @ radial), 0.0)
-        ),
-        bearing_sigma=math.sqrt(max(float(across @ cov @ across), 0.0)) / max(dist, 1.0e-9),
+        distance_sigma=math.sqrt(max(radial_var, 0.0)),
+        bearing_sigma=math.sqrt(max(across_var, 0.0)) / max(dist, 1.0e-9),
         ranges_used=2 * len(usable),
         mirror_ambiguous=abs(scores[0] - scores[1]) < 1.0,
         clamped=any(m[0] == 0.0 and m[2] > 0.0 for m in mods),
-        inconsistency=worst,
+        inconsistency=max(m[2] for m in mods),
         measured=np.array([rho, lat]),
-        measured_cov=meas_cov,
+        measured_cov=np.array([[m00, m01], [m01, m11]]),
         offset=np.array([ox, oy]),
     )
