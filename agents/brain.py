@@ -78,7 +78,7 @@ from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
 from agents.trigger import TriggerInput, delta_sigma, make_trigger
 from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
-from protocol.paths import Reference, formation_reference
+from protocol.paths import PathSample, Reference, formation_reference, sample_path
 from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
@@ -221,6 +221,7 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
+        self._path: PathSample | None = None
         self._gains = Gains.from_spec(ctl, scenario.avoidance)
 
     # ------------------------------------------------------------------ shell interface
@@ -390,7 +391,10 @@ class Brain:
         ref = self._refs.get(robot)
         if ref is None:
             assert self._t is not None
-            ref = self._refs[robot] = formation_reference(self.scenario, robot, self._t)
+            if self._path is None:  # the path once per frame, for every robot's reference
+                self._path = sample_path(self.scenario, self._t)
+            ref = formation_reference(self.scenario, robot, self._t, self._path)
+            self._refs[robot] = ref
         return ref
 
     def step(self, frame: SensorFrame) -> Step | None:
@@ -446,6 +450,7 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
+        self._path = None
         if self._t0 is None:
             self._t0 = t
             self._drop_future()

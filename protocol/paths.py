@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from protocol.scenario import PathSpec, Scenario
 
-__all__ = ["Reference", "formation_reference", "path_reference"]
+__all__ = ["PathSample", "Reference", "formation_reference", "path_reference", "sample_path"]
 
 FloatArray = NDArray[np.float64]
 
@@ -141,7 +141,35 @@ def _turn_rate(v: FloatArray, a: FloatArray) -> FloatArray:
     return np.asarray((v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / speed2)
 
 
-def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -> Reference:
+class PathSample(NamedTuple):
+    """The leader's reference at ``t`` and what every robot's offset needs of it.
+
+    ref : the path's :class:`Reference` at ``t``; turn : ``(ψ', ψ'')`` of its heading, or
+    None when the formation does not rotate with the path.
+    """
+
+    ref: Reference
+    turn: tuple[FloatArray, FloatArray] | None
+
+
+def sample_path(scenario: Scenario, t: float | FloatArray) -> PathSample:
+    """The path at ``t`` once, for :func:`formation_reference` of every robot at ``t``."""
+    ref = path_reference(scenario.path, t)
+    if not scenario.formation.rotate_with_path:
+        return PathSample(ref, None)
+    dpsi = _turn_rate(ref.velocity, ref.acceleration)
+    # ψ'' by a central difference of ψ': exact enough for the smooth built-in paths.
+    eps = 1e-3
+    plus = path_reference(scenario.path, np.asarray(t) + eps)
+    minus = path_reference(scenario.path, np.asarray(t) - eps)
+    dpsi_p = _turn_rate(plus.velocity, plus.acceleration)
+    dpsi_m = _turn_rate(minus.velocity, minus.acceleration)
+    return PathSample(ref, (dpsi, (dpsi_p - dpsi_m) / (2 * eps)))
+
+
+def formation_reference(
+    scenario: Scenario, robot: int, t: float | FloatArray, sample: PathSample | None = None
+) -> Reference:
     """Robot ``robot``'s reference: the leader's x_0(t) plus its formation offset x_di.
 
     Parameters
@@ -150,6 +178,9 @@ def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -
     robot : int
         0 is the leader (offset zero).
     t : float or (T,) array [s]
+    sample : PathSample, optional
+        :func:`sample_path` at ``t``, when several robots' references are needed at the
+        same ``t`` (the path is then evaluated once); the result is the same.
 
     Notes
     -----
@@ -158,23 +189,16 @@ def formation_reference(scenario: Scenario, robot: int, t: float | FloatArray) -
     turns with the reference heading ψ(t): x_di(t) = R(ψ) d_i, whose derivatives
     ψ' J R d_i and (ψ'' J - ψ'²) R d_i are added to v and a.
     """
-    ref = path_reference(scenario.path, t)
+    ref, turn = sample_path(scenario, t) if sample is None else sample
     d = np.asarray(scenario.formation.offsets[robot], dtype=np.float64)
-    if not scenario.formation.rotate_with_path:
+    if turn is None:
         return Reference(ref.position + d, ref.velocity, ref.acceleration, ref.heading)
     psi = ref.heading
     c, s = np.cos(psi), np.sin(psi)
     rd = _stack(c * d[0] - s * d[1], s * d[0] + c * d[1])
     jrd = _stack(-rd[..., 1], rd[..., 0])
     v, a = ref.velocity, ref.acceleration
-    dpsi = _turn_rate(v, a)
-    # ψ'' by a central difference of ψ': exact enough for the smooth built-in paths.
-    eps = 1e-3
-    plus = path_reference(scenario.path, np.asarray(t) + eps)
-    minus = path_reference(scenario.path, np.asarray(t) - eps)
-    dpsi_p = _turn_rate(plus.velocity, plus.acceleration)
-    dpsi_m = _turn_rate(minus.velocity, minus.acceleration)
-    ddpsi = (dpsi_p - dpsi_m) / (2 * eps)
+    dpsi, ddpsi = turn
     pos = ref.position + rd
     vel = v + dpsi[..., None] * jrd
     acc = a + ddpsi[..., None] * jrd - (dpsi**2)[..., None] * rd

@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from protocol.paths import formation_reference, path_reference
+from protocol.paths import formation_reference, path_reference, sample_path
 from protocol.scenario import PathSpec, Scenario
 
 PATHS = {
@@ -159,3 +159,29 @@ def test_fixed_formation_reference_is_a_translation() -> None:
         f.position - lead.position, np.broadcast_to([1.0, -2.0], (T.size, 2))
     )
     np.testing.assert_allclose(f.velocity, lead.velocity)
+
+
+@pytest.mark.parametrize("rotate", [False, True])
+def test_one_path_sample_gives_every_robots_reference_exactly(rotate: bool) -> None:
+    """sample_path once per time, then each robot's offset: bit for bit the same reference."""
+    sc = msgspec.convert(
+        {
+            "name": "t",
+            "robots": 3,
+            "path": msgspec.to_builtins(PATHS["figure8"]),
+            "formation": {
+                "offsets": [(0.0, 0.0), (1.0, -2.0), (-0.5, 0.7)],
+                "rotate_with_path": rotate,
+            },
+        },
+        Scenario,
+    )
+    for t in (0.0, 3.7, 41.25):
+        sample = sample_path(sc, t)
+        for robot in range(3):
+            alone, shared = (
+                formation_reference(sc, robot, t),
+                formation_reference(sc, robot, t, sample),
+            )
+            for a, b in zip(alone, shared, strict=True):
+                assert np.array_equal(a, b)
