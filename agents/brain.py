@@ -43,7 +43,6 @@ time").
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -65,7 +64,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.relative import RelativeTrack, held_velocity_sigma, range_rows
+from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     FixWindow,
     Situation,
@@ -222,6 +221,8 @@ class Brain:
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
         self._path: PathSample | None = None
+        #: this frame's robot ranges by ranged robot (grouped once per frame)
+        self._groups: dict[int, list[RobotRange]] | None = None
         self._gains = Gains.from_spec(ctl, scenario.avoidance)
 
     # ------------------------------------------------------------------ shell interface
@@ -397,6 +398,12 @@ class Brain:
             self._refs[robot] = ref
         return ref
 
+    def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
+        """This frame's robot ranges by ranged robot (grouped once for the frame)."""
+        if self._groups is None:
+            self._groups = ranges_by_peer(frame.robot_ranges, self.robot)
+        return self._groups
+
     def step(self, frame: SensorFrame) -> Step | None:
         """Process one sensor frame; return the command and, if the trigger fired, a state.
 
@@ -451,6 +458,7 @@ class Brain:
         self._t, self._frame = t, frame.frame
         self._refs = {}
         self._path = None
+        self._groups = None
         if self._t0 is None:
             self._t0 = t
             self._drop_future()
@@ -469,7 +477,7 @@ class Brain:
 
     def _topology(self, frame: SensorFrame) -> _Topology:
         """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
-        dist = self._distances(frame.robot_ranges)
+        dist = self._distances(frame)
         neighbours, leader = self._peers(frame, frame.t, dist)
         return _Topology(dist, neighbours, leader)
 
@@ -601,7 +609,7 @@ class Brain:
         d2 = sc.trigger.deadband_sigmas**2
         # Each held neighbour once per frame: implied centre, module offsets, variance.
         where: dict[int, tuple[FloatArray, FloatArray, float] | None] = {}
-        near = self._nearest(frame.robot_ranges)
+        near = self._nearest(frame)
         for r in frame.robot_ranges:
             if r.module >= 2 or r.peer_module >= 2 or (near is not None and r.peer not in near):
                 continue
@@ -650,18 +658,22 @@ class Brain:
         own_ref = self._ref(self.robot)
         v_own = self.ekf.velocity
         held = {j: self._fresh(j, frame) for j in range(sc.robots) if j != self.robot}
+        vox, voy = v_own.tolist()
         for j, tr in self.tracks.items():
             st = held.get(j)
             if st is None:
-                tr.predict(np.zeros(2), h, 10.0 * loc.velocity_sigma_m_s)
+                tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
-                v_j = np.asarray(st.v_bar) + self._ref(j).velocity
-                tr.predict(
-                    v_j - v_own, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t)
-                )
+                rvx, rvy = self._ref(j).velocity.tolist()
+                v_rel = (st.v_bar[0] + rvx - vox, st.v_bar[1] + rvy - voy)
+                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
-        for j, ranges in sorted(range_rows(frame.robot_ranges, sc.robots, self.robot).items()):
+        groups = self._by_peer(frame)
+        for j in sorted(k for k in groups if k < sc.robots):
+            ranges = range_row(groups[j])
+            if ranges is None:
+                continue
             track = self.tracks.get(j)
             if track is None:
                 slot = self._ref(j).position - own_ref.position
@@ -701,11 +713,11 @@ class Brain:
         cov = track.P + np.eye(2) * st.sigma_x**2
         self.ekf.update_position(lead.position - track.r, cov)
 
-    def _nearest(self, ranges: list[RobotRange]) -> set[int] | None:
+    def _nearest(self, frame: SensorFrame) -> set[int] | None:
         """The ``control.max_neighbours`` nearest ranged robots (None: no limit)."""
         if not self.scenario.control.max_neighbours:
             return None
-        dist = self._distances(ranges)
+        dist = self._distances(frame)
         ids = sorted(dist)
         keep = nearest_neighbours([dist[j] for j in ids], self.scenario.control.max_neighbours)
         return {ids[k] for k in keep}
@@ -725,7 +737,7 @@ class Brain:
         offs = module_offsets(st.heading, self.scenario.uwb.baseline_m)
         return centre, offs, st.sigma_x**2 * (1.0 + d2 / 4.0)
 
-    def _distances(self, ranges: list[RobotRange]) -> dict[int, float]:
+    def _distances(self, frame: SensorFrame) -> dict[int, float]:
         """Measured centre distance to each ranged robot: the mean of its module ranges.
 
         Notes
@@ -733,11 +745,8 @@ class Brain:
         Section 2 of the paper: four ranges per robot pair; their mean estimates |DC|
         to within O(l0²/d) (the distance of eq. (4) is the well-determined part).
         """
-        acc: dict[int, list[float]] = defaultdict(list)
-        for r in ranges:
-            if r.peer != self.robot and r.peer < self.scenario.robots:
-                acc[r.peer].append(r.range_m)
-        return {j: float(np.mean(v)) for j, v in acc.items()}
+        robots = self.scenario.robots
+        return {j: _mean(g) for j, g in self._by_peer(frame).items() if j < robots}
 
     def _peers(
         self, frame: SensorFrame, t: float, dist: dict[int, float]
@@ -907,10 +916,10 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
-        peers = {r.peer for r in frame.robot_ranges if r.peer != self.robot}
+        groups = self._by_peer(frame)
         q0 = None
-        for j in sorted(peers | set(self._fix_windows)):
-            q = fix_quality(self.fixes.get(j), frame.robot_ranges, j, sc.uwb.sigma_m)
+        for j in sorted(groups.keys() | self._fix_windows.keys()):
+            q = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
             self._fix_windows.setdefault(j, FixWindow(self._fix_frames)).add(q)
             if j == 0:
                 q0 = q
@@ -1019,3 +1028,13 @@ class Brain:
         if mode in _FOLLOWER_LAWS:
             return _FOLLOWER_LAWS[mode].control(ctx)
         return self.law.control(ctx)
+
+
+def _mean(ranges: list[RobotRange]) -> float:
+    """Mean of the ranges' ``range_m``: numpy's mean to the bit (summed in order below 8)."""
+    if len(ranges) >= 8:  # numpy sums 8 and more pairwise
+        return float(np.mean([r.range_m for r in ranges]))
+    total = 0.0
+    for r in ranges:
+        total += r.range_m
+    return total / len(ranges)

@@ -31,7 +31,15 @@ from numpy.typing import ArrayLike, NDArray
 from agents.uwb import RelativeFix
 from protocol.messages import RobotRange
 
-__all__ = ["RelativeTrack", "held_velocity_sigma", "range_matrices", "range_rows", "rotate"]
+__all__ = [
+    "RelativeTrack",
+    "held_velocity_sigma",
+    "range_matrices",
+    "range_row",
+    "range_rows",
+    "ranges_by_peer",
+    "rotate",
+]
 
 #: 1-σ of a robot's unannounced acceleration [m/s²]: how fast a held velocity goes stale
 HELD_ACCEL_SIGMA = 0.01
@@ -56,22 +64,45 @@ def held_velocity_sigma(sigma: float, age: float) -> float:
     return sigma + HELD_ACCEL_SIGMA * max(age, 0.0)
 
 
-def range_rows(ranges: list[RobotRange], robots: int, own: int) -> dict[int, list[float]]:
-    """:func:`range_matrices` as plain lists: ``[A→A', A→B', B→A', B→B']`` per robot.
+def ranges_by_peer(ranges: list[RobotRange], own: int) -> dict[int, list[RobotRange]]:
+    """This frame's robot ranges grouped by the ranged robot, in order of appearance.
 
-    The per-frame form (for :func:`agents.uwb.relative_fix_ranges`); the same ranges, the
-    same NaN where not measured or flagged NLOS.
+    An echo of the own modules (``peer == own``) is left out; nothing else is filtered.
     """
-    out: dict[int, list[float]] = {}
-    nan = math.nan
+    out: dict[int, list[RobotRange]] = {}
     for r in ranges:
-        j = r.peer
-        usable = j != own and j < robots and r.module < 2 and r.peer_module < 2
-        if usable and math.isfinite(r.range_m) and not r.nlos:
-            row = out.get(j)
+        if r.peer != own:
+            group = out.get(r.peer)
+            if group is None:
+                out[r.peer] = [r]
+            else:
+                group.append(r)
+    return out
+
+
+def range_row(group: list[RobotRange]) -> list[float] | None:
+    """One robot's usable module ranges ``[A→A', A→B', B→A', B→B']`` [m], NaN where missing.
+
+    ``group`` holds that robot's ranges (:func:`ranges_by_peer`); a range that is not
+    finite, flagged NLOS or from a module >= 2 is not usable; None if none is.
+    """
+    row: list[float] | None = None
+    for r in group:
+        if r.module < 2 and r.peer_module < 2 and math.isfinite(r.range_m) and not r.nlos:
             if row is None:
-                row = out[j] = [nan, nan, nan, nan]
+                row = [math.nan, math.nan, math.nan, math.nan]
             row[2 * r.module + r.peer_module] = r.range_m
+    return row
+
+
+def range_rows(ranges: list[RobotRange], robots: int, own: int) -> dict[int, list[float]]:
+    """:func:`range_matrices` as plain lists (:func:`range_row`) per robot: the same
+    ranges, the same NaN where not measured or flagged NLOS."""
+    out: dict[int, list[float]] = {}
+    for j, group in ranges_by_peer(ranges, own).items():
+        row = range_row(group) if j < robots else None
+        if row is not None:
+            out[j] = row
     return out
 
 
