@@ -69,8 +69,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -345,8 +346,7 @@ def multilaterate(
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class RelativeFix:
+class RelativeFix(msgspec.Struct, frozen=True):
     """One frame's fix of a neighbour's centre in the observer's body frame.
 
     Attributes
@@ -397,9 +397,9 @@ class RelativeFix:
     mirror_ambiguous: bool = False
     clamped: bool = False
     inconsistency: float = 0.0
-    measured: FloatArray = field(default_factory=lambda: np.zeros(2))
-    measured_cov: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
-    offset: FloatArray = field(default_factory=lambda: np.zeros(2))
+    measured: FloatArray = msgspec.field(default_factory=lambda: np.zeros(2))
+    measured_cov: FloatArray = msgspec.field(default_factory=lambda: np.zeros((2, 2)))
+    offset: FloatArray = msgspec.field(default_factory=lambda: np.zeros(2))
 
 
 def _module_fix(a: float, b: float, l0: float) -> tuple[float, float, float]:
@@ -410,14 +410,18 @@ def _module_fix(a: float, b: float, l0: float) -> tuple[float, float, float]:
     triangle inequality put C on the baseline's line (``|x| = 0``). The tests check it
     against ``relative_position_checked`` of tests/agents/paper_equations.py.
     """
-    negative = max(-a, 0.0) + max(-b, 0.0)
-    a, b = max(a, 0.0), max(b, 0.0)
-    worst = max(0.0, l0 - a - b, abs(a - b) - l0)
+    # Python's max(u, v) is `v if v > u else u`: written out (this runs per module per
+    # neighbour per frame), the same values to the bit, NaN and -0.0 included.
+    negative = (0.0 if -a < 0.0 else -a) + (0.0 if -b < 0.0 else -b)
+    a, b = (0.0 if a < 0.0 else a), (0.0 if b < 0.0 else b)
+    short, long = l0 - a - b, abs(a - b) - l0
+    worst = short if short > 0.0 else 0.0
+    worst = long if long > worst else worst
     y = (b * b - a * a) / (2.0 * l0)
     if worst > _ROUNDING * (l0 + a + b) or negative > 0.0:
         return 0.0, y, worst + negative
     x2 = 0.5 * (a * a + b * b) - 0.25 * l0 * l0 - y * y
-    return math.sqrt(max(x2, 0.0)), y, worst
+    return math.sqrt(0.0 if x2 < 0.0 else x2), y, worst
 
 
 def _module_var_x(a: float, b: float, y: float, x: float, l0: float, sigma: float) -> float:
@@ -430,8 +434,11 @@ def _module_var_x(a: float, b: float, y: float, x: float, l0: float, sigma: floa
     u = y - 0.5 * l0
     ga, gb = a + u * a / l0, -u * b / l0  # d(x²/2)/da, d(x²/2)/db
     g2 = ga * ga + gb * gb
-    xe = max(abs(x), math.sqrt(2.0 * sigma * math.sqrt(g2)), 1.0e-9)
-    return max(sigma * sigma * g2 / (xe * xe), 1.0e-12)
+    xe, floor = abs(x), math.sqrt(2.0 * sigma * math.sqrt(g2))
+    xe = floor if floor > xe else xe  # max(|x|, floor, 1e-9), as in _module_fix
+    xe = 1.0e-9 if xe < 1.0e-9 else xe
+    var = sigma * sigma * g2 / (xe * xe)
+    return 1.0e-12 if var < 1.0e-12 else var
 
 
 def _measure(
@@ -448,13 +455,15 @@ def _measure(
     its entries ``(ρρ, ρy, yy)``.
     """
     k = len(pairs)
-    sq = sum(a * a + b * b for a, b in pairs)
-    diff = sum(b * b - a * a for a, b in pairs)
+    (a, b), *more = pairs
+    sq, diff = a * a + b * b, b * b - a * a
+    for a, b in more:
+        sq, diff = sq + (a * a + b * b), diff + (b * b - a * a)
     rho2 = sq / (2 * k) - 0.25 * l0 * l0 - sigma * sigma - (0.25 * lp * lp if k == 2 else 0.0)
     lat = diff / (2 * k * l0)
-    rho = math.sqrt(max(rho2, 0.0))
+    rho = math.sqrt(0.0 if rho2 < 0.0 else rho2)  # max(., 0), as in _module_fix
     # dρ/dr = r / (2 k ρ); dy/da = -a / (k l0), dy/db = b / (k l0).
-    cd = 1.0 / (2 * k * max(rho, 1.0e-9))
+    cd = 1.0 / (2 * k * (1.0e-9 if rho < 1.0e-9 else rho))
     cl = 1.0 / (k * l0)
     s2 = sigma * sigma
     return rho, lat, s2 * (sq * cd * cd), s2 * (diff * cd * cl), s2 * (sq * cl * cl)
@@ -566,41 +575,57 @@ def relative_fix_ranges(
     overhead would cost more than the arithmetic.
     """
     lp = l0 if peer_l0 is None else peer_l0
+    aa, ab, ba, bb = ranges
     isfinite = math.isfinite
-    usable = [n for n in (0, 1) if isfinite(ranges[n]) and isfinite(ranges[2 + n])]
-    if not usable or (len(usable) == 1 and peer_heading is None):
+    use0, use1 = isfinite(aa) and isfinite(ba), isfinite(ab) and isfinite(bb)
+    usable: tuple[int, ...]
+    if use0 and use1:
+        usable, pairs = (0, 1), [(aa, ba), (ab, bb)]
+    elif use0 and peer_heading is not None:
+        usable, pairs = (0,), [(aa, ba)]
+    elif use1 and peer_heading is not None:
+        usable, pairs = (1,), [(ab, bb)]
+    else:
         return None
-    pairs = [(float(ranges[n]), float(ranges[2 + n])) for n in usable]
-    mods = [_module_fix(a, b, l0) for a, b in pairs]
-    xs = [m[0] for m in mods]
-    var_x = [
-        _module_var_x(a, b, m[1], m[0], l0, sigma) for (a, b), m in zip(pairs, mods, strict=True)
-    ]
+    s2 = sigma * sigma
+    mods = []  # per ranged module n: (n, |x|, var(|x|) + σ², inconsistency)
+    for n, (a, b) in zip(usable, pairs, strict=True):
+        x, y, bad = _module_fix(a, b, l0)
+        mods.append((n, x, _module_var_x(a, b, y, x, l0, sigma) + s2, bad))
     rho, lat, m00, m01, m11 = _measure(pairs, l0, lp, sigma)
     ax = ay = 0.0
     if peer_heading is not None:
         ax, ay = -math.sin(peer_heading) * lp, math.cos(peer_heading) * lp
     # The neighbour's module n sits at its centre + (1/2 - n) along (A: +, B: -).
     ox, oy = ((0.5 - usable[0]) * ax, (0.5 - usable[0]) * ay) if len(usable) == 1 else (0.0, 0.0)
-    lat_c = min(max(lat, -rho), rho)  # noise may put |y| beyond ρ: the point on the line
-    x_abs = math.sqrt(max(rho * rho - lat_c * lat_c, 0.0))
+    # Python's min/max written out (see _module_fix): lat_c = min(max(lat, -ρ), ρ), since
+    # noise may put |y| beyond ρ: the point on the line.
+    lat_c = -rho if -rho > lat else lat
+    lat_c = rho if rho < lat_c else lat_c
+    x2 = rho * rho - lat_c * lat_c
+    x_abs = math.sqrt(0.0 if x2 < 0.0 else x2)
+    prior_var = prior_sigma * prior_sigma
+    prior_var = 1.0e-12 if prior_var < 1.0e-12 else prior_var
     scores = []
     for sign in (1.0, -1.0):
         cx, cy = sign * x_abs - ox, lat_c - oy
         score = 0.0
         if peer_heading is not None:
-            for k, n in enumerate(usable):
-                miss = abs(cx + (0.5 - n) * ax) - xs[k]
-                score += 0.5 * miss * miss / (var_x[k] + sigma * sigma)
+            for n, x, var, _ in mods:
+                miss = abs(cx + (0.5 - n) * ax) - x
+                score += 0.5 * miss * miss / var
         if prior is not None:
             gap2 = (cx - prior[0]) ** 2 + (cy - prior[1]) ** 2
-            score += 0.5 * gap2 / max(prior_sigma * prior_sigma, 1.0e-12)
+            score += 0.5 * gap2 / prior_var
         scores.append(score)
     sign = 1.0 if scores[0] <= scores[1] else -1.0
     px, py = sign * x_abs - ox, lat_c - oy
     # (x, y) of the measured point from (ρ, y): x = ±sqrt(ρ² - y²), floored near the line.
-    spread = 2.0 * math.sqrt(max(rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11, 0.0))
-    xe = max(x_abs, math.sqrt(0.5 * spread), 1.0e-9)
+    v = rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11
+    spread = 2.0 * math.sqrt(0.0 if v < 0.0 else v)
+    floor = math.sqrt(0.5 * spread)
+    xe = floor if floor > x_abs else x_abs
+    xe = 1.0e-9 if xe < 1.0e-9 else xe
     # cov = T M Tᵀ with T = [[t0, t1], [0, 1]] the Jacobian of (x, y) in (ρ, y).
     t0, t1 = sign * rho / xe, -sign * lat_c / xe
     c00 = (t0 * m00 + t1 * m01) * t0 + (t0 * m01 + t1 * m11) * t1
@@ -610,17 +635,19 @@ def relative_fix_ranges(
     ux, uy = math.cos(bearing), math.sin(bearing)
     radial_var = m00 if len(usable) == 2 else _quadratic(ux, uy, c00, c01, c01, m11)
     across_var = _quadratic(-uy, ux, c00, c01, c01, m11)
+    worst = mods[0][3] if len(mods) == 1 else max(mods[0][3], mods[1][3])
     return RelativeFix(
         position=np.array([px, py]),
         cov=np.array([[c00, c01], [c01, m11]]),
         distance=dist,
         bearing=bearing,
-        distance_sigma=math.sqrt(max(radial_var, 0.0)),
-        bearing_sigma=math.sqrt(max(across_var, 0.0)) / max(dist, 1.0e-9),
+        distance_sigma=math.sqrt(0.0 if radial_var < 0.0 else radial_var),
+        bearing_sigma=math.sqrt(0.0 if across_var < 0.0 else across_var)
+        / (1.0e-9 if dist < 1.0e-9 else dist),
         ranges_used=2 * len(usable),
         mirror_ambiguous=abs(scores[0] - scores[1]) < 1.0,
-        clamped=any(m[0] == 0.0 and m[2] > 0.0 for m in mods),
-        inconsistency=max(m[2] for m in mods),
+        clamped=any(x == 0.0 and bad > 0.0 for _, x, _, bad in mods),
+        inconsistency=worst,
         measured=np.array([rho, lat]),
         measured_cov=np.array([[m00, m01], [m01, m11]]),
         offset=np.array([ox, oy]),
