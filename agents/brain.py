@@ -43,8 +43,9 @@ time").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -790,7 +791,7 @@ class Brain:
                 leader = self._shrunk(self._peer(st, 0.0, d, relative=False), st.sigma_x)
                 if self._tracked(0):
                     # Relative mode: its position from the own fixes, not its broadcast.
-                    leader = replace(leader, x_bar=self._peer(st, 0.0, d).x_bar)
+                    leader = msgspec.structs.replace(leader, x_bar=self._peer(st, 0.0, d).x_bar)
             elif d <= ctl.comm_range_m:
                 cands.append((j, st, d))
         cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
@@ -920,7 +921,10 @@ class Brain:
         q0 = None
         for j in sorted(groups.keys() | self._fix_windows.keys()):
             q = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
-            self._fix_windows.setdefault(j, FixWindow(self._fix_frames)).add(q)
+            window = self._fix_windows.get(j)
+            if window is None:
+                window = self._fix_windows[j] = FixWindow(self._fix_frames)
+            window.add(q)
             if j == 0:
                 q0 = q
         if q0 is not None and q0.ranges > 0:

@@ -332,9 +332,9 @@ def test_step_evaluates_each_reference_once_per_frame(
     calls: list[int] = []
     real = agents.brain.formation_reference
 
-    def counting(sc: Scenario, robot: int, t: float) -> Any:
+    def counting(sc: Scenario, robot: int, t: float, sample: Any = None) -> Any:
         calls.append(robot)
-        return real(sc, robot, t)
+        return real(sc, robot, t, sample)
 
     sig = {"n": 0}
     real_sigma = RangeEkf.sigma_position
