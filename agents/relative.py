@@ -36,7 +36,6 @@ __all__ = [
     "held_velocity_sigma",
     "range_matrices",
     "range_row",
-    "range_rows",
     "ranges_by_peer",
     "rotate",
 ]
@@ -95,17 +94,6 @@ def range_row(group: list[RobotRange]) -> list[float] | None:
     return row
 
 
-def range_rows(ranges: list[RobotRange], robots: int, own: int) -> dict[int, list[float]]:
-    """:func:`range_matrices` as plain lists (:func:`range_row`) per robot: the same
-    ranges, the same NaN where not measured or flagged NLOS."""
-    out: dict[int, list[float]] = {}
-    for j, group in ranges_by_peer(ranges, own).items():
-        row = range_row(group) if j < robots else None
-        if row is not None:
-            out[j] = row
-    return out
-
-
 def range_matrices(ranges: list[RobotRange], robots: int, own: int) -> dict[int, FloatArray]:
     """This frame's module-to-module ranges per ranged robot.
 
@@ -127,10 +115,12 @@ def range_matrices(ranges: list[RobotRange], robots: int, own: int) -> dict[int,
     -----
     Section 2 of the paper: the four ranges between two robots' modules A, B.
     """
-    return {
-        j: np.array(row, dtype=np.float64).reshape(2, 2)
-        for j, row in range_rows(ranges, robots, own).items()
-    }
+    out: dict[int, FloatArray] = {}
+    for j, group in ranges_by_peer(ranges, own).items():
+        row = range_row(group) if j < robots else None
+        if row is not None:
+            out[j] = np.array(row, dtype=np.float64).reshape(2, 2)
+    return out
 
 
 class RelativeTrack:
