@@ -43,9 +43,9 @@ time").
 from __future__ import annotations
 
 import math
-from collections import defaultdict
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -65,7 +65,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.relative import RelativeTrack, held_velocity_sigma, range_matrices, rotate
+from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     FixWindow,
     Situation,
@@ -76,9 +76,9 @@ from agents.supervisor import (
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
 from agents.trigger import TriggerInput, delta_sigma, make_trigger
-from agents.uwb import RelativeFix, relative_fix
+from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
-from protocol.paths import Reference, formation_reference
+from protocol.paths import PathSample, Reference, formation_reference, sample_path
 from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
@@ -170,18 +170,14 @@ class Brain:
     Raises
     ------
     ValueError
-        A robot id outside the scenario, or a delay τ > h.
+        A robot id outside the scenario (the scenario itself was validated at load,
+        e.g. eq. (11)'s 0 <= τ <= h).
     """
 
     def __init__(self, scenario: Scenario, robot: int) -> None:
         if not 0 <= robot < scenario.robots:
             raise ValueError(f"robot id {robot} is outside 0..{scenario.robots - 1}")
         ctl = scenario.control
-        if ctl.delay_s > scenario.period_s + 1e-12:
-            raise ValueError(
-                f"control.delay_s = {ctl.delay_s} s exceeds the frame period h = "
-                f"{scenario.period_s} s (eq. (11) needs 0 <= τ <= h)"
-            )
         self.scenario = scenario
         self.robot = robot
         self.trigger = make_trigger(scenario.trigger)
@@ -225,6 +221,9 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
+        self._path: PathSample | None = None
+        #: this frame's robot ranges by ranged robot (grouped once per frame)
+        self._groups: dict[int, list[RobotRange]] | None = None
         self._gains = Gains.from_spec(ctl, scenario.avoidance)
 
     # ------------------------------------------------------------------ shell interface
@@ -394,8 +393,17 @@ class Brain:
         ref = self._refs.get(robot)
         if ref is None:
             assert self._t is not None
-            ref = self._refs[robot] = formation_reference(self.scenario, robot, self._t)
+            if self._path is None:  # the path once per frame, for every robot's reference
+                self._path = sample_path(self.scenario, self._t)
+            ref = formation_reference(self.scenario, robot, self._t, self._path)
+            self._refs[robot] = ref
         return ref
+
+    def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
+        """This frame's robot ranges by ranged robot (grouped once for the frame)."""
+        if self._groups is None:
+            self._groups = ranges_by_peer(frame.robot_ranges, self.robot)
+        return self._groups
 
     def step(self, frame: SensorFrame) -> Step | None:
         """Process one sensor frame; return the command and, if the trigger fired, a state.
@@ -450,6 +458,8 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
+        self._path = None
+        self._groups = None
         if self._t0 is None:
             self._t0 = t
             self._drop_future()
@@ -468,7 +478,7 @@ class Brain:
 
     def _topology(self, frame: SensorFrame) -> _Topology:
         """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
-        dist = self._distances(frame.robot_ranges)
+        dist = self._distances(frame)
         neighbours, leader = self._peers(frame, frame.t, dist)
         return _Topology(dist, neighbours, leader)
 
@@ -600,7 +610,7 @@ class Brain:
         d2 = sc.trigger.deadband_sigmas**2
         # Each held neighbour once per frame: implied centre, module offsets, variance.
         where: dict[int, tuple[FloatArray, FloatArray, float] | None] = {}
-        near = self._nearest(frame.robot_ranges)
+        near = self._nearest(frame)
         for r in frame.robot_ranges:
             if r.module >= 2 or r.peer_module >= 2 or (near is not None and r.peer not in near):
                 continue
@@ -649,18 +659,22 @@ class Brain:
         own_ref = self._ref(self.robot)
         v_own = self.ekf.velocity
         held = {j: self._fresh(j, frame) for j in range(sc.robots) if j != self.robot}
+        vox, voy = v_own.tolist()
         for j, tr in self.tracks.items():
             st = held.get(j)
             if st is None:
-                tr.predict(np.zeros(2), h, 10.0 * loc.velocity_sigma_m_s)
+                tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
-                v_j = np.asarray(st.v_bar) + self._ref(j).velocity
-                tr.predict(
-                    v_j - v_own, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t)
-                )
+                rvx, rvy = self._ref(j).velocity.tolist()
+                v_rel = (st.v_bar[0] + rvx - vox, st.v_bar[1] + rvy - voy)
+                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
-        for j, ranges in sorted(range_matrices(frame.robot_ranges, sc.robots, self.robot).items()):
+        groups = self._by_peer(frame)
+        for j in sorted(k for k in groups if k < sc.robots):
+            ranges = range_row(groups[j])
+            if ranges is None:
+                continue
             track = self.tracks.get(j)
             if track is None:
                 slot = self._ref(j).position - own_ref.position
@@ -668,11 +682,11 @@ class Brain:
                     slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas
                 )
             st = held.get(j)
-            fix = relative_fix(
+            fix = relative_fix_ranges(
                 ranges,
                 sc.uwb.baseline_m,
                 max(sc.uwb.sigma_m, 1e-3),
-                prior=rotate(track.r, -frame.heading),
+                prior=track.in_body(frame.heading),
                 prior_sigma=track.sigma_position,
                 peer_heading=None if st is None else st.heading - frame.heading,
             )
@@ -700,11 +714,11 @@ class Brain:
         cov = track.P + np.eye(2) * st.sigma_x**2
         self.ekf.update_position(lead.position - track.r, cov)
 
-    def _nearest(self, ranges: list[RobotRange]) -> set[int] | None:
+    def _nearest(self, frame: SensorFrame) -> set[int] | None:
         """The ``control.max_neighbours`` nearest ranged robots (None: no limit)."""
         if not self.scenario.control.max_neighbours:
             return None
-        dist = self._distances(ranges)
+        dist = self._distances(frame)
         ids = sorted(dist)
         keep = nearest_neighbours([dist[j] for j in ids], self.scenario.control.max_neighbours)
         return {ids[k] for k in keep}
@@ -724,7 +738,7 @@ class Brain:
         offs = module_offsets(st.heading, self.scenario.uwb.baseline_m)
         return centre, offs, st.sigma_x**2 * (1.0 + d2 / 4.0)
 
-    def _distances(self, ranges: list[RobotRange]) -> dict[int, float]:
+    def _distances(self, frame: SensorFrame) -> dict[int, float]:
         """Measured centre distance to each ranged robot: the mean of its module ranges.
 
         Notes
@@ -732,11 +746,8 @@ class Brain:
         Section 2 of the paper: four ranges per robot pair; their mean estimates |DC|
         to within O(l0²/d) (the distance of eq. (4) is the well-determined part).
         """
-        acc: dict[int, list[float]] = defaultdict(list)
-        for r in ranges:
-            if r.peer != self.robot and r.peer < self.scenario.robots:
-                acc[r.peer].append(r.range_m)
-        return {j: float(np.mean(v)) for j, v in acc.items()}
+        robots = self.scenario.robots
+        return {j: _mean(g) for j, g in self._by_peer(frame).items() if j < robots}
 
     def _peers(
         self, frame: SensorFrame, t: float, dist: dict[int, float]
@@ -780,7 +791,7 @@ class Brain:
                 leader = self._shrunk(self._peer(st, 0.0, d, relative=False), st.sigma_x)
                 if self._tracked(0):
                     # Relative mode: its position from the own fixes, not its broadcast.
-                    leader = replace(leader, x_bar=self._peer(st, 0.0, d).x_bar)
+                    leader = msgspec.structs.replace(leader, x_bar=self._peer(st, 0.0, d).x_bar)
             elif d <= ctl.comm_range_m:
                 cands.append((j, st, d))
         cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
@@ -906,14 +917,14 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
-        by_peer: dict[int, list[RobotRange]] = defaultdict(list)
-        for r in frame.robot_ranges:
-            if r.peer != self.robot:
-                by_peer[r.peer].append(r)
+        groups = self._by_peer(frame)
         q0 = None
-        for j in sorted(by_peer.keys() | self._fix_windows.keys()):
-            q = fix_quality(self.fixes.get(j), by_peer.get(j, []), j, sc.uwb.sigma_m)
-            self._fix_windows.setdefault(j, FixWindow(self._fix_frames)).add(q)
+        for j in sorted(groups.keys() | self._fix_windows.keys()):
+            q = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+            window = self._fix_windows.get(j)
+            if window is None:
+                window = self._fix_windows[j] = FixWindow(self._fix_frames)
+            window.add(q)
             if j == 0:
                 q0 = q
         if q0 is not None and q0.ranges > 0:
@@ -1021,3 +1032,13 @@ class Brain:
         if mode in _FOLLOWER_LAWS:
             return _FOLLOWER_LAWS[mode].control(ctx)
         return self.law.control(ctx)
+
+
+def _mean(ranges: list[RobotRange]) -> float:
+    """Mean of the ranges' ``range_m``: numpy's mean to the bit (summed in order below 8)."""
+    if len(ranges) >= 8:  # numpy sums 8 and more pairwise
+        return float(np.mean([r.range_m for r in ranges]))
+    total = 0.0
+    for r in ranges:
+        total += r.range_m
+    return total / len(ranges)
