@@ -8,6 +8,7 @@ import logging
 import sys
 
 from protocol.bus import Bus
+from protocol.handshake import Refused
 from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
 from protocol.scenario import ScenarioError, load_scenario
@@ -79,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     keys = Keys(args.swarm_id)
 
     async def serve(bus: Bus) -> int:
-        await run_agents(bus, scenario, keys, ids)
+        try:
+            await run_agents(bus, scenario, keys, ids)
+        except Refused as exc:
+            print(f"error: agent {label}: {exc}", file=sys.stderr)
+            return 2
         # put() only queues: a process hosting many robots sends their final statuses in
         # one burst just before it closes its session, and the tail of a 63-robot burst
         # was lost at 1000 robots. Give the transmit queue time in proportion.

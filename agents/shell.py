@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from agents.brain import Brain
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
+from protocol.handshake import Refused, digest_mismatch
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentMessage, AgentStatus, SensorFrame, SimEvent, StateBroadcast
 from protocol.scenario import Scenario
@@ -77,6 +78,19 @@ class _Hosted:
         return _status(self.brain, frame, t, dropped, final)
 
 
+async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:
+    """Refuse (:class:`Refused`) if an agent of one of ``robots`` is alive already."""
+    alive = {robot_of(k) for k in await bus.alive_tokens(keys.alive())}
+    taken = sorted(r for r in robots if r in alive)
+    if taken:
+        ids = ", ".join(map(str, taken))
+        raise Refused(
+            f"robot {ids} {'is' if len(taken) == 1 else 'are'} already running in swarm "
+            f"{keys.swarm_id!r} (a liveliness token is alive): stop that agent first, or "
+            "give this one another --id"
+        )
+
+
 async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> AgentStatus:
     """Run robot ``robot`` until the sim ends the run (or disappears)."""
     return (await run_agents(bus, scenario, keys, [robot]))[0]
@@ -109,6 +123,12 @@ async def run_agents(
     )
     peers = bus.watch_liveliness(keys.alive())
     sim_alive = bus.watch_liveliness(keys.sim_alive)
+    try:
+        await _refuse_duplicates(bus, keys, robots)
+    except BaseException:
+        for s in (sub, peers, sim_alive):
+            s.close()
+        raise
     # The tokens last: the sim starts only when every agent's subscriptions are in place.
     tokens = [bus.declare_token(keys.alive(r)) for r in robots]
     label = f"robot {robots[0]}" if len(robots) == 1 else f"robots {robots[0]}..{robots[-1]}"
@@ -213,6 +233,10 @@ async def run_agents(
                             target.rejected += 1  # another robot's frame on this robot's key
                         else:
                             take_frame(target, msg)
+                    case SimEvent(kind="start"):
+                        why = digest_mismatch(scenario, msg.scenario, msg.digest)
+                        if why is not None:
+                            raise Refused(why)
                     case SimEvent(kind="end"):
                         return finals(msg.frame, msg.t)
                     case _:

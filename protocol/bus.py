@@ -26,6 +26,7 @@ __all__ = [
     "BusError",
     "Inbox",
     "LivelinessEvent",
+    "Request",
     "Sample",
     "Subscription",
     "Token",
@@ -52,6 +53,19 @@ class LivelinessEvent:
 
     key: str
     alive: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Request:
+    """A request (a zenoh query with a payload) to a served key; answer it with ``reply``.
+
+    ``reply`` may be called once, from the event loop, after the request was handled: the
+    requester's acknowledgement means "consumed", not merely "arrived".
+    """
+
+    key: str
+    payload: bytes
+    reply: Callable[[bytes], None]
 
 
 class Inbox(Generic[T]):
@@ -208,6 +222,22 @@ class Bus(ABC):
     @abstractmethod
     def watch_liveliness(self, expr: str) -> Subscription[LivelinessEvent]:
         """Tokens matching ``expr``: the ones alive now first, then appear/disappear events."""
+
+    @abstractmethod
+    async def alive_tokens(self, expr: str, timeout: float = 2.0) -> list[str]:
+        """The keys of the liveliness tokens matching ``expr`` alive now (a query).
+
+        Used before declaring a token, to refuse a second participant with the same id.
+        """
+
+    @abstractmethod
+    def serve(self, expr: str) -> Subscription[Request]:
+        """Requests sent to keys matching ``expr``, in arrival order (a queryable)."""
+
+    @abstractmethod
+    async def request(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        """Send ``payload`` to whoever serves ``key``; their replies (none if nobody
+        answered within ``timeout`` [s]). An acknowledged put."""
 
     @abstractmethod
     async def close(self) -> None:

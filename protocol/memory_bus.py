@@ -8,9 +8,19 @@ in publication order, with the same key-expression semantics as zenoh
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
+from protocol.bus import (
+    Bus,
+    BusError,
+    Inbox,
+    LivelinessEvent,
+    Request,
+    Sample,
+    Subscription,
+    Token,
+)
 from protocol.keys import intersects
 
 __all__ = ["MemoryBus", "MemoryHub"]
@@ -29,12 +39,19 @@ class _Watch:
 
 
 @dataclass
+class _Server:
+    expr: str
+    inbox: Inbox[Request]
+
+
+@dataclass
 class MemoryHub:
     """The shared medium: routes, tokens, and per-key traffic counters."""
 
     routes: list[_Route] = field(default_factory=list)
     watches: list[_Watch] = field(default_factory=list)
     tokens: dict[str, int] = field(default_factory=dict)
+    servers: list[_Server] = field(default_factory=list)
     #: concrete key -> the routes it reaches; cleared whenever the routes change
     _fanout: dict[str, list[_Route]] = field(default_factory=dict)
 
@@ -91,6 +108,7 @@ class MemoryBus(Bus):
         self._routes: list[_Route] = []
         self._watches: list[_Watch] = []
         self._tokens: set[_MemoryToken] = set()
+        self._servers: list[_Server] = []
         self._closed = False
 
     def _check(self) -> None:
@@ -132,9 +150,45 @@ class MemoryBus(Bus):
 
         return Subscription(watch.inbox, undeclare)
 
+    async def alive_tokens(self, expr: str, timeout: float = 2.0) -> list[str]:
+        self._check()
+        return [k for k in sorted(self._hub.tokens) if intersects(expr, k)]
+
+    def serve(self, expr: str) -> Subscription[Request]:
+        self._check()
+        server = _Server(expr, Inbox(asyncio.get_running_loop()))
+        self._hub.servers.append(server)
+        self._servers.append(server)
+
+        def undeclare() -> None:
+            if server in self._hub.servers:
+                self._hub.servers.remove(server)
+
+        return Subscription(server.inbox, undeclare)
+
+    async def request(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        self._check()
+        loop = asyncio.get_running_loop()
+        answers: list[asyncio.Future[bytes]] = []
+        for server in self._hub.servers:
+            if intersects(server.expr, key) and not server.inbox.closed:
+                fut: asyncio.Future[bytes] = loop.create_future()
+                answers.append(fut)
+                server.inbox.push(Request(key, bytes(payload), _resolver(fut)))
+        if not answers:
+            return []
+        done, pending = await asyncio.wait(answers, timeout=timeout)
+        for fut in pending:
+            fut.cancel()
+        return [f.result() for f in answers if f in done]
+
     async def close(self) -> None:
         if self._closed:
             return
+        for server in self._servers:
+            server.inbox.close()
+            if server in self._hub.servers:
+                self._hub.servers.remove(server)
         for tok in list(self._tokens):
             tok.undeclare()
         for r in self._routes:
@@ -145,3 +199,11 @@ class MemoryBus(Bus):
             if w in self._hub.watches:
                 self._hub.watches.remove(w)
         self._closed = True
+
+
+def _resolver(fut: asyncio.Future[bytes]) -> Callable[[bytes], None]:
+    def reply(payload: bytes) -> None:
+        if not fut.done():
+            fut.set_result(bytes(payload))
+
+    return reply

@@ -145,6 +145,10 @@ class SimEvent(_Wire, frozen=True, tag="sim"):
     t: Time
     robot: RobotId | None = None  #: for "lost"
     frames: Count = 0  #: total frames of the run (known at "start")
+    #: at "start": the sim's scenario name and digest (protocol.handshake.scenario_digest);
+    #: a process whose own scenario has another digest refuses to run with this sim
+    scenario: Annotated[str, msgspec.Meta(max_length=128)] = ""
+    digest: Annotated[str, msgspec.Meta(max_length=64)] = ""
 
 
 class SimReport(_Wire, frozen=True, tag="simreport"):

@@ -129,6 +129,17 @@ async def _watch_parent(parent: int | None) -> None:
         await asyncio.sleep(0.5)
 
 
+async def _cancel_surely(work: asyncio.Task[Any]) -> None:
+    """Cancel ``work`` and wait for it, cancelling again while it runs: on Python 3.11 an
+    ``asyncio.wait_for`` whose inner wait completes in the same loop turn as the cancel
+    swallows it (measured: a lockstep sim ignored SIGINT until it was SIGKILLed)."""
+    while not work.done():
+        work.cancel()
+        await asyncio.wait({work}, timeout=0.1)
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        work.result()
+
+
 async def _serve(
     open_bus: Callable[[], Awaitable[Bus]], main: Callable[[Bus], Coroutine[Any, Any, int]]
 ) -> int:
@@ -138,6 +149,10 @@ async def _serve(
     stop: dict[str, str] = {}
 
     def on_signal(name: str) -> None:
+        # Ctrl-C reaches every process of the group, and the launcher then sends SIGTERM:
+        # a second cancel would interrupt the bus's close and print a traceback.
+        if stop:
+            return
         stop["why"] = name
         task.cancel()
 
@@ -158,10 +173,8 @@ async def _serve(
         return EXIT_INTERRUPTED if stop else 1
     finally:
         parent.cancel()
-        if work is not None and not work.done():
-            work.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await work
+        if work is not None:
+            await _cancel_surely(work)
         if bus is not None:
             await bus.close()
 

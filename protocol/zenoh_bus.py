@@ -21,7 +21,16 @@ from typing import Any
 
 import zenoh
 
-from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
+from protocol.bus import (
+    Bus,
+    BusError,
+    Inbox,
+    LivelinessEvent,
+    Request,
+    Sample,
+    Subscription,
+    Token,
+)
 
 __all__ = ["CLOSE_LINGER_S", "ZenohBus", "free_endpoint", "make_config"]
 
@@ -252,6 +261,59 @@ class ZenohBus(Bus):
             raise BusError(f"liveliness subscription {expr} failed: {exc}") from exc
         self._subscribers.append(sub)
         return Subscription(inbox, lambda: self._undeclare(sub))
+
+    async def alive_tokens(self, expr: str, timeout: float = 2.0) -> list[str]:
+        self._check()
+        session = self._session
+
+        def query() -> list[str]:
+            return [
+                str(r.ok.key_expr)
+                for r in session.liveliness().get(expr, timeout=timeout)
+                if r.ok is not None
+            ]
+
+        try:
+            return await asyncio.to_thread(query)
+        except zenoh.ZError as exc:
+            raise BusError(f"liveliness query {expr} failed: {exc}") from exc
+
+    def serve(self, expr: str) -> Subscription[Request]:
+        self._check()
+        inbox: Inbox[Request] = self._inbox(4096)
+
+        def on_query(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+            def reply(data: bytes) -> None:
+                # The query is finalised (the requester's get completes) once dropped.
+                with contextlib.suppress(zenoh.ZError):
+                    query.reply(query.key_expr, data)
+                    query.drop()
+
+            inbox.push(Request(str(query.key_expr), payload, reply))
+
+        try:
+            queryable = self._session.declare_queryable(expr, on_query)
+        except zenoh.ZError as exc:
+            raise BusError(f"queryable {expr} failed: {exc}") from exc
+        self._subscribers.append(queryable)
+        return Subscription(inbox, lambda: self._undeclare(queryable))
+
+    async def request(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        self._check()
+        session = self._session
+
+        def query() -> list[bytes]:
+            replies = session.get(
+                key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL
+            )
+            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+        try:
+            return await asyncio.to_thread(query)
+        except zenoh.ZError as exc:
+            raise BusError(f"request to {key} failed: {exc}") from exc
 
     async def close(self) -> None:
         if self._closed:

@@ -25,6 +25,7 @@ import numpy as np
 
 from protocol.bus import Bus, LivelinessEvent, Subscription
 from protocol.codec import TypedSubscription, encode
+from protocol.handshake import scenario_digest
 from protocol.keys import Keys, robot_of
 from protocol.messages import (
     AnchorRange,
@@ -53,6 +54,8 @@ class SimError(RuntimeError):
 #: it only the ranged robots' and the leader's (the others' held states matter little, and
 #: N² pairs per frame would not)
 ALL_SEQS_MAX = 64
+#: [s, wall] a robot's loss is logged once the sim has outlived it this long (not on Ctrl-C)
+LOST_LOG_DELAY_S = 0.5
 
 
 def sensor_frames(
@@ -180,7 +183,16 @@ async def run_sim(
         misses = [0] * n
         u = np.zeros((n, 2))
 
+        unsaid: list[tuple[float, str]] = []  # (when noticed, warning) not yet logged
+
+        def say_lost(now: float | None) -> None:
+            # Ctrl-C stops the agents a moment before the sim: a loss is logged only once
+            # the sim has outlived it by LOST_LOG_DELAY_S, so an interrupt prints no losses.
+            while unsaid and (now is None or now - unsaid[0][0] >= LOST_LOG_DELAY_S):
+                log.warning(unsaid.pop(0)[1])
+
         def poll_lost(k: int) -> None:
+            say_lost(time.now())
             for ev in watch.poll():
                 i = robot_of(ev.key)
                 if i is not None and 0 <= i < n and not ev.alive and i in live:
@@ -189,7 +201,7 @@ async def run_sim(
                     world.deactivate(i)
                     u[i] = 0.0
                     bus.publish(keys.clock, encode(SimEvent("lost", k, k * h, robot=i)))
-                    log.warning("robot %d lost at t=%.1f s", i, k * h)
+                    unsaid.append((time.now(), f"robot {i} lost at t={k * h:.1f} s"))
 
         clock = make_clock(
             scenario.clock.mode,
@@ -203,12 +215,17 @@ async def run_sim(
             time=time,
         )
         started = time.now()
-        bus.publish(keys.clock, encode(SimEvent("start", 0, 0.0, frames=frames)))
+        start = SimEvent(
+            "start", 0, 0.0, frames=frames, scenario=scenario.name, digest=scenario_digest(scenario)
+        )
+        bus.publish(keys.clock, encode(start))
         for k in range(frames):
             poll_lost(k)
             seqs = {i: q for i, q in clock.state_seq.items() if i in live}
             sent = _publish_frame(bus, keys, world, k, k * h, sorted(live), time, seqs)
             waiting = set(live)
+            if not waiting:
+                await time.pause()  # lockstep waits for nobody: let signals be handled
             late = await clock.advance(k, world, u, waiting, sent)
             # Missed: no command for this frame by its deadline (the last one was held), or
             # (realtime) one that came after the deadline and applied late.
@@ -217,6 +234,7 @@ async def run_sim(
             if on_frame is not None:
                 on_frame(k)
         bus.publish(keys.clock, encode(SimEvent("end", frames, frames * h)))
+        say_lost(None)
         if clock.behind_max > h:
             log.warning(
                 "realtime: the sim fell up to %.3f s behind the wall clock", clock.behind_max

@@ -31,6 +31,7 @@ from typing import Any
 
 from agents.shell import run_agent
 from protocol.bus import Bus
+from protocol.handshake import digest_mismatch
 from protocol.keys import Keys
 from protocol.memory_bus import MemoryHub
 from protocol.runtime import CONFIG_ENV, PARENT_ENV
@@ -326,10 +327,17 @@ async def _end_children(children: list[_Child], grace: float = 5.0) -> None:
             await task
 
 
+#: exit codes of a process stopped by Ctrl-C (our handler's, or the signal's own)
+INTERRUPTED_CODES = (130, -signal.SIGINT)
+
+
 async def _report_exit(child: _Child) -> int:
-    """Wait for an agent; say so if it dies early (the sim counts the robot as lost)."""
+    """Wait for an agent; say so if it dies early (the sim counts the robot as lost).
+
+    Not for Ctrl-C: the terminal interrupts every process of the group at once, and one
+    line from the launcher says so."""
     code = await child.proc.wait()
-    if code != 0:
+    if code != 0 and code not in INTERRUPTED_CODES:
         lost = "its robots are" if child.name.startswith("agents ") else "its robot is"
         print(f"\nswarm: {child.name} exited with code {code}; {lost} lost", file=sys.stderr)
     return code
@@ -477,8 +485,8 @@ async def _run_zenoh(
             await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
             exit_codes.update({c.name: c.proc.returncode for c in children})
         finally:
+            await _cancel(*waits)  # first: children we end here are not "lost robots"
             await _end_children(children)
-            await _cancel(*waits)
 
 
 async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
@@ -505,6 +513,9 @@ async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptio
                 raise RunError(
                     f"no sim started swarm {keys.swarm_id!r} within {start_wait:.0f} s"
                 ) from None
+            why = digest_mismatch(scenario, *tap.started_scenario)
+            if why is not None:
+                raise RunError(why)
             if tap.started_frames != scenario.frames:
                 raise RunError(
                     f"the sim runs {tap.started_frames} frames but this scenario has "

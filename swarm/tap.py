@@ -62,6 +62,8 @@ class Tap:
         self.started = asyncio.Event()
         #: frames the sim announced at its start event
         self.started_frames: int | None = None
+        #: the sim's scenario name and digest (protocol.handshake), from its start event
+        self.started_scenario = ("", "")
         #: ground-truth frames received so far
         self.frames_seen = 0
         self.ended = asyncio.Event()
@@ -125,6 +127,7 @@ class Tap:
                         self._check_finals()
             case SimEvent(kind="start"):
                 self.started_frames = msg.frames
+                self.started_scenario = (msg.scenario, msg.digest)
                 self.started.set()
             case SimEvent(kind="lost", robot=r) if r is not None:
                 self.lost[r] = msg.t
