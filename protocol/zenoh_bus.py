@@ -32,10 +32,18 @@ from protocol.bus import (
     Token,
 )
 
-__all__ = ["CLOSE_LINGER_S", "ZenohBus", "free_endpoint", "make_config"]
+__all__ = ["CLOSE_LINGER_S", "LEASE_MS", "ZenohBus", "free_endpoint", "make_config"]
 
 #: [s] how long close() waits after the last publish before tearing the session down
 CLOSE_LINGER_S = 0.1
+#: [ms] transport lease of every session we open (zenoh's default: 10000). A frozen
+#: process (SIGSTOP, a hung host) keeps its TCP connection open, so only the lease ends
+#: its liveliness tokens, the lease after the last message it sent: measured, with 2000
+#: an idle process was dropped 1.5 s after its freeze and a busy agent 1.95 s after; with
+#: the default, 9.5 s. It is the frozen side's own lease that counts. Keep-alives go every
+#: lease/4. A ``--zenoh-config`` file that sets ``transport.link.tx.lease`` keeps its value.
+LEASE_MS = 1500
+_ZENOH_DEFAULT_LEASE_MS = 10000
 #: config entries that name files; relative ones are resolved against the config's folder
 _PATH_KEYS = (
     "transport/auth/usrpwd/dictionary_file",
@@ -79,6 +87,8 @@ def make_config(
         raise BusError(f"zenoh mode must be client, peer or router, not {mode!r}")
     conf = zenoh.Config() if config_file is None else _load_config(Path(config_file), root)
     settings: list[tuple[str, Any]] = [("mode", mode), ("scouting/multicast/enabled", False)]
+    if json.loads(conf.get_json("transport/link/tx/lease")) == _ZENOH_DEFAULT_LEASE_MS:
+        settings.append(("transport/link/tx/lease", LEASE_MS))
     if connect:
         # Wait for the router rather than fail at once if it is a moment late.
         settings += [("connect/endpoints", list(connect)), ("connect/timeout_ms", 10000)]
