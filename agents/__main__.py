@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import sys
 
@@ -13,11 +12,6 @@ from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
-
-#: [s] per hosted robot, how long to wait after the final statuses before closing ...
-FINALS_LINGER_PER_ROBOT_S = 0.02
-#: [s] ... at most
-FINALS_LINGER_MAX_S = 3.0
 
 
 def parse_ids(text: str) -> list[int]:
@@ -85,11 +79,6 @@ def main(argv: list[str] | None = None) -> int:
         except Refused as exc:
             print(f"error: agent {label}: {exc}", file=sys.stderr)
             return 2
-        # put() only queues: a process hosting many robots sends their final statuses in
-        # one burst just before it closes its session, and the tail of a 63-robot burst
-        # was lost at 1000 robots. Give the transmit queue time in proportion.
-        if len(ids) > 1:
-            await asyncio.sleep(min(FINALS_LINGER_MAX_S, FINALS_LINGER_PER_ROBOT_S * len(ids)))
         return 0
 
     return run_participant(

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from agents.brain import Brain
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
-from protocol.handshake import Refused, digest_mismatch
+from protocol.handshake import Refused, deliver, digest_mismatch
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentMessage, AgentStatus, SensorFrame, SimEvent, StateBroadcast
 from protocol.scenario import Scenario
@@ -133,14 +133,20 @@ async def run_agents(
     tokens = [bus.declare_token(keys.alive(r)) for r in robots]
     label = f"robot {robots[0]}" if len(robots) == 1 else f"robots {robots[0]}..{robots[-1]}"
 
-    def finals(frame: int | None = None, t: float | None = None) -> list[AgentStatus]:
-        out = []
-        for h in hosted.values():
-            st = h.status(
+    async def finals(frame: int | None = None, t: float | None = None) -> list[AgentStatus]:
+        out = [
+            h.status(
                 sub.dropped, True, h.frame if frame is None else frame, h.t if t is None else t
             )
-            bus.publish(h.status_key, encode(st))
-            out.append(st)
+            for h in hosted.values()
+        ]
+        # Acknowledged by the tap (protocol.handshake.deliver), all robots at once.
+        await asyncio.gather(
+            *(
+                deliver(bus, h.status_key, encode(st))
+                for h, st in zip(hosted.values(), out, strict=True)
+            )
+        )
         return out
 
     async def watch_sim() -> None:
@@ -238,11 +244,11 @@ async def run_agents(
                         if why is not None:
                             raise Refused(why)
                     case SimEvent(kind="end"):
-                        return finals(msg.frame, msg.t)
+                        return await finals(msg.frame, msg.t)
                     case _:
                         pass
             step_ready()
-        return finals()
+        return await finals()
     finally:
         watcher.cancel()
         with contextlib.suppress(asyncio.CancelledError):

@@ -3,6 +3,9 @@
 - **One scenario.** The sim's start event carries the digest of its resolved scenario
   (:func:`scenario_digest`); an agent or a tap whose own digest differs refuses, with one
   line naming both scenarios, instead of running a different experiment in silence.
+- **The end of the run is acknowledged.** The final statuses and the sim's report are
+  requests the tap answers once it has counted them (:func:`deliver`), not puts followed
+  by a close and a hope: a process closes its session only after the tap said so.
 - **One process per robot id.** An agent asks for the liveliness tokens of its ids
   before it declares its own (:meth:`protocol.bus.Bus.alive_tokens`) and refuses if one is
   alive. Two agents started within the same few milliseconds can still both pass: the
@@ -11,13 +14,31 @@
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
+import logging
 
 import msgspec
 
+from protocol.bus import Bus
 from protocol.scenario import Scenario
 
-__all__ = ["SIM_ONLY_FIELDS", "Refused", "digest_mismatch", "scenario_digest"]
+__all__ = [
+    "ACK_ATTEMPTS",
+    "ACK_TIMEOUT_S",
+    "SIM_ONLY_FIELDS",
+    "Refused",
+    "deliver",
+    "digest_mismatch",
+    "scenario_digest",
+]
+
+log = logging.getLogger("swarm.handshake")
+
+#: [s] how long one delivery attempt waits for the tap's acknowledgement ...
+ACK_TIMEOUT_S = 3.0
+#: ... and how many attempts before falling back to a plain put
+ACK_ATTEMPTS = 3
 
 #: fields of a scenario that only the sim reads (`python -m sim --clock/--seed` override
 #: them) or that do not change the experiment: left out of the digest
@@ -48,3 +69,20 @@ def digest_mismatch(mine: Scenario, sim_name: str, sim_digest: str) -> str | Non
         f"{sim_name!r} (digest {sim_digest}): give every process of the run the same "
         "scenario (swarm run writes it to DIR/scenario.json)"
     )
+
+
+async def deliver(bus: Bus, key: str, payload: bytes) -> bool:
+    """Send ``payload`` on ``key`` as a request the tap acknowledges; True once it did.
+
+    Retried :data:`ACK_ATTEMPTS` times. With nobody serving ``key`` (no tap in this run,
+    or a router whose access control does not allow queries) a request comes back empty at
+    once: then the payload is published instead, as before acknowledgements, and False is
+    returned.
+    """
+    for attempt in range(ACK_ATTEMPTS):
+        if await bus.request(key, payload, ACK_TIMEOUT_S):
+            return True
+        if attempt + 1 < ACK_ATTEMPTS:
+            await asyncio.sleep(0.1 * (attempt + 1))
+    bus.publish(key, payload)
+    return False

@@ -25,7 +25,7 @@ import numpy as np
 
 from protocol.bus import Bus, LivelinessEvent, Subscription
 from protocol.codec import TypedSubscription, encode
-from protocol.handshake import scenario_digest
+from protocol.handshake import deliver, scenario_digest
 from protocol.keys import Keys, robot_of
 from protocol.messages import (
     AnchorRange,
@@ -248,7 +248,7 @@ async def run_sim(
             delay_max_s=clock.tau_max,
             behind_max_s=clock.behind_max,
         )
-        bus.publish(keys.clock, encode(report))
+        await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report
     finally:
         watch.close()

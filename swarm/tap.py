@@ -20,7 +20,7 @@ from typing import Final
 import msgspec
 import numpy as np
 
-from protocol.bus import Bus, Sample, Subscription
+from protocol.bus import Bus, Request, Sample, Subscription
 from protocol.codec import decoder
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentStatus, Message, SimEvent, SimReport, StateBroadcast, Truth
@@ -121,7 +121,10 @@ class Tap:
                 if self.on_truth is not None:
                     self.on_truth(k)
             case AgentStatus():
-                if msg.robot < self.n:
+                old = self.status.get(msg.robot)
+                # A final status is acknowledged apart from the stream (Tap.subscribe): a
+                # periodic one still queued there must not replace it.
+                if msg.robot < self.n and not (old is not None and old.final and not msg.final):
                     self.status[msg.robot] = msg
                     if self.ended.is_set():
                         self._check_finals()
@@ -156,11 +159,24 @@ class Tap:
         return sum(s.overflowed for s in self._subs)
 
     def subscribe(self, bus: Bus) -> asyncio.Task[None]:
-        """Start consuming now (subscription declared before this returns)."""
+        """Start consuming now (subscription declared before this returns).
+
+        Also serves the end-of-run requests (the agents' final statuses on their status
+        keys, the sim's report on its clock key: :func:`protocol.handshake.deliver`): each
+        is counted like any sample on its key, then acknowledged.
+        """
         sub = bus.subscribe(self.keys.everything)
+        served = bus.serve(self.keys.status())
+        served_sim = bus.serve(self.keys.clock)
         self._subs.append(sub)
 
+        async def answer(requests: Subscription[Request]) -> None:
+            async for req in requests:
+                self.consume(Sample(req.key, req.payload))
+                req.reply(b"ok")
+
         async def loop() -> None:
+            answering = [asyncio.create_task(answer(r)) for r in (served, served_sim)]
             try:
                 while True:
                     batch = await sub.batch()
@@ -169,7 +185,10 @@ class Tap:
                     for s in batch:
                         self.consume(s)
             finally:
-                sub.close()
+                for task in answering:
+                    task.cancel()
+                for stream in (sub, served, served_sim):
+                    stream.close()
 
         return asyncio.create_task(loop())
 
