@@ -7,6 +7,7 @@ import logging
 import sys
 
 from protocol.bus import Bus
+from protocol.exitcode import ExitCode
 from protocol.handshake import Refused
 from protocol.keys import Keys
 from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
@@ -66,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.SCENARIO
     outside = [i for i in ids if not 0 <= i < scenario.robots]
     if outside:
         print(f"error: robot ids {outside} are outside 0..{scenario.robots - 1}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     keys = Keys(args.swarm_id)
 
     async def serve(bus: Bus) -> int:
@@ -78,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
             await run_agents(bus, scenario, keys, ids)
         except Refused as exc:
             print(f"error: agent {label}: {exc}", file=sys.stderr)
-            return 2
-        return 0
+            return ExitCode.USAGE
+        return ExitCode.OK
 
     return run_participant(
         lambda: ZenohBus.open(args.mode, connect=args.connect, config_file=args.zenoh_config),

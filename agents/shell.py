@@ -117,18 +117,15 @@ async def run_agents(
     hosted = {
         r: _Hosted(Brain(scenario, r), keys.state(r), keys.cmd(r), keys.status(r)) for r in robots
     }
+    # First: a liveliness query made after this session declared a liveliness watch
+    # sometimes came back empty (zenoh 1.10: 5 of 15 tries); made before, never (30 of 30).
+    await _refuse_duplicates(bus, keys, robots)
     sensor_keys = [keys.sensors(r) for r in robots]
     sub: TypedSubscription[AgentMessage] = TypedSubscription(
         bus.subscribe(*sensor_keys, keys.state(), keys.clock), AgentMessage
     )
     peers = bus.watch_liveliness(keys.alive())
     sim_alive = bus.watch_liveliness(keys.sim_alive)
-    try:
-        await _refuse_duplicates(bus, keys, robots)
-    except BaseException:
-        for s in (sub, peers, sim_alive):
-            s.close()
-        raise
     # The tokens last: the sim starts only when every agent's subscriptions are in place.
     tokens = [bus.declare_token(keys.alive(r)) for r in robots]
     label = f"robot {robots[0]}" if len(robots) == 1 else f"robots {robots[0]}..{robots[-1]}"

@@ -8,16 +8,20 @@ import json
 import math
 import os
 import sys
-from collections.abc import Awaitable
+import textwrap
+from collections.abc import Awaitable, Callable
 from pathlib import Path
+from typing import TypeAlias
 
 import msgspec
 
 from protocol.bus import Bus, BusError
-from protocol.runtime import EXIT_INTERRUPTED, endpoint, run_participant, single_thread_blas
+from protocol.exitcode import ExitCode, exit_code_table
+from protocol.runtime import endpoint, run_participant, single_thread_blas
 from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
 from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
+from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
 from swarm.trigger_bench import (
     CONFIGS,
@@ -28,7 +32,10 @@ from swarm.trigger_bench import (
     verdict,
 )
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
+
+#: what ``add_subparsers`` returns: add commands to it
+_Commands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
 def _positive_float(text: str) -> float:
@@ -67,6 +74,13 @@ def _add_transport(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _case(text: str) -> tuple[str, int]:
+    name, sep, n = text.rpartition(":")
+    if not sep or not name or not n.isdigit() or int(n) < 1:
+        raise argparse.ArgumentTypeError(f"case {text!r} is not SCENARIO:ROBOTS (e.g. circle:10)")
+    return name, int(n)
+
+
 def _int_list(text: str) -> list[int]:
     try:
         out = [int(x) for x in text.replace(" ", ",").split(",") if x]
@@ -93,11 +107,26 @@ def _trigger_list(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm",
-        description="Event-triggered multi-robot formation control over Zenoh: run a "
-        "simulated swarm (one process per robot) and measure what it sends.",
+        description=textwrap.fill(
+            "Event-triggered multi-robot formation control over Zenoh: run a simulated "
+            "swarm (one process per robot) and measure what it sends.",
+            88,
+        ),
+        epilog="exit codes (also of python -m sim and python -m agents):\n" + exit_code_table(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_run(sub)
+    _add_scenarios(sub)
+    _add_experiment(sub)
+    _add_replay(sub)
+    _add_bench(sub)
+    _add_router(sub)
+    _add_secure(sub)
+    return parser
 
+
+def _add_run(sub: _Commands) -> None:
     run = sub.add_parser(
         "run",
         help="run a scenario: sim + one agent per robot, print a per-robot table",
@@ -106,6 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
         "state message and byte per robot from the bus. Prints a per-robot table and writes "
         "DIR/summary.json (and DIR/scenario.json, the resolved scenario).",
     )
+    _add_run_scenario(run)
+    _add_run_bus(run)
+    _add_run_output(run)
+    run.set_defaults(func=cmd_run)
+
+
+def _add_run_scenario(run: argparse.ArgumentParser) -> None:
+    """The scenario and the overrides of its settings."""
     run.add_argument(
         "scenario",
         nargs="?",
@@ -154,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: deterministic, faster than real time; realtime: wall clock "
         "(default: scenario's clock.mode)",
     )
+
+
+def _add_run_bus(run: argparse.ArgumentParser) -> None:
+    """Which bus the run uses and how it joins it."""
     run.add_argument(
         "--transport",
         choices=["zenoh", "memory"],
@@ -195,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
         "default: $SWARM_CREDENTIALS)",
     )
     run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
+
+
+def _add_run_output(run: argparse.ArgumentParser) -> None:
+    """What the run writes and shows, and how its robots are hosted."""
     run.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: runs/SCENARIO)"
     )
@@ -213,8 +258,12 @@ def build_parser() -> argparse.ArgumentParser:
         "then as many as keep about 16 agent processes)",
     )
 
-    sub.add_parser("scenarios", help="list the built-in scenarios")
 
+def _add_scenarios(sub: _Commands) -> None:
+    sub.add_parser("scenarios", help="list the built-in scenarios").set_defaults(func=cmd_scenarios)
+
+
+def _add_experiment(sub: _Commands) -> None:
     experiment = sub.add_parser(
         "experiment",
         help="the paper's experiments (circle, sine, obstacle): tables beside Tables 1-3, "
@@ -240,7 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="run length [s] (default: the scenario's, 60 s)",
     )
     _add_transport(experiment)
+    experiment.set_defaults(func=cmd_experiment)
 
+
+def _add_replay(sub: _Commands) -> None:
     replay = sub.add_parser(
         "replay",
         help="recompute a run's summary from its run.mcap recording alone",
@@ -256,7 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="where to write summary.json (default: RUN.mcap's directory + /replay)",
     )
+    replay.set_defaults(func=cmd_replay)
 
+
+def _add_bench(sub: _Commands) -> None:
     bench = sub.add_parser(
         "bench",
         help="benchmarks: `sim` (world step time), `bandwidth` (event-triggered against "
@@ -266,6 +321,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    for add in (
+        _add_bench_sim,
+        _add_bench_bandwidth,
+        _add_bench_transport,
+        _add_bench_latency,
+        _add_bench_trigger,
+        _add_bench_ablation,
+    ):
+        add(bench_sub)
+
+
+def _add_bench_sim(bench_sub: _Commands) -> None:
     bench_sim = bench_sub.add_parser(
         "sim",
         help="world step time (physics and all sensors) against the number of robots",
@@ -292,7 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="time each size for at least this long [s] (and at least 10 steps)",
     )
+    bench_sim.set_defaults(func=cmd_bench_sim)
 
+
+def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     bench_bw = bench_sub.add_parser(
         "bandwidth",
         aliases=["comm"],
@@ -332,7 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
     )
     _add_out(bench_bw, "runs/bench-bandwidth")
+    bench_bw.set_defaults(func=cmd_bench_bandwidth)
 
+
+def _add_bench_transport(bench_sub: _Commands) -> None:
     bench_tr = bench_sub.add_parser(
         "transport",
         help="protocol layer (encode, bus, decode, asyncio) against raw zenoh, one run",
@@ -353,7 +426,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--repeats", type=_positive_int, default=3, help="alternate raw and protocol this often"
     )
     _add_out(bench_tr, "runs/bench-transport")
+    bench_tr.set_defaults(func=cmd_bench_transport)
 
+
+def _add_bench_latency(bench_sub: _Commands) -> None:
     bench_lat = bench_sub.add_parser(
         "latency",
         help="sensor frame to command on the realtime clock, 4 and 30 robots",
@@ -373,7 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
     )
     _add_out(bench_lat, "runs/bench-latency")
+    bench_lat.set_defaults(func=cmd_bench_latency)
 
+
+def _add_bench_trigger(bench_sub: _Commands) -> None:
     bench_trig = bench_sub.add_parser(
         "trigger",
         help="trigger rules side by side: guarded, eq14, paper-literal (messages, RMSE)",
@@ -389,6 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_trig.add_argument(
         "--cases",
         nargs="+",
+        type=_case,
         metavar="SCENARIO:N",
         help="cases as scenario:robots (default: "
         + " ".join(f"{s}:{n}" for s, n in DEFAULT_CASES)
@@ -412,7 +492,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_transport(bench_trig)
     _add_out(bench_trig, "runs/bench-trigger")
+    bench_trig.set_defaults(func=cmd_bench_trigger)
 
+
+def _add_bench_ablation(bench_sub: _Commands) -> None:
     bench_abl = bench_sub.add_parser(
         "ablation",
         help="the supervisor switching against each formation algorithm pinned alone",
@@ -432,7 +515,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench_abl.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: runs/ablation-SCENARIO)"
     )
+    bench_abl.set_defaults(func=cmd_bench_ablation)
 
+
+def _add_router(sub: _Commands) -> None:
     router = sub.add_parser(
         "router",
         help="run a zenoh router that swarms on several hosts join with --connect",
@@ -460,7 +546,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="resolve the config's relative paths (secrets/, certs/) against DIR (default: "
         "the config file's directory)",
     )
+    router.set_defaults(func=cmd_router)
 
+
+def _add_secure(sub: _Commands) -> None:
     secure = sub.add_parser(
         "secure",
         help="make a secured swarm's router config and credentials",
@@ -469,6 +558,11 @@ def build_parser() -> argparse.ArgumentParser:
         "deploy/certs.sh.",
     )
     secure_sub = secure.add_subparsers(dest="secure", required=True, metavar="WHAT")
+    _add_secure_config(secure_sub)
+    _add_secure_credentials(secure_sub)
+
+
+def _add_secure_config(secure_sub: _Commands) -> None:
     sec_config = secure_sub.add_parser(
         "config",
         help="write the router config (json5) for N robots",
@@ -479,6 +573,10 @@ def build_parser() -> argparse.ArgumentParser:
     sec_config.add_argument("--robots", type=_positive_int, default=4, help="default: 4")
     sec_config.add_argument("--tls", action="store_true", help="TLS with mutual authentication")
     sec_config.add_argument("--out", type=Path, metavar="FILE", required=True)
+    sec_config.set_defaults(func=cmd_secure_config)
+
+
+def _add_secure_credentials(secure_sub: _Commands) -> None:
     sec_creds = secure_sub.add_parser(
         "credentials",
         help="write fresh random passwords for N robots",
@@ -494,7 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also name the TLS files (PATH/ca.pem, PATH/<user>.pem, PATH/<user>-key.pem "
         "from deploy/certs.sh) as the service will see them",
     )
-    return parser
+    sec_creds.set_defaults(func=cmd_secure_credentials)
 
 
 def resolve_scenario(args: argparse.Namespace) -> Scenario:
@@ -526,12 +624,48 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
     return msgspec.convert(msgspec.to_builtins(sc), Scenario)
 
 
+def _run_conflict(args: argparse.Namespace) -> str | None:
+    """The first `swarm run` options given together that do not go together, as a message."""
+    creds = args.secure or args.credentials
+    conflicts = (
+        (
+            args.secure and args.connect,
+            "--secure starts its own router; for a secured router elsewhere give "
+            "--connect ENDPOINT --credentials DIR",
+        ),
+        (
+            creds and (args.hosts_per_process or 1) > 1,
+            "--secure and --credentials run one agent process per robot, each with "
+            "its own credentials: leave out --hosts-per-process",
+        ),
+        (creds and args.transport == "memory", "--secure and --credentials need --transport zenoh"),
+        (
+            args.credentials and not args.connect,
+            "--credentials (or $SWARM_CREDENTIALS) is for --connect; use --secure locally",
+        ),
+        (args.connect and args.transport == "memory", "--connect needs --transport zenoh"),
+        (
+            args.paper_literal and (args.rule or args.trigger == "periodic"),
+            "--paper-literal sets the rule itself; drop --rule / --trigger periodic",
+        ),
+        (
+            args.rule and args.trigger == "periodic",
+            "--rule chooses an event-trigger rule; drop it or --trigger periodic",
+        ),
+        (
+            args.external and not (args.connect and args.swarm_id),
+            "--external needs --connect ENDPOINT and --swarm-id ID",
+        ),
+    )
+    return next((message for given, message in conflicts if given), None)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    try:
-        scenario = resolve_scenario(args)
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    conflict = _run_conflict(args)
+    if conflict:
+        print(f"error: {conflict}", file=sys.stderr)
+        return ExitCode.USAGE
+    scenario = resolve_scenario(args)
     out = args.out or Path("runs") / scenario.name
     opts = RunOptions(
         transport=args.transport,
@@ -545,96 +679,47 @@ def cmd_run(args: argparse.Namespace) -> int:
         credentials=args.credentials,
         hosts_per_process=args.hosts_per_process,
     )
-    if args.secure and args.connect:
-        print(
-            "error: --secure starts its own router; for a secured router elsewhere give "
-            "--connect ENDPOINT --credentials DIR",
-            file=sys.stderr,
-        )
-        return 2
-    if (args.secure or args.credentials) and (args.hosts_per_process or 1) > 1:
-        print(
-            "error: --secure and --credentials run one agent process per robot, each with "
-            "its own credentials: leave out --hosts-per-process",
-            file=sys.stderr,
-        )
-        return 2
-    if (args.secure or args.credentials) and args.transport == "memory":
-        print("error: --secure and --credentials need --transport zenoh", file=sys.stderr)
-        return 2
-    if args.credentials and not args.connect:
-        print(
-            "error: --credentials (or $SWARM_CREDENTIALS) is for --connect; use --secure locally",
-            file=sys.stderr,
-        )
-        return 2
-    if args.connect and args.transport == "memory":
-        print("error: --connect needs --transport zenoh", file=sys.stderr)
-        return 2
-    if args.paper_literal and (args.rule or args.trigger == "periodic"):
-        print(
-            "error: --paper-literal sets the rule itself; drop --rule / --trigger periodic",
-            file=sys.stderr,
-        )
-        return 2
-    if args.rule and args.trigger == "periodic":
-        print(
-            "error: --rule chooses an event-trigger rule; drop it or --trigger periodic",
-            file=sys.stderr,
-        )
-        return 2
-    if args.external and not (args.connect and args.swarm_id):
-        print("error: --external needs --connect ENDPOINT and --swarm-id ID", file=sys.stderr)
-        return 2
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
         f"{scenario.trigger.rule} trigger, {args.transport} transport, "
         f"{scenario.clock.mode} clock, seed {scenario.seed}",
         file=sys.stderr,
     )
-    try:
-        summary = asyncio.run(run_swarm(scenario, opts))
-    except KeyboardInterrupt:
-        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    except (RunError, BusError) as exc:
-        print(f"\nerror: {exc}", file=sys.stderr)
-        return 1
+    summary = asyncio.run(run_swarm(scenario, opts))
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
     if opts.record:
         print(f"recording: {out / RECORDING}")
-    return 0
+    return ExitCode.OK
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from swarm.bench import run_bench
+
+    path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
+    print(f"bench: {path}")
+    return ExitCode.OK
 
 
 def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     from swarm.bandwidth import check_goals, plot, run_bandwidth
 
-    try:
-        scenario = load_scenario(args.scenario_arg or args.scenario)
-        rows = run_bandwidth(
-            scenario,
-            args.robots,
-            args.triggers,
-            args.duration,
-            args.out,
-            transport=args.transport,
-            hosts=args.hosts_per_process,
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    scenario = load_scenario(args.scenario_arg or args.scenario)
+    rows = run_bandwidth(
+        scenario,
+        args.robots,
+        args.triggers,
+        args.duration,
+        args.out,
+        transport=args.transport,
+        hosts=args.hosts_per_process,
+    )
     for line in check_goals(rows):
         print(line)
     png = plot(rows, args.out / "bandwidth.png")
     print(f"bench: {args.out / 'bandwidth.json'}, {png} ({len(rows)} rows)")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_transport(args: argparse.Namespace) -> int:
@@ -663,25 +748,14 @@ def cmd_bench_transport(args: argparse.Namespace) -> int:
     path = args.out / "transport.json"
     path.write_text(json.dumps(r, indent=2) + "\n")
     print(f"bench: {path}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_latency(args: argparse.Namespace) -> int:
     from swarm.latency import GOAL_P99_MS, run_latency
 
-    try:
-        scenario = load_scenario(args.scenario)
-        rows = run_latency(
-            scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    scenario = load_scenario(args.scenario)
+    rows = run_latency(scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process)
     for r in rows:
         if r["robots"] == 4:
             ok = "met" if r["p99_ms"] <= GOAL_P99_MS else "MISSED"
@@ -690,7 +764,7 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
                 f"{r['p99_ms']:.3f} ms, {ok}"
             )
     print(f"bench: {args.out / 'latency.json'}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -707,104 +781,63 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         )
         if value is not None
     )
-    try:
-        run_experiments(
-            names,
-            args.out,
-            seed=args.seed,
-            duration_s=args.duration,
-            transport=args.transport,
-            command=command,
-        )
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (RunError, BusError) as exc:
-        print(f"\nerror: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    return 0
+    run_experiments(
+        names,
+        args.out,
+        seed=args.seed,
+        duration_s=args.duration,
+        transport=args.transport,
+        command=command,
+    )
+    return ExitCode.OK
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from swarm.recording import RecordingError
     from swarm.replay import replay
 
-    try:
-        summary, _, _ = replay(args.recording)
-    except RecordingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    summary, _, _ = replay(args.recording)
     out = args.out or args.recording.parent / "replay"
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
-    return 0
-
-
-def _case(text: str) -> tuple[str, int]:
-    name, sep, n = text.rpartition(":")
-    if not sep or not name or not n.isdigit() or int(n) < 1:
-        raise ValueError(f"case {text!r} is not SCENARIO:ROBOTS (e.g. circle:10)")
-    return name, int(n)
+    return ExitCode.OK
 
 
 def cmd_bench_trigger(args: argparse.Namespace) -> int:
-    try:
-        cases = [_case(c) for c in args.cases] if args.cases else list(DEFAULT_CASES)
-        rows = compare_triggers(
-            cases, args.configs, args.out, args.transport, args.duration, args.noise_sigmas
-        )
-    except (ScenarioError, msgspec.ValidationError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    cases = args.cases or list(DEFAULT_CASES)
+    rows = compare_triggers(
+        cases, args.configs, args.out, args.transport, args.duration, args.noise_sigmas
+    )
     print(format_verdict(verdict(rows)))
     print(f"bench: {args.out / 'trigger.json'} ({len(rows)} runs)")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_bench_ablation(args: argparse.Namespace) -> int:
     from swarm.ablation import ablation, verdict
 
     rep = msgspec.structs.replace
-    try:
-        sc = load_scenario(args.scenario)
-        if args.duration is not None:
-            sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
-        if args.seed is not None:
-            sc = rep(sc, seed=args.seed)
-        out = args.out or Path("runs") / f"ablation-{sc.name}"
-        print(
-            f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, "
-            f"{sc.clock.mode} clock",
-            file=sys.stderr,
-        )
-        rows = ablation(sc, out, args.transport)
-    except (ScenarioError, msgspec.ValidationError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+    if args.seed is not None:
+        sc = rep(sc, seed=args.seed)
+    out = args.out or Path("runs") / f"ablation-{sc.name}"
+    print(
+        f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, {sc.clock.mode} clock",
+        file=sys.stderr,
+    )
+    rows = ablation(sc, out, args.transport)
     print(verdict(rows))
     print(f"ablation: {out / 'ablation.json'}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_scenarios(_: argparse.Namespace) -> int:
     for name in builtin_names():
         sc = load_scenario(name)
         print(f"{name:<12} {sc.description}")
-    return 0
+    return ExitCode.OK
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -816,67 +849,70 @@ def cmd_router(args: argparse.Namespace) -> int:
     async def serve(bus: Bus) -> int:
         print(f"swarm router listening on {where}", file=sys.stderr, flush=True)
         await asyncio.Event().wait()
-        return 0
+        return ExitCode.OK
 
     def open_bus() -> Awaitable[Bus]:
         return ZenohBus.open("router", listen=endpoints, config_file=args.config, root=args.root)
 
     code = run_participant(open_bus, serve)
-    return 0 if code == EXIT_INTERRUPTED else code
+    return ExitCode.OK if code == ExitCode.INTERRUPTED else code
 
 
-def cmd_secure(args: argparse.Namespace) -> int:
-    from swarm.secure import render_json5, router_config, write_credentials
+def cmd_secure_config(args: argparse.Namespace) -> int:
+    from swarm.secure import render_json5, router_config
 
-    if args.secure == "config":
-        variant = "TLS with mutual authentication, " if args.tls else ""
-        header = (
-            f"Router of a secured swarm of {args.robots} robots: {variant}user/password "
-            "authentication,\naccess control deny by default. Written by `swarm secure "
-            f"config --robots {args.robots}{' --tls' if args.tls else ''} --out FILE`; "
-            "regenerate, don't edit.\nRelative paths: against this file's directory."
-        )
-        conf = router_config(args.robots, tls=args.tls)
-        args.out.write_text(render_json5(conf, header))
-        print(f"router config: {args.out}")
-        return 0
+    variant = "TLS with mutual authentication, " if args.tls else ""
+    header = (
+        f"Router of a secured swarm of {args.robots} robots: {variant}user/password "
+        "authentication,\naccess control deny by default. Written by `swarm secure "
+        f"config --robots {args.robots}{' --tls' if args.tls else ''} --out FILE`; "
+        "regenerate, don't edit.\nRelative paths: against this file's directory."
+    )
+    conf = router_config(args.robots, tls=args.tls)
+    args.out.write_text(render_json5(conf, header))
+    print(f"router config: {args.out}")
+    return ExitCode.OK
+
+
+def cmd_secure_credentials(args: argparse.Namespace) -> int:
+    from swarm.secure import write_credentials
+
     files = write_credentials(args.out, args.robots, args.tls_dir)
     print(f"credentials: {args.out / 'passwords.txt'} and {len(files)} client files")
-    return 0
+    return ExitCode.OK
 
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # this process (memory transport) and every child it starts
     args = build_parser().parse_args(argv)
-    if args.command == "run":
-        return cmd_run(args)
-    if args.command == "scenarios":
-        return cmd_scenarios(args)
-    if args.command == "replay":
-        return cmd_replay(args)
-    if args.command == "experiment":
-        return cmd_experiment(args)
-    if args.command == "bench" and args.bench == "sim":
-        from swarm.bench import run_bench
+    command: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return command(args)
+    except KeyboardInterrupt:
+        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except Exception as exc:
+        code = _exit_code_of(exc)
+        if code is None:
+            raise
+        # a run's progress line may be open on stderr: end it first
+        during_run = code in (ExitCode.FAILED, ExitCode.BUS)
+        print(f"{chr(10) if during_run else ''}error: {exc}", file=sys.stderr)
+        return code
 
-        path = run_bench(list(args.sizes), args.out, min_time_s=args.min_time)
-        print(f"bench: {path}")
-        return 0
-    if args.command == "bench" and args.bench == "trigger":
-        return cmd_bench_trigger(args)
-    if args.command == "bench" and args.bench == "ablation":
-        return cmd_bench_ablation(args)
-    if args.command == "bench" and args.bench == "latency":
-        return cmd_bench_latency(args)
-    if args.command == "bench" and args.bench == "transport":
-        return cmd_bench_transport(args)
-    if args.command == "bench" and args.bench in ("bandwidth", "comm"):
-        return cmd_bench_bandwidth(args)
-    if args.command == "router":
-        return cmd_router(args)
-    if args.command == "secure":
-        return cmd_secure(args)
-    raise AssertionError(args.command)
+
+#: the errors a command ends with, as one line and this exit code (the first match)
+_ERROR_CODES: tuple[tuple[type[Exception] | tuple[type[Exception], ...], ExitCode], ...] = (
+    ((ScenarioError, msgspec.ValidationError), ExitCode.SCENARIO),
+    (BusError, ExitCode.BUS),
+    (RecordingError, ExitCode.USAGE),
+    (RunError, ExitCode.FAILED),
+)
+
+
+def _exit_code_of(exc: Exception) -> ExitCode | None:
+    """The exit code of an error a command reports in one line (None: a bug, traceback)."""
+    return next((code for kinds, code in _ERROR_CODES if isinstance(exc, kinds)), None)
 
 
 if __name__ == "__main__":

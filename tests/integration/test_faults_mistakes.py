@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
 
-from faults_harness import agent, end, popen, router, sim
+from faults_harness import Observer, agent, end, popen, router, sim
 from harness import SWARM, new_swarm_id, processes_with, wait_until
 
 NOISE = ("Traceback", "CancelledError", "exited with code", "lost at")
@@ -28,8 +27,8 @@ def test_a_second_agent_with_a_live_id_refuses_and_ctrl_c_ends_in_one_line(
             "--swarm-id", sid, "--out", str(tmp_path), new_session=True,
         )  # fmt: skip
         try:
-            wait_until(lambda: len(processes_with(sid)) == 6, 60, "the sim and 4 agents")
-            time.sleep(1.0)  # frames flowing
+            with Observer(ep, sid) as seen:
+                wait_until(lambda: all(seen.alive(i) for i in range(4)), 60, "4 agents up")
             second = popen(*agent(ep, sid, 2))
             _, err = second.communicate(timeout=60)
             assert second.returncode == 2, err
