@@ -10,7 +10,12 @@ from protocol.bus import Bus
 from protocol.exitcode import ExitCode
 from protocol.handshake import Refused
 from protocol.keys import Keys
-from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
+from protocol.runtime import (
+    add_bus_arguments,
+    loss_percent,
+    run_participant,
+    single_thread_blas,
+)
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
 
@@ -51,6 +56,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--ids", type=parse_ids, metavar="IDS", help="robots to host, e.g. 1-50 or 0,4-6,9"
     )
     p.add_argument("--scenario", required=True, help="built-in scenario name or .toml/.json path")
+    p.add_argument(
+        "--loss",
+        type=loss_percent,
+        default=0.0,
+        metavar="P",
+        help="fault injection: lose P%% of this agent's state broadcasts before the bus "
+        "(seeded from the scenario's seed, counted in the status; default 0)",
+    )
     add_bus_arguments(p)
     return p
 
@@ -76,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
 
     async def serve(bus: Bus) -> int:
         try:
-            await run_agents(bus, scenario, keys, ids)
+            await run_agents(bus, scenario, keys, ids, loss=args.loss / 100.0)
         except Refused as exc:
             print(f"error: agent {label}: {exc}", file=sys.stderr)
             return ExitCode.USAGE

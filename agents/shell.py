@@ -20,7 +20,10 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import msgspec
+
 from agents.brain import Brain
+from agents.lossy import LossyLink
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
 from protocol.handshake import Refused, deliver, digest_mismatch
@@ -40,7 +43,9 @@ STATE_WAIT_S = 2.0
 SIM_GONE_GRACE_S = 2.0
 
 
-def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> AgentStatus:
+def _status(
+    brain: Brain, frame: int, t: float, dropped: int, final: bool, loss_dropped: int = 0
+) -> AgentStatus:
     return AgentStatus(
         robot=brain.robot,
         frame=frame,
@@ -54,6 +59,7 @@ def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> Ag
         sources=brain.sources,
         rejected_ranges=brain.rejected_ranges,
         switch_log=brain.switch_log,
+        loss_dropped=loss_dropped,
     )
 
 
@@ -65,6 +71,8 @@ class _Hosted:
     state_key: str
     cmd_key: str
     status_key: str
+    #: the lossy radio of ``--loss`` (None: every broadcast goes out)
+    link: LossyLink | None = None
     frame: int = 0
     t: float = 0.0
     next_status: float = STATUS_PERIOD_S
@@ -75,7 +83,8 @@ class _Hosted:
 
     def status(self, shared_dropped: int, final: bool, frame: int, t: float) -> AgentStatus:
         dropped = shared_dropped + self.rejected + self.brain.dropped
-        return _status(self.brain, frame, t, dropped, final)
+        lost = self.link.dropped if self.link is not None else 0
+        return _status(self.brain, frame, t, dropped, final, lost)
 
 
 async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:
@@ -91,13 +100,15 @@ async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> Non
         )
 
 
-async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> AgentStatus:
+async def run_agent(
+    bus: Bus, scenario: Scenario, keys: Keys, robot: int, *, loss: float = 0.0
+) -> AgentStatus:
     """Run robot ``robot`` until the sim ends the run (or disappears)."""
-    return (await run_agents(bus, scenario, keys, [robot]))[0]
+    return (await run_agents(bus, scenario, keys, [robot], loss=loss))[0]
 
 
 async def run_agents(
-    bus: Bus, scenario: Scenario, keys: Keys, robots: Sequence[int]
+    bus: Bus, scenario: Scenario, keys: Keys, robots: Sequence[int], *, loss: float = 0.0
 ) -> list[AgentStatus]:
     """Run the robots ``robots`` on one bus until the sim ends the run (or disappears).
 
@@ -107,6 +118,10 @@ async def run_agents(
     handed to each hosted robot in arrival order (a bad payload counts as dropped by
     every hosted robot, as each would have received it alone).
 
+    ``loss`` in [0, 1]: the chance that a state broadcast is lost before the bus (fault
+    injection, :class:`agents.lossy.LossyLink`; seeded from the scenario's seed, counted
+    in ``AgentStatus.loss_dropped``).
+
     Returns
     -------
     list of AgentStatus
@@ -115,7 +130,14 @@ async def run_agents(
     if not robots or len(set(robots)) != len(robots):
         raise ValueError(f"robots must be distinct and non-empty, got {list(robots)}")
     hosted = {
-        r: _Hosted(Brain(scenario, r), keys.state(r), keys.cmd(r), keys.status(r)) for r in robots
+        r: _Hosted(
+            Brain(scenario, r),
+            keys.state(r),
+            keys.cmd(r),
+            keys.status(r),
+            LossyLink(loss, scenario.seed, r) if loss > 0 else None,
+        )
+        for r in robots
     }
     # First: a liveliness query made after this session declared a liveliness watch
     # sometimes came back empty (zenoh 1.10: 5 of 15 tries); made before, never (30 of 30).
@@ -165,9 +187,12 @@ async def run_agents(
             return  # duplicate or older frame: dropped (counted)
         if step.switch is not None:
             log.info("robot %d: mode %s", h.brain.robot, step.switch)
-        if step.broadcast is not None:
+        command = step.command
+        if step.broadcast is not None and (h.link is None or h.link.passes(step.broadcast.seq)):
             bus.publish(h.state_key, encode(step.broadcast))
-        bus.publish(h.cmd_key, encode(step.command))
+        if h.link is not None:  # the sim names what neighbours can hold: what went out
+            command = msgspec.structs.replace(command, state_seq=h.link.sent_seq)
+        bus.publish(h.cmd_key, encode(command))
         h.frame, h.t = msg.frame, msg.t
         if h.t >= h.next_status:
             h.next_status = h.t + STATUS_PERIOD_S

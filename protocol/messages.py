@@ -178,6 +178,8 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     sources: list[str] = []  #: sensing sources used: "anchors", "robots", "odometry", "lidar"
     rejected_ranges: Count = 0  #: UWB ranges the estimator's innovation gate rejected
     switch_log: list[str] = []  #: latest supervisor switches, "t from->to: reason" (bounded)
+    #: state broadcasts lost on purpose before the bus (``--loss``, fault injection)
+    loss_dropped: Count = 0
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

@@ -35,6 +35,7 @@ __all__ = [
     "PARENT_ENV",
     "add_bus_arguments",
     "endpoint",
+    "loss_percent",
     "run_participant",
     "single_thread_blas",
     "watched_parent",
@@ -83,6 +84,17 @@ def endpoint(text: str) -> str:
             "e.g. tcp/127.0.0.1:7447 or tls/router:7447"
         )
     return text
+
+
+def loss_percent(text: str) -> float:
+    """An argparse type: a loss rate in percent, 0 to 100 (``--loss 30``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 100.0:
+        raise argparse.ArgumentTypeError(f"expected a percentage from 0 to 100, got {text!r}")
+    return value
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

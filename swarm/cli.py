@@ -17,7 +17,7 @@ import msgspec
 
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode, exit_code_table
-from protocol.runtime import endpoint, run_participant, single_thread_blas
+from protocol.runtime import endpoint, loss_percent, run_participant, single_thread_blas
 from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
 from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
@@ -236,6 +236,15 @@ def _add_run_bus(run: argparse.ArgumentParser) -> None:
         "default: $SWARM_CREDENTIALS)",
     )
     run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
+    run.add_argument(
+        "--loss",
+        type=loss_percent,
+        default=0.0,
+        metavar="P",
+        help="fault injection: each agent loses P%% of its state broadcasts before the bus, "
+        "at random (seeded from the scenario's seed, counted per robot as loss_dropped); "
+        "see `swarm bench loss`",
+    )
 
 
 def _add_run_output(run: argparse.ArgumentParser) -> None:
@@ -317,7 +326,7 @@ def _add_bench(sub: _Commands) -> None:
         help="benchmarks: `sim` (world step time), `bandwidth` (event-triggered against "
         "periodic traffic and error), `transport` (protocol against raw zenoh), `latency` "
         "(sensor frame to command), `trigger` (the trigger rules side by side), `ablation` "
-        "(switching against each formation algorithm alone)",
+        "(switching against each formation algorithm alone), `loss` (lost state broadcasts)",
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
@@ -328,6 +337,7 @@ def _add_bench(sub: _Commands) -> None:
         _add_bench_latency,
         _add_bench_trigger,
         _add_bench_ablation,
+        _add_bench_loss,
     ):
         add(bench_sub)
 
@@ -493,6 +503,33 @@ def _add_bench_trigger(bench_sub: _Commands) -> None:
     _add_transport(bench_trig)
     _add_out(bench_trig, "runs/bench-trigger")
     bench_trig.set_defaults(func=cmd_bench_trigger)
+
+
+def _add_bench_loss(bench_sub: _Commands) -> None:
+    bench_loss = bench_sub.add_parser(
+        "loss",
+        help="message loss: RMSE and messages at 0/10/30/50%% lost broadcasts, event vs periodic",
+        description="Run the scenario (same seed, lockstep) with each loss rate (every agent "
+        "loses that share of its state broadcasts before the bus, seeded and counted: "
+        "`swarm run --loss P`), with the guarded event trigger and with periodic "
+        "broadcasting. Prints follower RMSE, formation RMSE, state messages sent and lost; "
+        "writes DIR/loss.json and each run's summary under DIR.",
+    )
+    bench_loss.add_argument(
+        "scenario", nargs="?", default="circle", metavar="SCENARIO", help="default: circle"
+    )
+    bench_loss.add_argument(
+        "--levels",
+        nargs="+",
+        type=loss_percent,
+        metavar="P",
+        help="loss rates [%%] (default: 0 10 30 50)",
+    )
+    bench_loss.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
+    bench_loss.add_argument("--seed", type=int, help="random seed (default: scenario's)")
+    _add_transport(bench_loss)
+    _add_out(bench_loss, "runs/bench-loss")
+    bench_loss.set_defaults(func=cmd_bench_loss)
 
 
 def _add_bench_ablation(bench_sub: _Commands) -> None:
@@ -678,11 +715,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         secure=args.secure,
         credentials=args.credentials,
         hosts_per_process=args.hosts_per_process,
+        loss=args.loss,
     )
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
         f"{scenario.trigger.rule} trigger, {args.transport} transport, "
-        f"{scenario.clock.mode} clock, seed {scenario.seed}",
+        f"{scenario.clock.mode} clock, seed {scenario.seed}"
+        + (f", {args.loss:g}% of state broadcasts lost" if args.loss else ""),
         file=sys.stderr,
     )
     summary = asyncio.run(run_swarm(scenario, opts))
@@ -830,6 +869,25 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
     rows = ablation(sc, out, args.transport)
     print(verdict(rows))
     print(f"ablation: {out / 'ablation.json'}")
+    return ExitCode.OK
+
+
+def cmd_bench_loss(args: argparse.Namespace) -> int:
+    from swarm.loss import DEFAULT_LEVELS, bench_loss
+
+    rep = msgspec.structs.replace
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+    if args.seed is not None:
+        sc = rep(sc, seed=args.seed)
+    print(
+        f"bench loss: {sc.name}, {sc.robots} robots, {sc.duration_s:g} s, seed {sc.seed}, "
+        f"{args.transport} transport, {sc.clock.mode} clock",
+        file=sys.stderr,
+    )
+    bench_loss(sc, args.out, levels=args.levels or DEFAULT_LEVELS, transport=args.transport)
+    print(f"bench: {args.out / 'loss.json'}")
     return ExitCode.OK
 
 

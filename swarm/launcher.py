@@ -87,6 +87,8 @@ class RunOptions:
     credentials: Path | None = None
     #: robots per agent process (``python -m agents --ids``); None: :func:`hosts_per_process`
     hosts_per_process: int | None = None
+    #: [%] state broadcasts each agent loses before the bus (``--loss``, fault injection)
+    loss: float = 0.0
 
 
 #: up to this many robots, one agent process per robot by default
@@ -232,7 +234,7 @@ async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> di
     exit_codes: dict[str, int | None] = {}
     peak_rss: dict[str, float] = {}
     if opts.transport == "memory":
-        await _run_memory(scenario, keys, tap)
+        await _run_memory(scenario, keys, tap, opts.loss)
     elif opts.transport == "zenoh" and opts.external:
         await _run_external(scenario, keys, tap, opts)
     elif opts.transport == "zenoh":
@@ -261,12 +263,12 @@ async def _await_finals(tap: Tap, timeout: float) -> None:
         ) from None
 
 
-async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap) -> None:
+async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap, loss: float = 0.0) -> None:
     hub = MemoryHub()
     buses: list[Bus] = [hub.bus() for _ in range(scenario.robots + 2)]
     tap_task = tap.subscribe(buses[0])
     agents = [
-        asyncio.create_task(run_agent(buses[i + 2], scenario, keys, i))
+        asyncio.create_task(run_agent(buses[i + 2], scenario, keys, i, loss=loss / 100.0))
         for i in range(scenario.robots)
     ]
     sim = asyncio.create_task(run_sim(buses[1], scenario, keys))
@@ -457,6 +459,8 @@ async def _run_zenoh(
                         f"agents {group[0]}-{group[-1]}",
                         ["--ids", f"{group[0]}-{group[-1]}"],
                     )
+                if opts.loss:
+                    who += ["--loss", repr(opts.loss)]
                 children.append(
                     await _spawn(
                         name,

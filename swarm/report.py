@@ -64,6 +64,7 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 "switch_log": list(st.switch_log) if st else [],
                 "formation_rmse_m": _num(fe.rmse_m[i]),
                 "formation_max_m": _num(fe.max_error_m[i]),
+                "loss_dropped": st.loss_dropped if st else None,
             }
         )
     total_msgs = int(tap.state_messages.sum())
@@ -97,6 +98,7 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
             "frames_recorded": int(seen.sum()),
             "frames": frames,
             "invalid_messages_at_tap": tap.invalid,
+            "loss_dropped": sum(r["loss_dropped"] or 0 for r in robots),
             "tap_overflowed": tap.overflowed,
             "sim_dropped_messages": report.dropped_messages if report else None,
             "deadline_misses": int(sum(report.deadline_misses)) if report else None,

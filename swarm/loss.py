@@ -1,0 +1,106 @@
+"""``swarm bench loss``: how the formation degrades when state broadcasts are lost.
+
+Each loss rate P (default 0, 10, 30, 50 %) runs with the guarded event trigger and with
+periodic broadcasting, same scenario, same seed, lockstep: every agent loses P % of its
+state broadcasts before the bus (``swarm run --loss P``, :class:`agents.lossy.LossyLink`),
+seeded and counted. Prints follower tracking RMSE, formation RMSE, the state messages that
+went out and those lost, per run; writes ``DIR/loss.json`` and every run's summary under
+``DIR/<trigger>-<P>/``.
+
+What bounds a neighbour's staleness under loss: with periodic broadcasting the next frame's
+message (h later); with the event trigger the heartbeat (a quiet robot still sends after
+``trigger.heartbeat_s``) and the trigger itself, which fires again as soon as the hold
+error its neighbours would see exceeds the threshold.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from protocol.scenario import Scenario
+from swarm.launcher import RunOptions, run_swarm
+from swarm.report import write_summary
+
+__all__ = ["DEFAULT_LEVELS", "TRIGGERS", "bench_loss", "format_rows"]
+
+#: [%] the loss rates of issue 11
+DEFAULT_LEVELS: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0)
+#: trigger rules compared: the default event trigger and the periodic baseline
+TRIGGERS: tuple[str, ...] = ("guarded", "periodic")
+
+
+def _row(trigger: str, loss: float, s: dict[str, Any]) -> dict[str, Any]:
+    tot = s["totals"]
+    return {
+        "trigger": trigger,
+        "loss_percent": loss,
+        "follower_rmse_m": tot["follower_rmse_m"],
+        "follower_formation_rmse_m": tot["follower_formation_rmse_m"],
+        "state_messages": tot["state_messages"],
+        "loss_dropped": tot["loss_dropped"],
+        "periodic_messages": tot["periodic_messages"],
+        "message_ratio": tot["message_ratio"],
+    }
+
+
+def bench_loss(
+    scenario: Scenario,
+    out: Path,
+    *,
+    levels: Sequence[float] = DEFAULT_LEVELS,
+    triggers: Sequence[str] = TRIGGERS,
+    transport: str = "memory",
+    echo: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every (trigger, loss) pair; the rows, also written to ``out/loss.json``."""
+    rep = msgspec.structs.replace
+    rows: list[dict[str, Any]] = []
+    if echo:
+        print(format_rows([]))
+    for trigger in triggers:
+        sc = rep(scenario, trigger=rep(scenario.trigger, rule=trigger))
+        for loss in levels:
+            run_dir = out / f"{trigger}-{loss:g}"
+            opts = RunOptions(
+                transport=transport, out_dir=run_dir, progress=False, record=False, loss=loss
+            )
+            summary = asyncio.run(run_swarm(sc, opts))
+            write_summary(summary, run_dir)
+            rows.append(_row(trigger, loss, summary))
+            if echo:
+                print(format_rows(rows[-1:], header=False), flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "scenario": scenario.name,
+        "robots": scenario.robots,
+        "duration_s": scenario.duration_s,
+        "seed": scenario.seed,
+        "transport": transport,
+        "clock": scenario.clock.mode,
+        "rows": rows,
+    }
+    (out / "loss.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return rows
+
+
+def format_rows(rows: list[dict[str, Any]], header: bool = True) -> str:
+    """Fixed-width lines, one per run (and the header)."""
+    lines = []
+    if header:
+        lines.append(
+            f"{'trigger':<9} {'loss_%':>6} {'rmse_m':>7} {'form_m':>7} "
+            f"{'sent':>6} {'lost':>6} {'periodic':>8}"
+        )
+    for r in rows:
+        lines.append(
+            f"{r['trigger']:<9} {r['loss_percent']:>6g} {r['follower_rmse_m']:>7.3f} "
+            f"{r['follower_formation_rmse_m']:>7.3f} {r['state_messages']:>6} "
+            f"{r['loss_dropped']:>6} {r['periodic_messages']:>8}"
+        )
+    return "\n".join(lines)
