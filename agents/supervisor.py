@@ -138,6 +138,7 @@ class Situation:
 
     t: float
     is_leader: bool
+    heartbeat_s: float
     obstacle_distance: float = math.inf
     leader_lost: bool = False
     leader_age: float = math.inf
@@ -146,7 +147,6 @@ class Situation:
     nearest_robot: float = math.inf
     neighbour_modes: dict[int, str] = field(default_factory=dict)
     comm_range: float = math.inf
-    heartbeat_s: float = 10.0
     lphi_sigma: float = 0.0
     ll_sigma: float = math.inf
     leader_ranges: int = 4

@@ -26,6 +26,7 @@ import msgspec
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Summary
 
 __all__ = ["DEFAULT_LEVELS", "TRIGGERS", "bench_loss", "format_rows"]
 
@@ -35,17 +36,17 @@ DEFAULT_LEVELS: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0)
 TRIGGERS: tuple[str, ...] = ("guarded", "periodic")
 
 
-def _row(trigger: str, loss: float, s: dict[str, Any]) -> dict[str, Any]:
-    tot = s["totals"]
+def _row(trigger: str, loss: float, s: Summary) -> dict[str, Any]:
+    tot = s.totals
     return {
         "trigger": trigger,
         "loss_percent": loss,
-        "follower_rmse_m": tot["follower_rmse_m"],
-        "follower_formation_rmse_m": tot["follower_formation_rmse_m"],
-        "state_messages": tot["state_messages"],
-        "loss_dropped": tot["loss_dropped"],
-        "periodic_messages": tot["periodic_messages"],
-        "message_ratio": tot["message_ratio"],
+        "follower_rmse_m": tot.follower_rmse_m,
+        "follower_formation_rmse_m": tot.follower_formation_rmse_m,
+        "state_messages": tot.state_messages,
+        "loss_dropped": tot.loss_dropped,
+        "periodic_messages": tot.periodic_messages,
+        "message_ratio": tot.message_ratio,
     }
 
 

@@ -25,11 +25,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.summary import Summary
+from swarm.table import Column, format_records
 
 __all__ = [
     "CONFIGS",
@@ -75,14 +75,14 @@ def paper_literal(sc: Scenario) -> Scenario:
     -----
     Eqs. (11)-(14) of the paper, literally.
     """
-    rep = msgspec.structs.replace
-    ctl = rep(sc.control, sample="trigger", delay_s=sc.period_s / 2)
-    return rep(sc, control=ctl, trigger=rep(sc.trigger, rule="paper"))
+    return sc.with_overrides(
+        control={"sample": "trigger", "delay_s": sc.period_s / 2}, trigger={"rule": "paper"}
+    )
 
 
 def _rule(rule: str) -> Callable[[Scenario], Scenario]:
     def apply(sc: Scenario) -> Scenario:
-        return msgspec.structs.replace(sc, trigger=msgspec.structs.replace(sc.trigger, rule=rule))
+        return sc.with_overrides(trigger={"rule": rule})
 
     return apply
 
@@ -95,20 +95,20 @@ CONFIGS: dict[str, Callable[[Scenario], Scenario]] = {
 """Each configuration as a change to the scenario."""
 
 
-def _row(case: str, config: str, summary: dict[str, Any]) -> dict[str, Any]:
-    tot = summary["totals"]
-    followers = [r for r in summary["robots"] if r["role"] == "follower"]
+def _row(case: str, config: str, summary: Summary) -> dict[str, Any]:
+    tot = summary.totals
+    followers = [r for r in summary.robots if r.role == "follower"]
     return {
         "case": case,
         "config": config,
-        "robots": summary["robots_count"],
-        "state_messages": tot["state_messages"],
-        "message_ratio": tot["message_ratio"],
-        "heartbeats": sum(r["heartbeats"] or 0 for r in summary["robots"]),
-        "follower_rmse_m": tot["follower_rmse_m"],
-        "follower_max_m": max((r["max_error_m"] or 0.0 for r in followers), default=None),
-        "formation_rmse_m": tot["follower_formation_rmse_m"],
-        "transport": summary["transport"],
+        "robots": summary.robots_count,
+        "state_messages": tot.state_messages,
+        "message_ratio": tot.message_ratio,
+        "heartbeats": sum(r.heartbeats or 0 for r in summary.robots),
+        "follower_rmse_m": tot.follower_rmse_m,
+        "follower_max_m": max((r.max_error_m or 0.0 for r in followers), default=None),
+        "formation_rmse_m": tot.follower_formation_rmse_m,
+        "transport": summary.transport,
     }
 
 
@@ -148,16 +148,14 @@ def compare_triggers(
         if robots != base.robots:
             base = resize(base, robots)
         if duration_s is not None:
-            base = msgspec.structs.replace(
-                base, duration_s=duration_s, warmup_s=min(base.warmup_s, duration_s / 2)
+            base = base.with_overrides(
+                duration_s=duration_s, warmup_s=min(base.warmup_s, duration_s / 2)
             )
         if noise_sigmas is not None:
-            trig = msgspec.structs.replace(base.trigger, noise_sigmas=noise_sigmas)
-            base = msgspec.structs.replace(base, trigger=trig)
+            base = base.with_overrides(trigger={"noise_sigmas": noise_sigmas})
         case = f"{base.name}-{robots}"
         for config in configs:
             sc = CONFIGS[config](base)
-            sc = msgspec.convert(msgspec.to_builtins(sc), Scenario)  # re-validate
             opts = RunOptions(
                 transport=transport, out_dir=out_dir / f"{case}-{config}", progress=False
             )
@@ -200,26 +198,22 @@ def verdict(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {"cases": out, "within_tolerance": ok if out else None, "tolerance": TOLERANCE}
 
 
-def _f(x: Any, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+#: (column, the row's key)
+COLUMNS = (
+    (Column("case", width=12, left=True), "case"),
+    (Column("config", width=13, left=True), "config"),
+    (Column("state_msgs"), "state_messages"),
+    (Column("ratio", ".4f", 7), "message_ratio"),
+    (Column("heartb"), "heartbeats"),
+    (Column("rmse_m", ".3f", 7), "follower_rmse_m"),
+    (Column("max_m", ".3f", 7), "follower_max_m"),
+    (Column("form_m", ".3f", 7), "formation_rmse_m"),
+)
 
 
 def format_table(rows: Sequence[dict[str, Any]], header: bool = True) -> str:
     """The rows as fixed-width text."""
-    lines = []
-    if header:
-        lines.append(
-            f"{'case':<12} {'config':<13} {'state_msgs':>10} {'ratio':>7} {'heartb':>6} "
-            f"{'rmse_m':>7} {'max_m':>7} {'form_m':>7}"
-        )
-    for r in rows:
-        lines.append(
-            f"{r['case']:<12} {r['config']:<13} {r['state_messages']:>10} "
-            f"{_f(r['message_ratio'], '.4f'):>7} {r['heartbeats']:>6} "
-            f"{_f(r['follower_rmse_m'], '.3f'):>7} {_f(r['follower_max_m'], '.3f'):>7} "
-            f"{_f(r['formation_rmse_m'], '.3f'):>7}"
-        )
-    return "\n".join(lines)
+    return format_records(COLUMNS, rows, header=header)
 
 
 def format_verdict(v: dict[str, Any]) -> str:

@@ -5,28 +5,29 @@ from __future__ import annotations
 
 import math
 
-import msgspec
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.supervisor import Situation, Supervisor
-from protocol.scenario import AvoidanceSpec, SupervisorSpec
+from protocol.scenario import AvoidanceSpec, SupervisorSpec, TriggerSpec
+
+HEARTBEAT_S = TriggerSpec().heartbeat_s  # the neighbours' maximum silence (§3 rules)
 
 AV = AvoidanceSpec()  # safety 1.5 m, robot safety 0.6 m
 
 
 def _sup(leader: bool = False, **kw: object) -> Supervisor:
-    return Supervisor(msgspec.structs.replace(SupervisorSpec(), **kw), AV, leader=leader)
+    return Supervisor(SupervisorSpec(**kw), AV, leader=leader)
 
 
 def _lead(t: float, d: float) -> Situation:
-    return Situation(t=t, is_leader=True, obstacle_distance=d)
+    return Situation(heartbeat_s=HEARTBEAT_S, t=t, is_leader=True, obstacle_distance=d)
 
 
 def _fol(t: float, **kw: object) -> Situation:
     base: dict[str, object] = {"leader_age": 0.0, "leader_distance": 1.2}
     base.update(kw)
-    return Situation(t=t, is_leader=False, **base)  # type: ignore[arg-type]
+    return Situation(heartbeat_s=HEARTBEAT_S, t=t, is_leader=False, **base)  # type: ignore[arg-type]
 
 
 def test_leader_enters_avoidance_at_once_and_leaves_with_hysteresis_section_3_4() -> None:

@@ -25,20 +25,24 @@ from agents.supervisor import (
 )
 from agents.uwb import relative_fix
 from protocol.messages import RobotRange
-from protocol.scenario import AvoidanceSpec, SupervisorSpec
+from protocol.scenario import AvoidanceSpec, SupervisorSpec, TriggerSpec
+
+HEARTBEAT_S = TriggerSpec().heartbeat_s  # the neighbours' maximum silence (§3 rules)
 
 AV = AvoidanceSpec()
 L0, SIGMA = 0.3, 0.1
 
 
 def _sup(leader: bool = False, **kw: object) -> Supervisor:
-    return Supervisor(msgspec.structs.replace(SupervisorSpec(), **kw), AV, leader=leader)
+    return Supervisor(SupervisorSpec(**kw), AV, leader=leader)
 
 
 def _fol(t: float, lphi: float, ll: float = 0.1, **kw: object) -> Situation:
     base: dict[str, object] = {"leader_age": 0.0, "leader_distance": 1.2}
     base.update(kw)
-    return Situation(t=t, is_leader=False, lphi_sigma=lphi, ll_sigma=ll, **base)  # type: ignore[arg-type]
+    return Situation(
+        heartbeat_s=HEARTBEAT_S, t=t, is_leader=False, lphi_sigma=lphi, ll_sigma=ll, **base
+    )  # type: ignore[arg-type]
 
 
 def test_bearing_poor_enters_l_l_and_leaves_with_hysteresis_section_3() -> None:
@@ -120,7 +124,9 @@ def test_fixed_mode_pins_followers_not_the_leader_section_3() -> None:
     assert f.mode == "virtual_structure" and f.switches == 0
     lead = _sup(True, fixed_mode="l-l")
     assert lead.mode == "leader_follower"
-    sw = lead.update(Situation(t=0.0, is_leader=True, obstacle_distance=1.0))
+    sw = lead.update(
+        Situation(heartbeat_s=HEARTBEAT_S, t=0.0, is_leader=True, obstacle_distance=1.0)
+    )
     assert sw is not None and sw.new == "behaviour"
 
 
@@ -269,7 +275,7 @@ def test_leader_on_the_baseline_axis_switches_to_l_l_with_its_reason_section_3(
     baseline along world y, the leader straight below): its bearing is poor, so it goes
     l-l; follower 2 sees the leader broadside and stays l-φ."""
     offsets = [(0.0, 0.0), (0.0, 1.2), (1.2, 0.0), (-1.2, 0.0)]
-    lp = loop(scen(formation={"offsets": offsets}), seed=4)
+    lp = loop(scen(formation={"offsets": offsets}), seed=4, headings=[0.0] * 4)
     lp.run(15.0)
     one, two = lp.brains[1], lp.brains[2]
     assert one.mode == "l-l" and one.mode_switches >= 1

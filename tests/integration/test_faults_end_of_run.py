@@ -55,11 +55,12 @@ def test_twenty_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Pat
             except Exception as exc:
                 failures.append(f"run {k}: {type(exc).__name__}: {exc}")
                 continue
-            missing = [r["id"] for r in s["robots"] if not r["final_status"]]
-            if missing or s["totals"]["sim_wall_s"] is None:  # no sim report
-                failures.append(f"run {k}: no final status from {missing} / {s['totals']}")
-            if any(code != 0 for code in s["process_exit_codes"].values()):
-                failures.append(f"run {k}: exit codes {s['process_exit_codes']}")
+            missing = [r.id for r in s.robots if not r.final_status]
+            if missing or s.totals.sim_wall_s is None:  # no sim report
+                failures.append(f"run {k}: no final status from {missing} / {s.totals}")
+            codes = s.process_exit_codes or {}
+            if any(code != 0 for code in codes.values()):
+                failures.append(f"run {k}: exit codes {codes}")
     finally:
         for p in load:
             p.send_signal(signal.SIGKILL)

@@ -29,16 +29,16 @@ def test_lost_broadcasts_are_counted_and_the_run_is_deterministic(tmp_path: Path
     sc = msgspec.structs.replace(sc, duration_s=float(DURATION), warmup_s=10.0)
     opts = RunOptions(transport="memory", out_dir=tmp_path / "mem", progress=False, loss=30.0)
     m = asyncio.run(run_swarm(sc, opts))
-    assert z["totals"]["loss_dropped"] > 0
-    for r in z["robots"]:
+    assert z.totals.loss_dropped > 0
+    for r in z.robots:
         # every broadcast the robot's trigger fired went out (the tap saw it) or was lost
-        assert r["state_messages"] + r["loss_dropped"] == r["triggers"], r
-        assert r["final_status"]
+        assert r.state_messages + (r.loss_dropped or 0) == r.triggers, r
+        assert r.final_status
     keep = ("rmse_m", "state_messages", "loss_dropped", "triggers", "formation_rmse_m")
-    assert [{k: r[k] for k in keep} for r in z["robots"]] == [
-        {k: r[k] for k in keep} for r in m["robots"]
+    assert [{k: getattr(r, k) for k in keep} for r in z.robots] == [
+        {k: getattr(r, k) for k in keep} for r in m.robots
     ]
-    assert z["totals"]["follower_rmse_m"] < RMSE_BOUND_M
+    assert (z.totals.follower_rmse_m or 0.0) < RMSE_BOUND_M
 
 
 def test_the_lossy_link_loses_its_share_seeded() -> None:
