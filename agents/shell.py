@@ -238,8 +238,8 @@ async def run_agents(
             # Liveliness after the wait: what changed while this batch was queued counts.
             for ev in peers.poll():
                 j = robot_of(ev.key)
-                if j is None:
-                    continue
+                if j is None or not 0 <= j < scenario.robots:
+                    continue  # a token for a robot this scenario does not have
                 for r, h in hosted.items():
                     if j != r:
                         (h.brain.mark_alive if ev.alive else h.brain.mark_lost)(j)

@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from protocol.bus import Bus, LivelinessEvent, Subscription
+from protocol.bus import Bus, LivelinessEvent, Sample, Subscription
 from protocol.codec import TypedSubscription, encode
 from protocol.handshake import deliver, scenario_digest
 from protocol.keys import Keys, robot_of
@@ -122,6 +122,23 @@ def sensor_frames(
     return out
 
 
+class _Commands(TypedSubscription[Command]):
+    """The robots' commands: one whose robot is not its key's, or not in 0..n-1, is
+    dropped and counted (``drops["foreign"]``) like an undecodable one, before any clock
+    sees it (a command on robot 2's key must not steer robot 1)."""
+
+    def __init__(self, raw: Subscription[Sample], n: int) -> None:
+        super().__init__(raw, Command)
+        self._n = n
+
+    def decode(self, sample: Sample) -> Command | None:
+        cmd = super().decode(sample)
+        if cmd is not None and (cmd.robot >= self._n or robot_of(sample.key) != cmd.robot):
+            self.drops["foreign"] += 1
+            return None
+        return cmd
+
+
 async def wait_for_agents(
     watch: Subscription[LivelinessEvent], n: int, timeout: float, time: TimeSource
 ) -> set[int]:
@@ -173,7 +190,7 @@ async def run_sim(
     n, h, frames = scenario.robots, scenario.period_s, scenario.frames
     time = time or WallTime()
     world = world or World(scenario, np.random.default_rng(scenario.seed))
-    cmds: TypedSubscription[Command] = TypedSubscription(bus.subscribe(keys.cmd()), Command)
+    cmds = _Commands(bus.subscribe(keys.cmd()), n)
     token = bus.declare_token(keys.sim_alive)
     # One liveliness watch for the whole run, from before the agents come up to the end.
     watch = bus.watch_liveliness(keys.alive())

@@ -108,6 +108,8 @@ class Tap:
         match msg:
             case _Invalid():
                 self.invalid += 1
+            case StateBroadcast() if robot_of(key) != msg.robot:
+                self.invalid += 1  # claims another robot than its key's: not its traffic
             case StateBroadcast():
                 i = robot_of(key)
                 if i is not None and 0 <= i < self.n:
