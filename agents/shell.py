@@ -39,8 +39,11 @@ log = logging.getLogger("agents")
 STATUS_PERIOD_S = 1.0
 #: wall seconds a lockstep frame waits for the neighbours' broadcasts it names
 STATE_WAIT_S = 2.0
-#: wall seconds to wait for the end-of-run event after the sim's token went away
-SIM_GONE_GRACE_S = 2.0
+#: wall seconds the sim's token may be gone before the agent stops: the end-of-run event
+#: may still be on its way (declarations overtake data), and a router restarted within a
+#: few seconds brings the token back once the sessions reconnect (zenoh retries at 1, 2,
+#: 4 s)
+SIM_GONE_GRACE_S = 10.0
 
 
 def _status(
@@ -169,14 +172,28 @@ async def run_agents(
         return out
 
     async def watch_sim() -> None:
-        # The sim's token going away ends the run: wake the main loop by closing its inbox.
+        # The sim's token gone for SIM_GONE_GRACE_S ends the run: wake the main loop by
+        # closing its inbox. Back within it (a router restart: every token goes, and comes
+        # back once the sessions reconnect), the run goes on.
         seen = False
-        async for ev in sim_alive:
-            seen |= ev.alive
-            if seen and not ev.alive:
-                # Declarations travel at a higher priority than data: the sim's end-of-run
-                # event may still be on its way. Give it a moment before giving up.
-                await asyncio.sleep(SIM_GONE_GRACE_S)
+        while True:
+            events = await sim_alive.batch()
+            if not events:
+                return
+            seen |= any(ev.alive for ev in events)
+            if not seen or events[-1].alive:
+                continue
+            back = False
+            try:
+                async with asyncio.timeout(SIM_GONE_GRACE_S):
+                    while not back:
+                        got = await sim_alive.batch()
+                        if not got:
+                            return  # closed: the run is over anyway
+                        back = got[-1].alive
+            except TimeoutError:
+                pass
+            if not back:
                 log.warning("%s: the sim is gone; stopping", label)
                 sub.close()
                 return

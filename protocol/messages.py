@@ -138,9 +138,9 @@ class Truth(_Wire, frozen=True, tag="truth"):
 
 
 class SimEvent(_Wire, frozen=True, tag="sim"):
-    """Lifecycle of the run, on ``sim/clock``: start, robot lost, end."""
+    """Lifecycle of the run, on ``sim/clock``: start, robot lost (and back), end."""
 
-    kind: Literal["start", "lost", "end"]
+    kind: Literal["start", "lost", "end", "rejoined"]
     frame: Count
     t: Time
     robot: RobotId | None = None  #: for "lost"
@@ -161,6 +161,8 @@ class SimReport(_Wire, frozen=True, tag="simreport"):
     wall_s: Sigma  #: wall-clock duration of the stepping loop [s]
     delay_max_s: Sigma = 0.0  #: realtime clock: largest command delay τ measured [s]
     behind_max_s: Sigma = 0.0  #: realtime clock: furthest the sim fell behind the wall clock [s]
+    #: per robot: sim time it came back after its last loss (its token reappeared), or None
+    rejoined_at: list[Time | None] = []
 
 
 class AgentStatus(_Wire, frozen=True, tag="status"):

@@ -197,6 +197,7 @@ async def run_sim(
     try:
         live = await wait_for_agents(watch, n, scenario.clock.start_timeout_s, time)
         lost_at: list[float | None] = [None] * n
+        rejoined_at: list[float | None] = [None] * n
         misses = [0] * n
         u = np.zeros((n, 2))
 
@@ -212,13 +213,23 @@ async def run_sim(
             say_lost(time.now())
             for ev in watch.poll():
                 i = robot_of(ev.key)
-                if i is not None and 0 <= i < n and not ev.alive and i in live:
+                if i is None or not 0 <= i < n:
+                    continue
+                if not ev.alive and i in live:
                     live.discard(i)
                     lost_at[i] = k * h
                     world.deactivate(i)
                     u[i] = 0.0
                     bus.publish(keys.clock, encode(SimEvent("lost", k, k * h, robot=i)))
                     unsaid.append((time.now(), f"robot {i} lost at t={k * h:.1f} s"))
+                elif ev.alive and i not in live:
+                    # Its token is back: a restarted agent, or every session reconnecting
+                    # after a router restart. It gets frames (and is waited for) again.
+                    live.add(i)
+                    rejoined_at[i] = k * h
+                    world.active[i] = True
+                    bus.publish(keys.clock, encode(SimEvent("rejoined", k, k * h, robot=i)))
+                    log.warning("robot %d back at t=%.1f s", i, k * h)
 
         clock = make_clock(
             scenario.clock.mode,
@@ -264,6 +275,7 @@ async def run_sim(
             wall_s=time.now() - started,
             delay_max_s=clock.tau_max,
             behind_max_s=clock.behind_max,
+            rejoined_at=rejoined_at,
         )
         await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report

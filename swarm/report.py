@@ -35,13 +35,27 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
     t = np.where(seen, tap.truth_t, np.arange(frames) * scenario.period_s)
     te = tracking_errors(scenario, t, tap.truth_p, lost_at)
     fe = formation_errors(scenario, t, tap.truth_p, lost_at)
+    rejoined_at: list[float | None] = (
+        list(report.rejoined_at) if report and report.rejoined_at else [None] * n
+    )
+    for i, tr in tap.rejoined.items():
+        rejoined_at[i] = rejoined_at[i] if rejoined_at[i] is not None else tr
+    # after a rejoin: its error from then on, apart from rmse_m (which stops at the loss)
+    after = tracking_errors(scenario, t, tap.truth_p) if any(rejoined_at) else None
     robots = []
     periodic = 0
     for i in range(n):
         st = tap.status.get(i)
-        lost = lost_at[i]
+        lost, back = lost_at[i], rejoined_at[i]
         alive_frames = frames if lost is None else round(lost / scenario.period_s)
+        if lost is not None and back is not None:
+            alive_frames += frames - round(back / scenario.period_s)
         periodic += alive_frames
+        rmse_after = None
+        if after is not None and back is not None:
+            tail = after.error[t >= back - 1e-9, i]
+            tail = tail[np.isfinite(tail)]
+            rmse_after = _num(float(np.sqrt(np.mean(tail * tail)))) if tail.size else None
         robots.append(
             RobotResult(
                 id=i,
@@ -63,6 +77,8 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 formation_rmse_m=_num(fe.rmse_m[i]),
                 formation_max_m=_num(fe.max_error_m[i]),
                 loss_dropped=st.loss_dropped if st else None,
+                rejoined_at_s=back,
+                rmse_after_rejoin_m=rmse_after,
             )
         )
     total_msgs = int(tap.state_messages.sum())

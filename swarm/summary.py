@@ -118,6 +118,20 @@ class RobotResult(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
+    rejoined_at_s: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[s] sim time the robot came back after its last loss"),
+        ]
+        | None
+    ) = None
+    rmse_after_rejoin_m: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[m] tracking RMSE from rejoined_at_s to the end (apart)"),
+        ]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):

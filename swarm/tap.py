@@ -57,6 +57,8 @@ class Tap:
         self.status: dict[int, AgentStatus] = {}
         self.report: SimReport | None = None
         self.lost: dict[int, float] = {}
+        #: robots back after a loss: sim time [s] they came back (SimEvent "rejoined")
+        self.rejoined: dict[int, float] = {}
         #: payloads the tap could not decode or validate (by key kind)
         self.invalid = 0
         self.started = asyncio.Event()
@@ -136,6 +138,9 @@ class Tap:
                 self.started.set()
             case SimEvent(kind="lost", robot=r) if r is not None:
                 self.lost[r] = msg.t
+                self.rejoined.pop(r, None)
+            case SimEvent(kind="rejoined", robot=r) if r is not None:
+                self.rejoined[r] = msg.t
             case SimEvent(kind="end"):
                 self.ended.set()
                 self._check_finals()
@@ -146,7 +151,7 @@ class Tap:
                 pass
 
     def _check_finals(self) -> None:
-        live = [i for i in range(self.n) if i not in self.lost]
+        live = [i for i in range(self.n) if i not in self.lost or i in self.rejoined]
         if self.report is not None and all(i in self.status and self.status[i].final for i in live):
             self.finals.set()
 

@@ -52,6 +52,8 @@ ROBOT_KEYS = [
     "formation_rmse_m",
     "formation_max_m",
     "loss_dropped",  # appended (issue 11, --loss)
+    "rejoined_at_s",  # appended (issue 11, rejoin)
+    "rmse_after_rejoin_m",
 ]
 TOTALS_KEYS = [
     "state_messages",
