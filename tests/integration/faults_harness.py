@@ -53,7 +53,7 @@ def router(endpoint: str | None = None) -> Iterator[str]:
     ep = endpoint or free_endpoint()
     proc = popen(*SWARM, "router", "--listen", ep)
     try:
-        wait_until(lambda: _listening(ep), 30, f"the router on {ep}")
+        wait_until(lambda: listening(ep), 30, f"the router on {ep}")
         yield ep
     finally:
         # A router starting up may ignore SIGINT for a while: SIGKILL after the grace.
@@ -61,7 +61,8 @@ def router(endpoint: str | None = None) -> Iterator[str]:
         wait_until(lambda: not running(proc.pid), 10, "the router to stop")
 
 
-def _listening(ep: str) -> bool:
+def listening(ep: str) -> bool:
+    """Whether something accepts TCP connections on endpoint ``tcp/host:port``."""
     import socket
 
     host, port = ep.split("/", 1)[1].rsplit(":", 1)
