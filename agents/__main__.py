@@ -64,8 +64,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="fault injection: lose P%% of this agent's state broadcasts before the bus "
         "(seeded from the scenario's seed, counted in the status; default 0)",
     )
+    p.add_argument(
+        "--loss-window",
+        type=_window,
+        metavar="FROM:UNTIL",
+        help="with --loss: lose broadcasts only from sim time FROM until UNTIL [s]",
+    )
     add_bus_arguments(p)
     return p
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        lo, hi = 0.0, -1.0
+    if not 0.0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"expected FROM:UNTIL seconds, FROM < UNTIL, got {text!r}")
+    return lo, hi
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,7 +105,9 @@ def main(argv: list[str] | None = None) -> int:
 
     async def serve(bus: Bus) -> int:
         try:
-            await run_agents(bus, scenario, keys, ids, loss=args.loss / 100.0)
+            await run_agents(
+                bus, scenario, keys, ids, loss=args.loss / 100.0, loss_window=args.loss_window
+            )
         except Refused as exc:
             print(f"error: agent {label}: {exc}", file=sys.stderr)
             return ExitCode.USAGE

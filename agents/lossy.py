@@ -28,21 +28,32 @@ class LossyLink:
     seed : int
         The scenario's seed; the draws are seeded with (seed, robot, :data:`LOSS_STREAM`).
     robot : int
+    window : (float, float), optional
+        [s, sim time] lose broadcasts only from ``window[0]`` until ``window[1]``
+        (``swarm bench chaos``: 30 % loss for 10 s); always, by default.
     """
 
-    def __init__(self, probability: float, seed: int, robot: int) -> None:
+    def __init__(
+        self,
+        probability: float,
+        seed: int,
+        robot: int,
+        window: tuple[float, float] | None = None,
+    ) -> None:
         if not 0.0 <= probability <= 1.0:
             raise ValueError(f"loss probability must be in [0, 1], got {probability}")
         self.probability = probability
+        self.window = window
         self._rng = np.random.default_rng([seed, robot, LOSS_STREAM])
         #: broadcasts lost so far
         self.dropped = 0
         #: seq of the last broadcast that went out (0: none yet)
         self.sent_seq = 0
 
-    def passes(self, seq: int) -> bool:
-        """Whether broadcast ``seq`` goes out; a lost one is counted."""
-        if self.probability > 0.0 and self._rng.random() < self.probability:
+    def passes(self, seq: int, t: float = 0.0) -> bool:
+        """Whether broadcast ``seq`` (of sim time ``t`` [s]) goes out; a lost one is counted."""
+        lossy = self.window is None or self.window[0] <= t < self.window[1]
+        if lossy and self.probability > 0.0 and self._rng.random() < self.probability:
             self.dropped += 1
             return False
         self.sent_seq = seq

@@ -104,14 +104,26 @@ async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> Non
 
 
 async def run_agent(
-    bus: Bus, scenario: Scenario, keys: Keys, robot: int, *, loss: float = 0.0
+    bus: Bus,
+    scenario: Scenario,
+    keys: Keys,
+    robot: int,
+    *,
+    loss: float = 0.0,
+    loss_window: tuple[float, float] | None = None,
 ) -> AgentStatus:
     """Run robot ``robot`` until the sim ends the run (or disappears)."""
-    return (await run_agents(bus, scenario, keys, [robot], loss=loss))[0]
+    return (await run_agents(bus, scenario, keys, [robot], loss=loss, loss_window=loss_window))[0]
 
 
 async def run_agents(
-    bus: Bus, scenario: Scenario, keys: Keys, robots: Sequence[int], *, loss: float = 0.0
+    bus: Bus,
+    scenario: Scenario,
+    keys: Keys,
+    robots: Sequence[int],
+    *,
+    loss: float = 0.0,
+    loss_window: tuple[float, float] | None = None,
 ) -> list[AgentStatus]:
     """Run the robots ``robots`` on one bus until the sim ends the run (or disappears).
 
@@ -123,7 +135,8 @@ async def run_agents(
 
     ``loss`` in [0, 1]: the chance that a state broadcast is lost before the bus (fault
     injection, :class:`agents.lossy.LossyLink`; seeded from the scenario's seed, counted
-    in ``AgentStatus.loss_dropped``).
+    in ``AgentStatus.loss_dropped``), from ``loss_window[0]`` until ``loss_window[1]`` [s,
+    sim time] if given.
 
     Returns
     -------
@@ -138,7 +151,7 @@ async def run_agents(
             keys.state(r),
             keys.cmd(r),
             keys.status(r),
-            LossyLink(loss, scenario.seed, r) if loss > 0 else None,
+            LossyLink(loss, scenario.seed, r, loss_window) if loss > 0 else None,
         )
         for r in robots
     }
@@ -205,8 +218,9 @@ async def run_agents(
         if step.switch is not None:
             log.info("robot %d: mode %s", h.brain.robot, step.switch)
         command = step.command
-        if step.broadcast is not None and (h.link is None or h.link.passes(step.broadcast.seq)):
-            bus.publish(h.state_key, encode(step.broadcast))
+        b = step.broadcast
+        if b is not None and (h.link is None or h.link.passes(b.seq, b.t)):
+            bus.publish(h.state_key, encode(b))
         if h.link is not None:  # the sim names what neighbours can hold: what went out
             command = msgspec.structs.replace(command, state_seq=h.link.sent_seq)
         bus.publish(h.cmd_key, encode(command))

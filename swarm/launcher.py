@@ -92,6 +92,8 @@ class RunOptions:
     hosts_per_process: int | None = None
     #: [%] state broadcasts each agent loses before the bus (``--loss``, fault injection)
     loss: float = 0.0
+    #: [s, sim time] (from, until): lose them only then (``swarm bench chaos``)
+    loss_window: tuple[float, float] | None = None
 
 
 #: up to this many robots, one agent process per robot by default
@@ -237,7 +239,7 @@ async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> Su
     exit_codes: dict[str, int | None] = {}
     peak_rss: dict[str, float] = {}
     if opts.transport == "memory":
-        await _run_memory(scenario, keys, tap, opts.loss)
+        await _run_memory(scenario, keys, tap, opts)
     elif opts.transport == "zenoh" and opts.external:
         await _run_external(scenario, keys, tap, opts)
     elif opts.transport == "zenoh":
@@ -265,12 +267,16 @@ async def _await_finals(tap: Tap, timeout: float) -> None:
         ) from None
 
 
-async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap, loss: float = 0.0) -> None:
+async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
     hub = MemoryHub()
     buses: list[Bus] = [hub.bus() for _ in range(scenario.robots + 2)]
     tap_task = tap.subscribe(buses[0])
     agents = [
-        asyncio.create_task(run_agent(buses[i + 2], scenario, keys, i, loss=loss / 100.0))
+        asyncio.create_task(
+            run_agent(
+                buses[i + 2], scenario, keys, i, loss=opts.loss / 100, loss_window=opts.loss_window
+            )
+        )
         for i in range(scenario.robots)
     ]
     sim = asyncio.create_task(run_sim(buses[1], scenario, keys))
@@ -463,6 +469,8 @@ async def _run_zenoh(
                     )
                 if opts.loss:
                     who += ["--loss", repr(opts.loss)]
+                if opts.loss and opts.loss_window:
+                    who += ["--loss-window", "{!r}:{!r}".format(*opts.loss_window)]
                 children.append(
                     await _spawn(
                         name,
