@@ -328,7 +328,8 @@ def _add_bench(sub: _Commands) -> None:
         help="benchmarks: `sim` (world step time), `bandwidth` (event-triggered against "
         "periodic traffic and error), `transport` (protocol against raw zenoh), `latency` "
         "(sensor frame to command), `trigger` (the trigger rules side by side), `ablation` "
-        "(switching against each formation algorithm alone), `loss` (lost state broadcasts)",
+        "(switching against each formation algorithm alone), `loss` (lost state broadcasts), "
+        "`chaos` (a schedule of faults)",
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
     )
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
@@ -340,6 +341,7 @@ def _add_bench(sub: _Commands) -> None:
         _add_bench_trigger,
         _add_bench_ablation,
         _add_bench_loss,
+        _add_bench_chaos,
     ):
         add(bench_sub)
 
@@ -532,6 +534,23 @@ def _add_bench_loss(bench_sub: _Commands) -> None:
     _add_transport(bench_loss)
     _add_out(bench_loss, "runs/bench-loss")
     bench_loss.set_defaults(func=cmd_bench_loss)
+
+
+def _add_bench_chaos(bench_sub: _Commands) -> None:
+    chaos = bench_sub.add_parser(
+        "chaos",
+        help="one realtime run through a schedule of faults, and a fault report",
+        description="A 90 s realtime run over a router this bench owns, through a schedule "
+        "of faults: kill and restart a follower, freeze a follower for 4 s, restart the "
+        "router, 30%% loss of state broadcasts for 10 s, kill the leader. Prints a fault "
+        "report (when each was injected, detected and recovered from, the followers' RMSE "
+        "before, during and after) and writes DIR/chaos.json and the run's summary.",
+    )
+    chaos.add_argument(
+        "scenario", nargs="?", default="circle", metavar="SCENARIO", help="default: circle"
+    )
+    _add_out(chaos, "runs/bench-chaos")
+    chaos.set_defaults(func=cmd_bench_chaos)
 
 
 def _add_bench_ablation(bench_sub: _Commands) -> None:
@@ -913,6 +932,16 @@ def cmd_bench_loss(args: argparse.Namespace) -> int:
     )
     bench_loss(sc, args.out, levels=args.levels or DEFAULT_LEVELS, transport=args.transport)
     print(f"bench: {args.out / 'loss.json'}")
+    return ExitCode.OK
+
+
+def cmd_bench_chaos(args: argparse.Namespace) -> int:
+    from swarm.chaos import bench_chaos, format_report
+
+    print("bench chaos: a 90 s realtime run with a schedule of faults", file=sys.stderr)
+    faults = bench_chaos(load_scenario(args.scenario), args.out)
+    print(format_report(faults))
+    print(f"bench: {args.out / 'chaos.json'}")
     return ExitCode.OK
 
 
