@@ -175,7 +175,7 @@ async def _inject(
     obs: _Observer,
     router: _Router,
     keys: Keys,
-    out: Path,
+    opts: RunOptions,
     spawned: list[subprocess.Popen[bytes]],
 ) -> None:
     sid = keys.swarm_id
@@ -189,7 +189,10 @@ async def _inject(
         if f.kind == "restart-agent":
             await asyncio.sleep(f.length_s)
             argv = [sys.executable, "-m", "agents", "--id", str(f.robot), "--scenario"]
-            argv += [str(out / "scenario.json"), "--connect", router.endpoint, "--swarm-id", sid]
+            argv += [str(opts.out_dir / "scenario.json"), "--connect", router.endpoint]
+            argv += ["--swarm-id", sid, "--loss", repr(opts.loss)]  # as its predecessor
+            if opts.loss_window is not None:
+                argv += ["--loss-window", "{!r}:{!r}".format(*opts.loss_window)]
             spawned.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL))
         elif f.kind == "freeze":
             frozen = _pids(sid, agent)
@@ -263,7 +266,7 @@ async def _chaos(sc: Scenario, out: Path) -> tuple[list[Fault], dict[str, Any]]:
             loss_window=(loss.at_s, loss.at_s + loss.length_s),
         )
         running = asyncio.create_task(run_swarm_tap(sc, opts))
-        injecting = asyncio.create_task(_inject(faults, obs, router, keys, out, spawned))
+        injecting = asyncio.create_task(_inject(faults, obs, router, keys, opts, spawned))
         try:
             summary, tap = await running
         finally:
