@@ -40,10 +40,10 @@ STATUS_PERIOD_S = 1.0
 #: wall seconds a lockstep frame waits for the neighbours' broadcasts it names
 STATE_WAIT_S = 2.0
 #: wall seconds the sim's token may be gone before the agent stops: the end-of-run event
-#: may still be on its way (declarations overtake data), and a router restarted within a
-#: few seconds brings the token back once the sessions reconnect (zenoh retries at 1, 2,
-#: 4 s)
-SIM_GONE_GRACE_S = 10.0
+#: may still be on its way (declarations overtake data), and a restarted router brings
+#: the token back once the sessions reconnect (measured: a `swarm router` took 0.6-4 s to
+#: listen again on a loaded machine, the sessions 0.65 s more, protocol.zenoh_bus.RECONNECT)
+SIM_GONE_GRACE_S = 20.0
 
 
 def _status(

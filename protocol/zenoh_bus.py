@@ -32,7 +32,7 @@ from protocol.bus import (
     Token,
 )
 
-__all__ = ["CLOSE_LINGER_S", "LEASE_MS", "ZenohBus", "free_endpoint", "make_config"]
+__all__ = ["CLOSE_LINGER_S", "LEASE_MS", "RECONNECT", "ZenohBus", "free_endpoint", "make_config"]
 
 #: [s] how long close() waits after the last publish before tearing the session down
 CLOSE_LINGER_S = 0.1
@@ -40,10 +40,15 @@ CLOSE_LINGER_S = 0.1
 #: process (SIGSTOP, a hung host) keeps its TCP connection open, so only the lease ends
 #: its liveliness tokens, the lease after the last message it sent: measured, with 2000
 #: an idle process was dropped 1.5 s after its freeze and a busy agent 1.95 s after; with
-#: the default, 9.5 s. It is the frozen side's own lease that counts. Keep-alives go every
-#: lease/4. A ``--zenoh-config`` file that sets ``transport.link.tx.lease`` keeps its value.
+#: 1500 a busy agent 1.44-1.55 s after; with the default, 9.5 s. It is the frozen side's
+#: own lease that counts. Keep-alives go every lease/4. A ``--zenoh-config`` file that
+#: sets ``transport.link.tx.lease`` keeps its value.
 LEASE_MS = 1500
 _ZENOH_DEFAULT_LEASE_MS = 10000
+#: how a client retries its router once it has lost it (zenoh's default: 1 s, doubling to
+#: 4 s). Measured on a restarted router: its token back 2.2 s after the router listened
+#: again with the default, 0.65 s with this.
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 #: config entries that name files; relative ones are resolved against the config's folder
 _PATH_KEYS = (
     "transport/auth/usrpwd/dictionary_file",
@@ -92,6 +97,8 @@ def make_config(
     if connect:
         # Wait for the router rather than fail at once if it is a moment late.
         settings += [("connect/endpoints", list(connect)), ("connect/timeout_ms", 10000)]
+        if json.loads(conf.get_json("connect/retry")) is None:
+            settings.append(("connect/retry", RECONNECT))
     if listen:
         settings.append(("listen/endpoints", list(listen)))
     settings += list((extra or {}).items())
@@ -329,9 +336,9 @@ class ZenohBus(Bus):
         if self._closed:
             return
         self._closed = True
-        # put() only queues. Once in about 40 suite runs two agents' final statuses, sent
-        # just before their processes closed the session, never reached the tap; a close
-        # racing the transmit queue is the suspect. Give the transport a moment to drain.
+        # put() only queues, and a close right after a burst of puts lost part of it
+        # (docs/design.md, "Zenoh facts"). What must arrive is acknowledged instead
+        # (protocol.handshake.deliver); this moment to drain is for the rest.
         linger = CLOSE_LINGER_S - (time.monotonic() - self._last_put)
         if linger > 0:
             await asyncio.sleep(linger)
