@@ -298,8 +298,7 @@ async def _chaos(sc: Scenario, out: Path) -> tuple[list[Fault], dict[str, Any]]:
 def bench_chaos(sc: Scenario, out: Path) -> list[Fault]:
     """Run the chaos schedule on ``sc`` (realtime, :data:`DURATION_S`); the faults as
     measured, also written to ``out/chaos.json``."""
-    rep = msgspec.structs.replace
-    sc = rep(sc, duration_s=DURATION_S, clock=rep(sc.clock, mode="realtime"))
+    sc = sc.with_overrides(duration_s=DURATION_S, clock={"mode": "realtime"})
     out.mkdir(parents=True, exist_ok=True)
     faults, facts = asyncio.run(_chaos(sc, out))
     rows = [{k: v for k, v in asdict(f).items() if not k.startswith("_")} for f in faults]

@@ -919,12 +919,13 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
 def cmd_bench_loss(args: argparse.Namespace) -> int:
     from swarm.loss import DEFAULT_LEVELS, bench_loss
 
-    rep = msgspec.structs.replace
     sc = load_scenario(args.scenario)
     if args.duration is not None:
-        sc = rep(sc, duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2))
+        sc = sc.with_overrides(
+            duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2)
+        )
     if args.seed is not None:
-        sc = rep(sc, seed=args.seed)
+        sc = sc.with_overrides(seed=args.seed)
     print(
         f"bench loss: {sc.name}, {sc.robots} robots, {sc.duration_s:g} s, seed {sc.seed}, "
         f"{args.transport} transport, {sc.clock.mode} clock",

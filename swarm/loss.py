@@ -21,8 +21,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
@@ -60,12 +58,11 @@ def bench_loss(
     echo: bool = True,
 ) -> list[dict[str, Any]]:
     """Run every (trigger, loss) pair; the rows, also written to ``out/loss.json``."""
-    rep = msgspec.structs.replace
     rows: list[dict[str, Any]] = []
     if echo:
         print(format_rows([]))
     for trigger in triggers:
-        sc = rep(scenario, trigger=rep(scenario.trigger, rule=trigger))
+        sc = scenario.with_overrides(trigger={"rule": trigger})
         for loss in levels:
             run_dir = out / f"{trigger}-{loss:g}"
             opts = RunOptions(

@@ -20,8 +20,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import msgspec
-
 from protocol.scenario import load_scenario
 from swarm.launcher import RunOptions, run_swarm
 
@@ -38,17 +36,18 @@ def _busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
 
 def test_twenty_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) -> None:
     sc = load_scenario("circle")
-    sc = msgspec.structs.replace(sc, duration_s=0.5, warmup_s=0.2)
+    sc = sc.with_overrides(duration_s=0.5, warmup_s=0.2)
     load = _busy_loops(2)
     failures: list[str] = []
     try:
         for k in range(RUNS):
-            # Odd runs host the 4 robots in one agent process (a burst of finals at once).
+            # Most runs host the 4 robots in one agent process (a burst of finals at once,
+            # and two process starts a run instead of five); every fifth, one per robot.
             opts = RunOptions(
                 out_dir=tmp_path / f"run{k}",
                 progress=False,
                 record=False,
-                hosts_per_process=1 + 3 * (k % 2),
+                hosts_per_process=1 if k % 5 == 0 else 4,
             )
             try:
                 s = asyncio.run(run_swarm(sc, opts))

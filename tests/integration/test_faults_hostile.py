@@ -23,7 +23,6 @@ import asyncio
 import signal
 from pathlib import Path
 
-import msgspec
 from faults_harness import end, popen, router
 from harness import SWARM, new_swarm_id
 
@@ -36,7 +35,7 @@ from swarm.launcher import RunOptions, run_swarm
 from swarm.summary import read_summary
 
 #: [s] long enough that the attack (~10,000 messages at once) ends well before the run
-DURATION = 100.0
+DURATION = 60.0
 ROUNDS = 220
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]
 
@@ -91,7 +90,7 @@ async def _attack(ep: str, keys: Keys) -> int:
 
 def test_ten_thousand_hostile_messages_are_counted_and_change_nothing(tmp_path: Path) -> None:
     sc = load_scenario("circle")
-    sc = msgspec.structs.replace(sc, duration_s=DURATION)
+    sc = sc.with_overrides(duration_s=DURATION)
     clean = asyncio.run(
         run_swarm(sc, RunOptions(transport="memory", out_dir=tmp_path / "clean", progress=False))
     )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-import msgspec
 from harness import run_swarm as run_cli
 
 from protocol.scenario import load_scenario
@@ -26,7 +25,7 @@ RMSE_BOUND_M = 0.3
 def test_lost_broadcasts_are_counted_and_the_run_is_deterministic(tmp_path: Path) -> None:
     z = run_cli(tmp_path / "zenoh", "circle", "--duration", DURATION, "--loss", "30")
     sc = load_scenario("circle")
-    sc = msgspec.structs.replace(sc, duration_s=float(DURATION), warmup_s=10.0)
+    sc = sc.with_overrides(duration_s=float(DURATION), warmup_s=10.0)
     opts = RunOptions(transport="memory", out_dir=tmp_path / "mem", progress=False, loss=30.0)
     m = asyncio.run(run_swarm(sc, opts))
     assert z.totals.loss_dropped > 0

@@ -28,7 +28,7 @@ def test_a_restarted_agent_rejoins_the_formation(tmp_path: Path) -> None:
     again = None
     with router() as ep:
         run = popen(
-            *SWARM, "run", "circle", "--clock", "realtime", "--duration", "20", "--connect",
+            *SWARM, "run", "circle", "--clock", "realtime", "--duration", "15", "--connect",
             ep, "--swarm-id", sid, "--out", str(tmp_path),
         )  # fmt: skip
         try:

@@ -26,7 +26,7 @@ def test_a_router_restart_mid_run_is_survived_and_counted(tmp_path: Path) -> Non
     first = popen(*SWARM, "router", "--listen", ep)
     wait_until(lambda: listening(ep), 30, "the router")
     run = popen(
-        *SWARM, "run", "circle", "--clock", "realtime", "--duration", "20", "--connect", ep,
+        *SWARM, "run", "circle", "--clock", "realtime", "--duration", "15", "--connect", ep,
         "--swarm-id", sid, "--out", str(tmp_path),
     )  # fmt: skip
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 
-import msgspec
 import pytest
 
 from protocol.handshake import digest_mismatch, scenario_digest
@@ -15,11 +14,10 @@ from protocol.scenario import load_scenario
 
 def test_the_digest_ignores_what_only_the_sim_reads_and_sees_the_rest() -> None:
     circle = load_scenario("circle")
-    rep = msgspec.structs.replace
-    same = rep(circle, seed=9, name="copy", clock=rep(circle.clock, mode="realtime"))
+    same = circle.with_overrides(seed=9, name="copy", clock={"mode": "realtime"})
     assert scenario_digest(same) == scenario_digest(circle)
     assert scenario_digest(load_scenario("sine")) != scenario_digest(circle)
-    assert scenario_digest(rep(circle, duration_s=50.0)) != scenario_digest(circle)
+    assert scenario_digest(circle.with_overrides(duration_s=50.0)) != scenario_digest(circle)
 
 
 def test_a_mismatch_is_one_line_naming_both_scenarios() -> None:
