@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import logging
 
 import msgspec
 
@@ -32,8 +31,6 @@ __all__ = [
     "digest_mismatch",
     "scenario_digest",
 ]
-
-log = logging.getLogger("swarm.handshake")
 
 #: [s] how long one delivery attempt waits for the tap's acknowledgement ...
 ACK_TIMEOUT_S = 3.0
