@@ -3,21 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import sys
 
 from protocol.bus import Bus
 from protocol.exitcode import ExitCode
+from protocol.handshake import Refused
 from protocol.keys import Keys
-from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
+from protocol.runtime import (
+    add_bus_arguments,
+    loss_percent,
+    run_participant,
+    single_thread_blas,
+)
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
-
-#: [s] per hosted robot, how long to wait after the final statuses before closing ...
-FINALS_LINGER_PER_ROBOT_S = 0.02
-#: [s] ... at most
-FINALS_LINGER_MAX_S = 3.0
 
 
 def parse_ids(text: str) -> list[int]:
@@ -56,8 +56,32 @@ def build_parser() -> argparse.ArgumentParser:
         "--ids", type=parse_ids, metavar="IDS", help="robots to host, e.g. 1-50 or 0,4-6,9"
     )
     p.add_argument("--scenario", required=True, help="built-in scenario name or .toml/.json path")
+    p.add_argument(
+        "--loss",
+        type=loss_percent,
+        default=0.0,
+        metavar="P",
+        help="fault injection: lose P%% of this agent's state broadcasts before the bus "
+        "(seeded from the scenario's seed, counted in the status; default 0)",
+    )
+    p.add_argument(
+        "--loss-window",
+        type=_window,
+        metavar="FROM:UNTIL",
+        help="with --loss: lose broadcasts only from sim time FROM until UNTIL [s]",
+    )
     add_bus_arguments(p)
     return p
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        lo, hi = 0.0, -1.0
+    if not 0.0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"expected FROM:UNTIL seconds, FROM < UNTIL, got {text!r}")
+    return lo, hi
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,12 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     keys = Keys(args.swarm_id)
 
     async def serve(bus: Bus) -> int:
-        await run_agents(bus, scenario, keys, ids)
-        # put() only queues: a process hosting many robots sends their final statuses in
-        # one burst just before it closes its session, and the tail of a 63-robot burst
-        # was lost at 1000 robots. Give the transmit queue time in proportion.
-        if len(ids) > 1:
-            await asyncio.sleep(min(FINALS_LINGER_MAX_S, FINALS_LINGER_PER_ROBOT_S * len(ids)))
+        try:
+            await run_agents(
+                bus, scenario, keys, ids, loss=args.loss / 100.0, loss_window=args.loss_window
+            )
+        except Refused as exc:
+            print(f"error: agent {label}: {exc}", file=sys.stderr)
+            return ExitCode.USAGE
         return ExitCode.OK
 
     return run_participant(

@@ -20,9 +20,13 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import msgspec
+
 from agents.brain import Brain
+from agents.lossy import LossyLink
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
+from protocol.handshake import Refused, deliver, digest_mismatch
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentMessage, AgentStatus, SensorFrame, SimEvent, StateBroadcast
 from protocol.scenario import Scenario
@@ -35,11 +39,16 @@ log = logging.getLogger("agents")
 STATUS_PERIOD_S = 1.0
 #: wall seconds a lockstep frame waits for the neighbours' broadcasts it names
 STATE_WAIT_S = 2.0
-#: wall seconds to wait for the end-of-run event after the sim's token went away
-SIM_GONE_GRACE_S = 2.0
+#: wall seconds the sim's token may be gone before the agent stops: the end-of-run event
+#: may still be on its way (declarations overtake data), and a restarted router brings
+#: the token back once the sessions reconnect (measured: a `swarm router` took 0.6-4 s to
+#: listen again on a loaded machine, the sessions 0.65 s more, protocol.zenoh_bus.RECONNECT)
+SIM_GONE_GRACE_S = 20.0
 
 
-def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> AgentStatus:
+def _status(
+    brain: Brain, frame: int, t: float, dropped: int, final: bool, loss_dropped: int = 0
+) -> AgentStatus:
     return AgentStatus(
         robot=brain.robot,
         frame=frame,
@@ -53,6 +62,7 @@ def _status(brain: Brain, frame: int, t: float, dropped: int, final: bool) -> Ag
         sources=brain.sources,
         rejected_ranges=brain.rejected_ranges,
         switch_log=brain.switch_log,
+        loss_dropped=loss_dropped,
     )
 
 
@@ -64,6 +74,8 @@ class _Hosted:
     state_key: str
     cmd_key: str
     status_key: str
+    #: the lossy radio of ``--loss`` (None: every broadcast goes out)
+    link: LossyLink | None = None
     frame: int = 0
     t: float = 0.0
     next_status: float = STATUS_PERIOD_S
@@ -74,16 +86,44 @@ class _Hosted:
 
     def status(self, shared_dropped: int, final: bool, frame: int, t: float) -> AgentStatus:
         dropped = shared_dropped + self.rejected + self.brain.dropped
-        return _status(self.brain, frame, t, dropped, final)
+        lost = self.link.dropped if self.link is not None else 0
+        return _status(self.brain, frame, t, dropped, final, lost)
 
 
-async def run_agent(bus: Bus, scenario: Scenario, keys: Keys, robot: int) -> AgentStatus:
+async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:
+    """Refuse (:class:`Refused`) if an agent of one of ``robots`` is alive already."""
+    alive = {robot_of(k) for k in await bus.alive_tokens(keys.alive())}
+    taken = sorted(r for r in robots if r in alive)
+    if taken:
+        ids = ", ".join(map(str, taken))
+        raise Refused(
+            f"robot {ids} {'is' if len(taken) == 1 else 'are'} already running in swarm "
+            f"{keys.swarm_id!r} (a liveliness token is alive): stop that agent first, or "
+            "give this one another --id"
+        )
+
+
+async def run_agent(
+    bus: Bus,
+    scenario: Scenario,
+    keys: Keys,
+    robot: int,
+    *,
+    loss: float = 0.0,
+    loss_window: tuple[float, float] | None = None,
+) -> AgentStatus:
     """Run robot ``robot`` until the sim ends the run (or disappears)."""
-    return (await run_agents(bus, scenario, keys, [robot]))[0]
+    return (await run_agents(bus, scenario, keys, [robot], loss=loss, loss_window=loss_window))[0]
 
 
 async def run_agents(
-    bus: Bus, scenario: Scenario, keys: Keys, robots: Sequence[int]
+    bus: Bus,
+    scenario: Scenario,
+    keys: Keys,
+    robots: Sequence[int],
+    *,
+    loss: float = 0.0,
+    loss_window: tuple[float, float] | None = None,
 ) -> list[AgentStatus]:
     """Run the robots ``robots`` on one bus until the sim ends the run (or disappears).
 
@@ -93,6 +133,11 @@ async def run_agents(
     handed to each hosted robot in arrival order (a bad payload counts as dropped by
     every hosted robot, as each would have received it alone).
 
+    ``loss`` in [0, 1]: the chance that a state broadcast is lost before the bus (fault
+    injection, :class:`agents.lossy.LossyLink`; seeded from the scenario's seed, counted
+    in ``AgentStatus.loss_dropped``), from ``loss_window[0]`` until ``loss_window[1]`` [s,
+    sim time] if given.
+
     Returns
     -------
     list of AgentStatus
@@ -101,8 +146,18 @@ async def run_agents(
     if not robots or len(set(robots)) != len(robots):
         raise ValueError(f"robots must be distinct and non-empty, got {list(robots)}")
     hosted = {
-        r: _Hosted(Brain(scenario, r), keys.state(r), keys.cmd(r), keys.status(r)) for r in robots
+        r: _Hosted(
+            Brain(scenario, r),
+            keys.state(r),
+            keys.cmd(r),
+            keys.status(r),
+            LossyLink(loss, scenario.seed, r, loss_window) if loss > 0 else None,
+        )
+        for r in robots
     }
+    # First: a liveliness query made after this session declared a liveliness watch
+    # sometimes came back empty (zenoh 1.10: 5 of 15 tries); made before, never (30 of 30).
+    await _refuse_duplicates(bus, keys, robots)
     sensor_keys = [keys.sensors(r) for r in robots]
     sub: TypedSubscription[AgentMessage] = TypedSubscription(
         bus.subscribe(*sensor_keys, keys.state(), keys.clock), AgentMessage
@@ -113,25 +168,45 @@ async def run_agents(
     tokens = [bus.declare_token(keys.alive(r)) for r in robots]
     label = f"robot {robots[0]}" if len(robots) == 1 else f"robots {robots[0]}..{robots[-1]}"
 
-    def finals(frame: int | None = None, t: float | None = None) -> list[AgentStatus]:
-        out = []
-        for h in hosted.values():
-            st = h.status(
+    async def finals(frame: int | None = None, t: float | None = None) -> list[AgentStatus]:
+        out = [
+            h.status(
                 sub.dropped, True, h.frame if frame is None else frame, h.t if t is None else t
             )
-            bus.publish(h.status_key, encode(st))
-            out.append(st)
+            for h in hosted.values()
+        ]
+        # Acknowledged by the tap (protocol.handshake.deliver), all robots at once.
+        await asyncio.gather(
+            *(
+                deliver(bus, h.status_key, encode(st))
+                for h, st in zip(hosted.values(), out, strict=True)
+            )
+        )
         return out
 
     async def watch_sim() -> None:
-        # The sim's token going away ends the run: wake the main loop by closing its inbox.
+        # The sim's token gone for SIM_GONE_GRACE_S ends the run: wake the main loop by
+        # closing its inbox. Back within it (a router restart: every token goes, and comes
+        # back once the sessions reconnect), the run goes on.
         seen = False
-        async for ev in sim_alive:
-            seen |= ev.alive
-            if seen and not ev.alive:
-                # Declarations travel at a higher priority than data: the sim's end-of-run
-                # event may still be on its way. Give it a moment before giving up.
-                await asyncio.sleep(SIM_GONE_GRACE_S)
+        while True:
+            events = await sim_alive.batch()
+            if not events:
+                return
+            seen |= any(ev.alive for ev in events)
+            if not seen or events[-1].alive:
+                continue
+            back = False
+            try:
+                async with asyncio.timeout(SIM_GONE_GRACE_S):
+                    while not back:
+                        got = await sim_alive.batch()
+                        if not got:
+                            return  # closed: the run is over anyway
+                        back = got[-1].alive
+            except TimeoutError:
+                pass
+            if not back:
                 log.warning("%s: the sim is gone; stopping", label)
                 sub.close()
                 return
@@ -142,9 +217,13 @@ async def run_agents(
             return  # duplicate or older frame: dropped (counted)
         if step.switch is not None:
             log.info("robot %d: mode %s", h.brain.robot, step.switch)
-        if step.broadcast is not None:
-            bus.publish(h.state_key, encode(step.broadcast))
-        bus.publish(h.cmd_key, encode(step.command))
+        command = step.command
+        b = step.broadcast
+        if b is not None and (h.link is None or h.link.passes(b.seq, b.t)):
+            bus.publish(h.state_key, encode(b))
+        if h.link is not None:  # the sim names what neighbours can hold: what went out
+            command = msgspec.structs.replace(command, state_seq=h.link.sent_seq)
+        bus.publish(h.cmd_key, encode(command))
         h.frame, h.t = msg.frame, msg.t
         if h.t >= h.next_status:
             h.next_status = h.t + STATUS_PERIOD_S
@@ -190,8 +269,8 @@ async def run_agents(
             # Liveliness after the wait: what changed while this batch was queued counts.
             for ev in peers.poll():
                 j = robot_of(ev.key)
-                if j is None:
-                    continue
+                if j is None or not 0 <= j < scenario.robots:
+                    continue  # a token for a robot this scenario does not have
                 for r, h in hosted.items():
                     if j != r:
                         (h.brain.mark_alive if ev.alive else h.brain.mark_lost)(j)
@@ -213,12 +292,16 @@ async def run_agents(
                             target.rejected += 1  # another robot's frame on this robot's key
                         else:
                             take_frame(target, msg)
+                    case SimEvent(kind="start"):
+                        why = digest_mismatch(scenario, msg.scenario, msg.digest)
+                        if why is not None:
+                            raise Refused(why)
                     case SimEvent(kind="end"):
-                        return finals(msg.frame, msg.t)
+                        return await finals(msg.frame, msg.t)
                     case _:
                         pass
             step_ready()
-        return finals()
+        return await finals()
     finally:
         watcher.cancel()
         with contextlib.suppress(asyncio.CancelledError):

@@ -138,13 +138,17 @@ class Truth(_Wire, frozen=True, tag="truth"):
 
 
 class SimEvent(_Wire, frozen=True, tag="sim"):
-    """Lifecycle of the run, on ``sim/clock``: start, robot lost, end."""
+    """Lifecycle of the run, on ``sim/clock``: start, robot lost (and back), end."""
 
-    kind: Literal["start", "lost", "end"]
+    kind: Literal["start", "lost", "end", "rejoined"]
     frame: Count
     t: Time
     robot: RobotId | None = None  #: for "lost"
     frames: Count = 0  #: total frames of the run (known at "start")
+    #: at "start": the sim's scenario name and digest (protocol.handshake.scenario_digest);
+    #: a process whose own scenario has another digest refuses to run with this sim
+    scenario: Annotated[str, msgspec.Meta(max_length=128)] = ""
+    digest: Annotated[str, msgspec.Meta(max_length=64)] = ""
 
 
 class SimReport(_Wire, frozen=True, tag="simreport"):
@@ -157,6 +161,8 @@ class SimReport(_Wire, frozen=True, tag="simreport"):
     wall_s: Sigma  #: wall-clock duration of the stepping loop [s]
     delay_max_s: Sigma = 0.0  #: realtime clock: largest command delay τ measured [s]
     behind_max_s: Sigma = 0.0  #: realtime clock: furthest the sim fell behind the wall clock [s]
+    #: per robot: sim time it came back after its last loss (its token reappeared), or None
+    rejoined_at: list[Time | None] = []
 
 
 class AgentStatus(_Wire, frozen=True, tag="status"):
@@ -174,6 +180,8 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     sources: list[str] = []  #: sensing sources used: "anchors", "robots", "odometry", "lidar"
     rejected_ranges: Count = 0  #: UWB ranges the estimator's innovation gate rejected
     switch_log: list[str] = []  #: latest supervisor switches, "t from->to: reason" (bounded)
+    #: state broadcasts lost on purpose before the bus (``--loss``, fault injection)
+    loss_dropped: Count = 0
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

@@ -21,12 +21,34 @@ from typing import Any
 
 import zenoh
 
-from protocol.bus import Bus, BusError, Inbox, LivelinessEvent, Sample, Subscription, Token
+from protocol.bus import (
+    Bus,
+    BusError,
+    Inbox,
+    LivelinessEvent,
+    Request,
+    Sample,
+    Subscription,
+    Token,
+)
 
-__all__ = ["CLOSE_LINGER_S", "ZenohBus", "free_endpoint", "make_config"]
+__all__ = ["CLOSE_LINGER_S", "LEASE_MS", "RECONNECT", "ZenohBus", "free_endpoint", "make_config"]
 
 #: [s] how long close() waits after the last publish before tearing the session down
 CLOSE_LINGER_S = 0.1
+#: [ms] transport lease of every session we open (zenoh's default: 10000). A frozen
+#: process (SIGSTOP, a hung host) keeps its TCP connection open, so only the lease ends
+#: its liveliness tokens, the lease after the last message it sent: measured, with 2000
+#: an idle process was dropped 1.5 s after its freeze and a busy agent 1.95 s after; with
+#: 1500 a busy agent 1.44-1.55 s after; with the default, 9.5 s. It is the frozen side's
+#: own lease that counts. Keep-alives go every lease/4. A ``--zenoh-config`` file that
+#: sets ``transport.link.tx.lease`` keeps its value.
+LEASE_MS = 1500
+_ZENOH_DEFAULT_LEASE_MS = 10000
+#: how a client retries its router once it has lost it (zenoh's default: 1 s, doubling to
+#: 4 s). Measured on a restarted router: its token back 2.2 s after the router listened
+#: again with the default, 0.65 s with this.
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 #: config entries that name files; relative ones are resolved against the config's folder
 _PATH_KEYS = (
     "transport/auth/usrpwd/dictionary_file",
@@ -70,9 +92,13 @@ def make_config(
         raise BusError(f"zenoh mode must be client, peer or router, not {mode!r}")
     conf = zenoh.Config() if config_file is None else _load_config(Path(config_file), root)
     settings: list[tuple[str, Any]] = [("mode", mode), ("scouting/multicast/enabled", False)]
+    if json.loads(conf.get_json("transport/link/tx/lease")) == _ZENOH_DEFAULT_LEASE_MS:
+        settings.append(("transport/link/tx/lease", LEASE_MS))
     if connect:
         # Wait for the router rather than fail at once if it is a moment late.
         settings += [("connect/endpoints", list(connect)), ("connect/timeout_ms", 10000)]
+        if json.loads(conf.get_json("connect/retry")) is None:
+            settings.append(("connect/retry", RECONNECT))
     if listen:
         settings.append(("listen/endpoints", list(listen)))
     settings += list((extra or {}).items())
@@ -253,13 +279,66 @@ class ZenohBus(Bus):
         self._subscribers.append(sub)
         return Subscription(inbox, lambda: self._undeclare(sub))
 
+    async def alive_tokens(self, expr: str, timeout: float = 2.0) -> list[str]:
+        self._check()
+        session = self._session
+
+        def query() -> list[str]:
+            return [
+                str(r.ok.key_expr)
+                for r in session.liveliness().get(expr, timeout=timeout)
+                if r.ok is not None
+            ]
+
+        try:
+            return await asyncio.to_thread(query)
+        except zenoh.ZError as exc:
+            raise BusError(f"liveliness query {expr} failed: {exc}") from exc
+
+    def serve(self, expr: str) -> Subscription[Request]:
+        self._check()
+        inbox: Inbox[Request] = self._inbox(4096)
+
+        def on_query(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+
+            def reply(data: bytes) -> None:
+                # The query is finalised (the requester's get completes) once dropped.
+                with contextlib.suppress(zenoh.ZError):
+                    query.reply(query.key_expr, data)
+                    query.drop()
+
+            inbox.push(Request(str(query.key_expr), payload, reply))
+
+        try:
+            queryable = self._session.declare_queryable(expr, on_query)
+        except zenoh.ZError as exc:
+            raise BusError(f"queryable {expr} failed: {exc}") from exc
+        self._subscribers.append(queryable)
+        return Subscription(inbox, lambda: self._undeclare(queryable))
+
+    async def request(self, key: str, payload: bytes, timeout: float) -> list[bytes]:
+        self._check()
+        session = self._session
+
+        def query() -> list[bytes]:
+            replies = session.get(
+                key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL
+            )
+            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+        try:
+            return await asyncio.to_thread(query)
+        except zenoh.ZError as exc:
+            raise BusError(f"request to {key} failed: {exc}") from exc
+
     async def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        # put() only queues. Once in about 40 suite runs two agents' final statuses, sent
-        # just before their processes closed the session, never reached the tap; a close
-        # racing the transmit queue is the suspect. Give the transport a moment to drain.
+        # put() only queues, and a close right after a burst of puts lost part of it
+        # (docs/design.md, "Zenoh facts"). What must arrive is acknowledged instead
+        # (protocol.handshake.deliver); this moment to drain is for the rest.
         linger = CLOSE_LINGER_S - (time.monotonic() - self._last_put)
         if linger > 0:
             await asyncio.sleep(linger)

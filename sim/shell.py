@@ -23,8 +23,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from protocol.bus import Bus, LivelinessEvent, Subscription
+from protocol.bus import Bus, LivelinessEvent, Sample, Subscription
 from protocol.codec import TypedSubscription, encode
+from protocol.handshake import deliver, scenario_digest
 from protocol.keys import Keys, robot_of
 from protocol.messages import (
     AnchorRange,
@@ -53,6 +54,8 @@ class SimError(RuntimeError):
 #: it only the ranged robots' and the leader's (the others' held states matter little, and
 #: N² pairs per frame would not)
 ALL_SEQS_MAX = 64
+#: [s, wall] a robot's loss is logged once the sim has outlived it this long (not on Ctrl-C)
+LOST_LOG_DELAY_S = 0.5
 
 
 def sensor_frames(
@@ -119,6 +122,23 @@ def sensor_frames(
     return out
 
 
+class _Commands(TypedSubscription[Command]):
+    """The robots' commands: one whose robot is not its key's, or not in 0..n-1, is
+    dropped and counted (``drops["foreign"]``) like an undecodable one, before any clock
+    sees it (a command on robot 2's key must not steer robot 1)."""
+
+    def __init__(self, raw: Subscription[Sample], n: int) -> None:
+        super().__init__(raw, Command)
+        self._n = n
+
+    def decode(self, sample: Sample) -> Command | None:
+        cmd = super().decode(sample)
+        if cmd is not None and (cmd.robot >= self._n or robot_of(sample.key) != cmd.robot):
+            self.drops["foreign"] += 1
+            return None
+        return cmd
+
+
 async def wait_for_agents(
     watch: Subscription[LivelinessEvent], n: int, timeout: float, time: TimeSource
 ) -> set[int]:
@@ -170,26 +190,46 @@ async def run_sim(
     n, h, frames = scenario.robots, scenario.period_s, scenario.frames
     time = time or WallTime()
     world = world or World(scenario, np.random.default_rng(scenario.seed))
-    cmds: TypedSubscription[Command] = TypedSubscription(bus.subscribe(keys.cmd()), Command)
+    cmds = _Commands(bus.subscribe(keys.cmd()), n)
     token = bus.declare_token(keys.sim_alive)
     # One liveliness watch for the whole run, from before the agents come up to the end.
     watch = bus.watch_liveliness(keys.alive())
     try:
         live = await wait_for_agents(watch, n, scenario.clock.start_timeout_s, time)
         lost_at: list[float | None] = [None] * n
+        rejoined_at: list[float | None] = [None] * n
         misses = [0] * n
         u = np.zeros((n, 2))
 
+        unsaid: list[tuple[float, str]] = []  # (when noticed, warning) not yet logged
+
+        def say_lost(now: float | None) -> None:
+            # Ctrl-C stops the agents a moment before the sim: a loss is logged only once
+            # the sim has outlived it by LOST_LOG_DELAY_S, so an interrupt prints no losses.
+            while unsaid and (now is None or now - unsaid[0][0] >= LOST_LOG_DELAY_S):
+                log.warning(unsaid.pop(0)[1])
+
         def poll_lost(k: int) -> None:
+            say_lost(time.now())
             for ev in watch.poll():
                 i = robot_of(ev.key)
-                if i is not None and 0 <= i < n and not ev.alive and i in live:
+                if i is None or not 0 <= i < n:
+                    continue
+                if not ev.alive and i in live:
                     live.discard(i)
                     lost_at[i] = k * h
                     world.deactivate(i)
                     u[i] = 0.0
                     bus.publish(keys.clock, encode(SimEvent("lost", k, k * h, robot=i)))
-                    log.warning("robot %d lost at t=%.1f s", i, k * h)
+                    unsaid.append((time.now(), f"robot {i} lost at t={k * h:.1f} s"))
+                elif ev.alive and i not in live:
+                    # Its token is back: a restarted agent, or every session reconnecting
+                    # after a router restart. It gets frames (and is waited for) again.
+                    live.add(i)
+                    rejoined_at[i] = k * h
+                    world.active[i] = True
+                    bus.publish(keys.clock, encode(SimEvent("rejoined", k, k * h, robot=i)))
+                    log.warning("robot %d back at t=%.1f s", i, k * h)
 
         clock = make_clock(
             scenario.clock.mode,
@@ -203,12 +243,17 @@ async def run_sim(
             time=time,
         )
         started = time.now()
-        bus.publish(keys.clock, encode(SimEvent("start", 0, 0.0, frames=frames)))
+        start = SimEvent(
+            "start", 0, 0.0, frames=frames, scenario=scenario.name, digest=scenario_digest(scenario)
+        )
+        bus.publish(keys.clock, encode(start))
         for k in range(frames):
             poll_lost(k)
             seqs = {i: q for i, q in clock.state_seq.items() if i in live}
             sent = _publish_frame(bus, keys, world, k, k * h, sorted(live), time, seqs)
             waiting = set(live)
+            if not waiting:
+                await time.pause()  # lockstep waits for nobody: let signals be handled
             late = await clock.advance(k, world, u, waiting, sent)
             # Missed: no command for this frame by its deadline (the last one was held), or
             # (realtime) one that came after the deadline and applied late.
@@ -217,6 +262,7 @@ async def run_sim(
             if on_frame is not None:
                 on_frame(k)
         bus.publish(keys.clock, encode(SimEvent("end", frames, frames * h)))
+        say_lost(None)
         if clock.behind_max > h:
             log.warning(
                 "realtime: the sim fell up to %.3f s behind the wall clock", clock.behind_max
@@ -229,8 +275,9 @@ async def run_sim(
             wall_s=time.now() - started,
             delay_max_s=clock.tau_max,
             behind_max_s=clock.behind_max,
+            rejoined_at=rejoined_at,
         )
-        bus.publish(keys.clock, encode(report))
+        await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report
     finally:
         watch.close()

@@ -33,6 +33,7 @@ import msgspec
 
 from agents.shell import run_agent
 from protocol.bus import Bus
+from protocol.handshake import digest_mismatch
 from protocol.keys import Keys
 from protocol.memory_bus import MemoryHub
 from protocol.runtime import CONFIG_ENV, PARENT_ENV
@@ -89,6 +90,10 @@ class RunOptions:
     credentials: Path | None = None
     #: robots per agent process (``python -m agents --ids``); None: :func:`hosts_per_process`
     hosts_per_process: int | None = None
+    #: [%] state broadcasts each agent loses before the bus (``--loss``, fault injection)
+    loss: float = 0.0
+    #: [s, sim time] (from, until): lose them only then (``swarm bench chaos``)
+    loss_window: tuple[float, float] | None = None
 
 
 #: up to this many robots, one agent process per robot by default
@@ -234,7 +239,7 @@ async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> Su
     exit_codes: dict[str, int | None] = {}
     peak_rss: dict[str, float] = {}
     if opts.transport == "memory":
-        await _run_memory(scenario, keys, tap)
+        await _run_memory(scenario, keys, tap, opts)
     elif opts.transport == "zenoh" and opts.external:
         await _run_external(scenario, keys, tap, opts)
     elif opts.transport == "zenoh":
@@ -262,12 +267,16 @@ async def _await_finals(tap: Tap, timeout: float) -> None:
         ) from None
 
 
-async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap) -> None:
+async def _run_memory(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
     hub = MemoryHub()
     buses: list[Bus] = [hub.bus() for _ in range(scenario.robots + 2)]
     tap_task = tap.subscribe(buses[0])
     agents = [
-        asyncio.create_task(run_agent(buses[i + 2], scenario, keys, i))
+        asyncio.create_task(
+            run_agent(
+                buses[i + 2], scenario, keys, i, loss=opts.loss / 100, loss_window=opts.loss_window
+            )
+        )
         for i in range(scenario.robots)
     ]
     sim = asyncio.create_task(run_sim(buses[1], scenario, keys))
@@ -328,10 +337,17 @@ async def _end_children(children: list[_Child], grace: float = 5.0) -> None:
             await task
 
 
+#: exit codes of a process stopped by Ctrl-C (our handler's, or the signal's own)
+INTERRUPTED_CODES = (130, -signal.SIGINT)
+
+
 async def _report_exit(child: _Child) -> int:
-    """Wait for an agent; say so if it dies early (the sim counts the robot as lost)."""
+    """Wait for an agent; say so if it dies early (the sim counts the robot as lost).
+
+    Not for Ctrl-C: the terminal interrupts every process of the group at once, and one
+    line from the launcher says so."""
     code = await child.proc.wait()
-    if code != 0:
+    if code != 0 and code not in INTERRUPTED_CODES:
         lost = "its robots are" if child.name.startswith("agents ") else "its robot is"
         print(f"\nswarm: {child.name} exited with code {code}; {lost} lost", file=sys.stderr)
     return code
@@ -451,6 +467,10 @@ async def _run_zenoh(
                         f"agents {group[0]}-{group[-1]}",
                         ["--ids", f"{group[0]}-{group[-1]}"],
                     )
+                if opts.loss:
+                    who += ["--loss", repr(opts.loss)]
+                if opts.loss and opts.loss_window:
+                    who += ["--loss-window", "{!r}:{!r}".format(*opts.loss_window)]
                 children.append(
                     await _spawn(
                         name,
@@ -479,8 +499,8 @@ async def _run_zenoh(
             await asyncio.wait([sim_exit, *watchers], timeout=EXIT_GRACE_S)
             exit_codes.update({c.name: c.proc.returncode for c in children})
         finally:
+            await _cancel(*waits)  # first: children we end here are not "lost robots"
             await _end_children(children)
-            await _cancel(*waits)
 
 
 async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptions) -> None:
@@ -507,6 +527,9 @@ async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptio
                 raise RunError(
                     f"no sim started swarm {keys.swarm_id!r} within {start_wait:.0f} s"
                 ) from None
+            why = digest_mismatch(scenario, *tap.started_scenario)
+            if why is not None:
+                raise RunError(why)
             if tap.started_frames != scenario.frames:
                 raise RunError(
                     f"the sim runs {tap.started_frames} frames but this scenario has "

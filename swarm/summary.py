@@ -111,6 +111,27 @@ class RobotResult(msgspec.Struct, frozen=True):
         Annotated[float, Meta(ge=0, description="[m] largest such error (null for the leader)")]
         | None
     )
+    loss_dropped: (
+        Annotated[
+            int,
+            Meta(ge=0, description="state broadcasts lost on purpose before the bus (--loss)"),
+        ]
+        | None
+    ) = None
+    rejoined_at_s: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[s] sim time the robot came back after its last loss"),
+        ]
+        | None
+    ) = None
+    rmse_after_rejoin_m: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[m] tracking RMSE from rejoined_at_s to the end (apart)"),
+        ]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):
@@ -179,6 +200,9 @@ class Totals(msgspec.Struct, frozen=True):
         ]
         | None
     )
+    loss_dropped: Annotated[
+        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus (--loss)")
+    ] = 0
 
 
 class Summary(msgspec.Struct, frozen=True, omit_defaults=True, tag_field="schema", tag=SCHEMA):

@@ -20,7 +20,7 @@ from typing import Final
 import msgspec
 import numpy as np
 
-from protocol.bus import Bus, Sample, Subscription
+from protocol.bus import Bus, Request, Sample, Subscription
 from protocol.codec import decoder
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentStatus, Message, SimEvent, SimReport, StateBroadcast, Truth
@@ -57,11 +57,15 @@ class Tap:
         self.status: dict[int, AgentStatus] = {}
         self.report: SimReport | None = None
         self.lost: dict[int, float] = {}
+        #: robots back after a loss: sim time [s] they came back (SimEvent "rejoined")
+        self.rejoined: dict[int, float] = {}
         #: payloads the tap could not decode or validate (by key kind)
         self.invalid = 0
         self.started = asyncio.Event()
         #: frames the sim announced at its start event
         self.started_frames: int | None = None
+        #: the sim's scenario name and digest (protocol.handshake), from its start event
+        self.started_scenario = ("", "")
         #: ground-truth frames received so far
         self.frames_seen = 0
         self.ended = asyncio.Event()
@@ -106,6 +110,8 @@ class Tap:
         match msg:
             case _Invalid():
                 self.invalid += 1
+            case StateBroadcast() if robot_of(key) != msg.robot:
+                self.invalid += 1  # claims another robot than its key's: not its traffic
             case StateBroadcast():
                 i = robot_of(key)
                 if i is not None and 0 <= i < self.n:
@@ -119,15 +125,22 @@ class Tap:
                 if self.on_truth is not None:
                     self.on_truth(k)
             case AgentStatus():
-                if msg.robot < self.n:
+                old = self.status.get(msg.robot)
+                # A final status is acknowledged apart from the stream (Tap.subscribe): a
+                # periodic one still queued there must not replace it.
+                if msg.robot < self.n and not (old is not None and old.final and not msg.final):
                     self.status[msg.robot] = msg
                     if self.ended.is_set():
                         self._check_finals()
             case SimEvent(kind="start"):
                 self.started_frames = msg.frames
+                self.started_scenario = (msg.scenario, msg.digest)
                 self.started.set()
             case SimEvent(kind="lost", robot=r) if r is not None:
                 self.lost[r] = msg.t
+                self.rejoined.pop(r, None)
+            case SimEvent(kind="rejoined", robot=r) if r is not None:
+                self.rejoined[r] = msg.t
             case SimEvent(kind="end"):
                 self.ended.set()
                 self._check_finals()
@@ -138,7 +151,7 @@ class Tap:
                 pass
 
     def _check_finals(self) -> None:
-        live = [i for i in range(self.n) if i not in self.lost]
+        live = [i for i in range(self.n) if i not in self.lost or i in self.rejoined]
         if self.report is not None and all(i in self.status and self.status[i].final for i in live):
             self.finals.set()
 
@@ -153,11 +166,24 @@ class Tap:
         return sum(s.overflowed for s in self._subs)
 
     def subscribe(self, bus: Bus) -> asyncio.Task[None]:
-        """Start consuming now (subscription declared before this returns)."""
+        """Start consuming now (subscription declared before this returns).
+
+        Also serves the end-of-run requests (the agents' final statuses on their status
+        keys, the sim's report on its clock key: :func:`protocol.handshake.deliver`): each
+        is counted like any sample on its key, then acknowledged.
+        """
         sub = bus.subscribe(self.keys.everything)
+        served = bus.serve(self.keys.status())
+        served_sim = bus.serve(self.keys.clock)
         self._subs.append(sub)
 
+        async def answer(requests: Subscription[Request]) -> None:
+            async for req in requests:
+                self.consume(Sample(req.key, req.payload))
+                req.reply(b"ok")
+
         async def loop() -> None:
+            answering = [asyncio.create_task(answer(r)) for r in (served, served_sim)]
             try:
                 while True:
                     batch = await sub.batch()
@@ -166,7 +192,10 @@ class Tap:
                     for s in batch:
                         self.consume(s)
             finally:
-                sub.close()
+                for task in answering:
+                    task.cancel()
+                for stream in (sub, served, served_sim):
+                    stream.close()
 
         return asyncio.create_task(loop())
 

@@ -51,6 +51,9 @@ ROBOT_KEYS = [
     "switch_log",
     "formation_rmse_m",
     "formation_max_m",
+    "loss_dropped",  # appended (issue 11, --loss)
+    "rejoined_at_s",  # appended (issue 11, rejoin)
+    "rmse_after_rejoin_m",
 ]
 TOTALS_KEYS = [
     "state_messages",
@@ -73,6 +76,7 @@ TOTALS_KEYS = [
     "wall_s",
     "follower_formation_rmse_m",
     "rtf",
+    "loss_dropped",  # appended (issue 11, --loss)
 ]
 
 
