@@ -163,6 +163,8 @@ class SimReport(_Wire, frozen=True, tag="simreport"):
     behind_max_s: Sigma = 0.0  #: realtime clock: furthest the sim fell behind the wall clock [s]
     #: per robot: sim time it came back after its last loss (its token reappeared), or None
     rejoined_at: list[Time | None] = []
+    #: realtime clock, per robot: frames it braked to rest for want of a fresh command
+    braked_frames: list[Count] = []
 
 
 class AgentStatus(_Wire, frozen=True, tag="status"):

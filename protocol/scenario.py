@@ -617,7 +617,7 @@ class ClockSpec(_Spec, frozen=True):
     realtime: frames leave every h on the wall clock and a command later than
     min(``deadline_s``, h) after its frame counts as a miss (it still applies when it
     arrives, even in a later frame, unless a newer one did). Missed robots keep their last
-    command.
+    command for ``command_hold_s``, then brake to rest until a new one comes.
     """
 
     mode: Annotated[Literal["lockstep", "realtime"], about("time model")] = "lockstep"
@@ -627,6 +627,14 @@ class ClockSpec(_Spec, frozen=True):
     start_timeout_s: Annotated[
         Pos, about("wait for every agent's liveliness token before frame 0 [s]", "s")
     ] = 60.0
+    command_hold_s: Annotated[
+        Pos,
+        about(
+            "realtime: a robot whose last command is older than this brakes to rest "
+            "rather than coast on it (a cut link, a frozen agent) [s]",
+            "s",
+        ),
+    ] = 0.3
 
     def __post_init__(self) -> None:
         _check_finite(self)

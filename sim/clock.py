@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import math
 import time as _time
 from collections.abc import Callable
 from typing import Protocol, TypeVar
@@ -244,7 +245,10 @@ class Realtime:
 
     A command for an earlier frame (it missed that frame's deadline, which was counted)
     applies when it arrives if it is newer than the robot's last applied command. Its delay
-    τ is measured from when its own frame was sent.
+    τ is measured from when its own frame was sent. A robot whose last applied command is
+    older than ``hold_s`` (its link cut, its agent frozen) does not coast on it: from the
+    next frame it brakes to rest (:func:`brake`) until a new command arrives; such frames
+    are counted per robot in ``braked``.
 
     Parameters
     ----------
@@ -256,6 +260,8 @@ class Realtime:
     started : float [s, time source]
         When frame 0 was scheduled.
     time : TimeSource
+    hold_s : float [s]
+        Longest a robot coasts on its last command (``clock.command_hold_s``).
     """
 
     def __init__(
@@ -267,9 +273,12 @@ class Realtime:
         deadline_s: float,
         started: float,
         time: TimeSource,
+        hold_s: float,
     ) -> None:
         self.cmds, self.h, self.started, self.time = cmds, h, started, time
         self.deadline = min(deadline_s, h)
+        self.hold_frames = max(1, math.ceil(hold_s / h - 1e-9))
+        self.braked = np.zeros(n, dtype=np.int64)  #: frames each robot braked without commands
         self.state_seq: dict[int, int] = {}  # realtime frames wait for no broadcast
         self.sent = np.full(frames, np.nan)  #: when each frame's sensors left
         self.applied = np.full(n, -1, dtype=np.int64)  #: frame of each robot's command in u
@@ -305,6 +314,7 @@ class Realtime:
             self.behind_frames += 1
         frame_end = start + h
         deadline = sent + self.deadline
+        self._brake_silent(k, world, u)
         late: set[int] = set()
         done = 0.0  # sim time of this frame integrated so far [s]
         while True:
@@ -327,6 +337,35 @@ class Realtime:
         world.step(u, h - done)
         return late
 
+    def _brake_silent(self, k: int, world: World, u: np.ndarray) -> None:
+        """Robots with no command for ``hold_frames`` frames brake to rest this frame."""
+        silent = np.flatnonzero(world.active & (self.applied < k - self.hold_frames))
+        silent = silent[silent < u.shape[0]]
+        if silent.shape[0] == 0 or k <= self.hold_frames:
+            return
+        u[silent] = brake(world.v[silent], world.scenario.dynamics.max_accel, self.h)
+        self.braked[silent] += 1
+
+
+def brake(v: np.ndarray, max_accel: float, h: float) -> np.ndarray:
+    """The acceleration that brings velocities ``v`` to rest within one frame, capped.
+
+    Parameters
+    ----------
+    v : (M, 2) [m/s, world]
+    max_accel : float [m/s²]
+        ``dynamics.max_accel``.
+    h : float [s]
+
+    Returns
+    -------
+    (M, 2) [m/s², world]
+        ``-v / h``, scaled down to norm ``max_accel`` where it is larger.
+    """
+    a = -np.asarray(v, dtype=np.float64) / h
+    norm = np.linalg.norm(a, axis=1, keepdims=True)
+    return np.asarray(a * np.minimum(1.0, max_accel / np.maximum(norm, 1e-12)), dtype=np.float64)
+
 
 def make_clock(
     mode: str,
@@ -339,8 +378,9 @@ def make_clock(
     poll_lost: Callable[[int], None],
     live: set[int],
     time: TimeSource,
+    hold_s: float,
 ) -> Lockstep | Realtime:
     """The clock a scenario's ``clock.mode`` names ("lockstep" or "realtime")."""
     if mode == "realtime":
-        return Realtime(cmds, n, frames, h, deadline_s, time.now(), time)
+        return Realtime(cmds, n, frames, h, deadline_s, time.now(), time, hold_s)
     return Lockstep(cmds, h, deadline_s, poll_lost, live, time)

@@ -241,6 +241,7 @@ async def run_sim(
             poll_lost=poll_lost,
             live=live,
             time=time,
+            hold_s=scenario.clock.command_hold_s,
         )
         started = time.now()
         start = SimEvent(
@@ -276,6 +277,7 @@ async def run_sim(
             delay_max_s=clock.tau_max,
             behind_max_s=clock.behind_max,
             rejoined_at=rejoined_at,
+            braked_frames=[int(b) for b in getattr(clock, "braked", [])],
         )
         await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report

@@ -79,6 +79,9 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 loss_dropped=st.loss_dropped if st else None,
                 rejoined_at_s=back,
                 rmse_after_rejoin_m=rmse_after,
+                braked_frames=int(report.braked_frames[i])
+                if report and report.braked_frames
+                else None,
             )
         )
     total_msgs = int(tap.state_messages.sum())

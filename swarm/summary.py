@@ -132,6 +132,17 @@ class RobotResult(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
+    braked_frames: (
+        Annotated[
+            int,
+            Meta(
+                ge=0,
+                description="realtime: frames the sim braked the robot to rest for want of a "
+                "fresh command (clock.command_hold_s)",
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):

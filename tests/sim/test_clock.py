@@ -267,3 +267,36 @@ def test_omni_body_velocity_comes_from_the_wheels() -> None:
     body = np.stack([c * w.v[:, 0] + s * w.v[:, 1], c * w.v[:, 1] - s * w.v[:, 0]], axis=1)
     np.testing.assert_allclose(w.body_velocity(), body, atol=1e-12)
     assert np.all(np.linalg.norm(body, axis=1) > 0.3)
+
+
+class _FallsSilent(_Agents):
+    """Robot 2 answers until frame ``last``, then never again (a cut link)."""
+
+    def __init__(self, hub: MemoryHub, keys: Keys, time: FakeTime, last: int) -> None:
+        super().__init__(hub, keys, [0.0, 0.0, 0.0], time)
+        self.last = last
+
+    def _answer(self, f: SensorFrame) -> None:
+        if f.robot != 2 or f.frame <= self.last:
+            super()._answer(f)
+
+
+@pytest.mark.asyncio
+async def test_realtime_robot_without_commands_brakes_to_rest() -> None:
+    """A silent robot coasts on its last command for clock.command_hold_s, then brakes."""
+    sc = scenario(
+        duration_s=2.0, clock={"mode": "realtime", "deadline_s": H, "command_hold_s": 0.3}
+    )
+    time, hub = FakeTime(), MemoryHub()
+    last = 10
+    agents = _FallsSilent(hub, Keys("clock-test"), time, last)
+    report, world = await _run(sc, [], time=time, hub=hub, agents=agents)
+    hold = round(0.3 / H)
+    inputs = [pieces[0][1][2] for pieces in world.frames]  # robot 2's input at each frame start
+    for k in range(last + 1, last + hold + 1):  # coasting on frame 10's command
+        assert inputs[k][0] == float(last), k
+    assert inputs[last + hold + 1][0] < 0.0  # braking against its motion
+    assert float(np.hypot(*world.v[2])) < 1e-6  # at rest at the end
+    assert float(np.hypot(*world.v[1])) > 1.0  # robot 1 kept its commands (u = (k, 0))
+    frames_silent = sc.frames - (last + 1) - hold
+    assert report.braked_frames == [0, 0, frames_silent]  # counted, not silent

@@ -54,6 +54,7 @@ ROBOT_KEYS = [
     "loss_dropped",  # appended (issue 11, --loss)
     "rejoined_at_s",  # appended (issue 11, rejoin)
     "rmse_after_rejoin_m",
+    "braked_frames",  # appended (issue 11, partition)
 ]
 TOTALS_KEYS = [
     "state_messages",
