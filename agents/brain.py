@@ -201,6 +201,7 @@ class Brain:
         #: neighbours' last two broadcasts (the zero-order hold), newest last
         self.held: dict[int, tuple[StateBroadcast | None, StateBroadcast]] = {}
         self.lost: set[int] = set()
+        self._resync = False  #: a lost neighbour came back: broadcast at the next frame
         self.seq = 0
         self.supervisor = Supervisor(scenario.supervisor, scenario.avoidance, leader=robot == 0)
         #: per ranged robot: its fixes' information over the loop's time constant k2/k1
@@ -382,8 +383,12 @@ class Brain:
         -----
         The neighbour sets N_i(t) of eqs. (9) and (11) are time-varying: a robot may
         rejoin (e.g. its agent restarted; its broadcasts are accepted again by
-        :meth:`receive`).
+        :meth:`receive`), and this robot broadcasts its state at its next frame (reason
+        "rejoin"), so that the newcomer holds it without waiting for the trigger.
         """
+        if robot in self.lost:
+            # A rejoining robot holds nothing of ours: broadcast at the next frame.
+            self._resync = True
         self.lost.discard(robot)
 
     # ------------------------------------------------------------------------ the loop
@@ -529,8 +534,11 @@ class Brain:
         if firing is None and switch is not None:
             # Always at once, whatever min_interval_s: neighbours switch on our mode.
             firing = self.trigger.force(inp, "mode")
+        if firing is None and self._resync:
+            firing = self.trigger.force(inp, "rejoin")
         if firing is None:
             return None
+        self._resync = False
         self.seq += 1
         x_bar, v_bar = est.x_bar, est.v_bar
         return StateBroadcast(

@@ -64,10 +64,11 @@ TIME_EPS_S: Final[float] = 1e-9
 """[s] Slack in time comparisons, so frames at multiples of ``h`` are not missed by
 float rounding (``0.1 * 3 < 0.3``)."""
 
-FiringReason = Literal["first", "threshold", "heartbeat", "periodic", "mode"]
+FiringReason = Literal["first", "threshold", "heartbeat", "periodic", "mode", "rejoin"]
 """Why a trigger fired: the first evaluation, its threshold condition, the maximum
 silence, the periodic baseline, or a forced broadcast (:meth:`Trigger.force`) because the
-robot's supervisor switched mode (§3: neighbours switch on each other's modes)."""
+robot's supervisor switched mode (§3: neighbours switch on each other's modes) or a lost
+neighbour rejoined (it holds nothing of this robot's state)."""
 
 _REASONS: Final[tuple[str, ...]] = get_args(FiringReason)
 

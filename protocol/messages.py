@@ -123,7 +123,8 @@ class StateBroadcast(_Wire, frozen=True, tag="state"):
     v_bar: Vec2  #: [m/s, world]
     sigma_x: Sigma  #: 1-σ of the position estimate [m]
     mode: str  #: formation algorithm in use (supervisor mode)
-    reason: str  #: what fired: "first", "threshold", "heartbeat", "periodic", "mode"
+    #: what fired: "first", "threshold", "heartbeat", "periodic", "mode", "rejoin"
+    reason: str
     heading: Real = 0.0  #: heading of the sender's module baseline [rad, world] (its UWB geometry)
 
 

@@ -358,3 +358,24 @@ def test_step_evaluates_each_reference_once_per_frame(
     assert sorted(calls) == [0, 1, 2, 3]
     assert sig["n"] == 1
     lp.brains[0].step(lp.frame(0))  # the leader's path (virtual structure) too
+
+
+def test_a_rejoining_neighbour_gets_a_fresh_broadcast(loop: Any, scen: Any) -> None:
+    """Issue 11, rejoin: a neighbour whose token comes back is sent this robot's state at
+    the next frame (reason "rejoin"), not only when the trigger next fires."""
+    lp = loop(scen(), seed=4)
+    lp.run(12.0)
+    b = lp.brains[1]
+    b.mark_lost(2)
+    lp.run(1.0)
+    b.mark_alive(2)
+    assert 2 not in b.lost
+    steps = lp.step()
+    out = steps[1]
+    assert out is not None and out.broadcast is not None and out.broadcast.reason == "rejoin"
+    assert b.trigger.counts["rejoin"] == 1
+    b.mark_alive(3)  # never lost: nothing to resend
+    again = lp.step()[1]
+    assert again is not None
+    assert again.broadcast is None or again.broadcast.reason != "rejoin"
+    assert b.trigger.counts["rejoin"] == 1
