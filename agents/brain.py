@@ -658,7 +658,9 @@ class Brain:
         self._t_fix = frame.t
         own_ref = self._ref(self.robot)
         v_own = self.ekf.velocity
-        held = {j: self._fresh(j, frame) for j in range(sc.robots) if j != self.robot}
+        groups = self._by_peer(frame)
+        # Held states of the robots tracked or ranged this frame (nothing reads the others').
+        held = {j: self._fresh(j, frame) for j in self.tracks.keys() | groups.keys()}
         vox, voy = v_own.tolist()
         for j, tr in self.tracks.items():
             st = held.get(j)
@@ -670,7 +672,6 @@ class Brain:
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
-        groups = self._by_peer(frame)
         for j in sorted(k for k in groups if k < sc.robots):
             ranges = range_row(groups[j])
             if ranges is None:
