@@ -158,7 +158,7 @@ class _Router:
 
     def start(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "swarm.cli", "router", "--listen", self.endpoint],
+            [sys.executable, "-P", "-m", "swarm.cli", "router", "--listen", self.endpoint],
             stdin=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -188,7 +188,7 @@ async def _inject(
             _signal(_pids(sid, agent), signal.SIGKILL)
         if f.kind == "restart-agent":
             await asyncio.sleep(f.length_s)
-            argv = [sys.executable, "-m", "agents", "--id", str(f.robot), "--scenario"]
+            argv = [sys.executable, "-P", "-m", "agents", "--id", str(f.robot), "--scenario"]
             argv += [str(opts.out_dir / "scenario.json"), "--connect", router.endpoint]
             argv += ["--swarm-id", sid, "--loss", repr(opts.loss)]  # as its predecessor
             if opts.loss_window is not None:

@@ -302,8 +302,10 @@ async def _spawn(name: str, *args: str, config: Path | None = None) -> _Child:
     env.pop(CONFIG_ENV, None)
     if config is not None:
         env[CONFIG_ENV] = str(config)
+    # -P: the children import the installed packages, never a sim/ or agents/ folder that
+    # happens to be in the user's working directory (python -m puts it first otherwise).
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, *args, stdin=asyncio.subprocess.DEVNULL, env=env
+        sys.executable, "-P", *args, stdin=asyncio.subprocess.DEVNULL, env=env
     )
     return _Child(name, proc)
 
