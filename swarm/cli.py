@@ -895,9 +895,8 @@ def cmd_bench_trigger(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
-def cmd_bench_ablation(args: argparse.Namespace) -> int:
-    from swarm.ablation import ablation, verdict
-
+def _bench_scenario(args: argparse.Namespace) -> Scenario:
+    """The bench's scenario with its ``--duration`` (warm-up at most half) and ``--seed``."""
     sc = load_scenario(args.scenario)
     if args.duration is not None:
         sc = sc.with_overrides(
@@ -905,6 +904,13 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
         )
     if args.seed is not None:
         sc = sc.with_overrides(seed=args.seed)
+    return sc
+
+
+def cmd_bench_ablation(args: argparse.Namespace) -> int:
+    from swarm.ablation import ablation, verdict
+
+    sc = _bench_scenario(args)
     out = args.out or Path("runs") / f"ablation-{sc.name}"
     print(
         f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, {sc.clock.mode} clock",
@@ -919,13 +925,7 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
 def cmd_bench_loss(args: argparse.Namespace) -> int:
     from swarm.loss import DEFAULT_LEVELS, bench_loss
 
-    sc = load_scenario(args.scenario)
-    if args.duration is not None:
-        sc = sc.with_overrides(
-            duration_s=args.duration, warmup_s=min(sc.warmup_s, args.duration / 2)
-        )
-    if args.seed is not None:
-        sc = sc.with_overrides(seed=args.seed)
+    sc = _bench_scenario(args)
     print(
         f"bench loss: {sc.name}, {sc.robots} robots, {sc.duration_s:g} s, seed {sc.seed}, "
         f"{args.transport} transport, {sc.clock.mode} clock",
