@@ -490,6 +490,10 @@ async def _run_zenoh(
             rss = asyncio.create_task(_sample_rss(children, peak_rss, 0.5))
             waits = [*watchers, sim_exit, finals, rss]
             await asyncio.wait({sim_exit, finals}, return_when=asyncio.FIRST_COMPLETED)
+            if sim_exit.done() and sim_exit.result() in INTERRUPTED_CODES:
+                # Ctrl-C reached the whole group and the sim ended before this process
+                # noticed its own: the run was interrupted, not failed.
+                raise KeyboardInterrupt
             if sim_exit.done() and sim_exit.result() != 0:
                 raise RunError(f"the sim exited with code {sim_exit.result()}")
             if not finals.done():
