@@ -34,8 +34,10 @@ from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RunOptions, run_swarm
 from swarm.summary import read_summary
 
-#: [s] long enough that the attack (~10,000 messages at once) ends well before the run
-DURATION = 60.0
+#: [s] of sim time, long enough that the attack (~10,000 messages, paced, ~5 s of wall
+#: time) ends well before the lockstep run, which on a quiet machine steps 4 robots at
+#: ~16x real time (60 s of sim took under 4 s and ended first)
+DURATION = 240.0
 ROUNDS = 220
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]
 
