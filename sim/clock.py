@@ -176,6 +176,12 @@ class Clock(Protocol):
         """The largest command delay measured [s] (0 in lockstep)."""
         ...
 
+    @property
+    def braked_frames(self) -> list[int]:
+        """Per robot: frames braked to rest for want of a fresh command (realtime; lockstep
+        never integrates a frame without the live robots' commands: empty)."""
+        ...
+
 
 class Lockstep:
     """Wait for every live robot's command for frame k (or the deadline), then integrate h.
@@ -195,6 +201,7 @@ class Lockstep:
 
     behind_max = 0.0
     tau_max = 0.0
+    braked_frames: list[int] = []  # noqa: RUF012 (read-only; see Clock.braked_frames)
 
     def __init__(
         self,
@@ -248,7 +255,7 @@ class Realtime:
     τ is measured from when its own frame was sent. A robot whose last applied command is
     older than ``hold_s`` (its link cut, its agent frozen) does not coast on it: from the
     next frame it brakes to rest (:func:`brake`) until a new command arrives; such frames
-    are counted per robot in ``braked``.
+    are counted per robot in ``braked_frames``.
 
     Parameters
     ----------
@@ -278,7 +285,7 @@ class Realtime:
         self.cmds, self.h, self.started, self.time = cmds, h, started, time
         self.deadline = min(deadline_s, h)
         self.hold_frames = max(1, math.ceil(hold_s / h - 1e-9))
-        self.braked = np.zeros(n, dtype=np.int64)  #: frames each robot braked without commands
+        self._braked = np.zeros(n, dtype=np.int64)
         self.state_seq: dict[int, int] = {}  # realtime frames wait for no broadcast
         self.sent = np.full(frames, np.nan)  #: when each frame's sensors left
         self.applied = np.full(n, -1, dtype=np.int64)  #: frame of each robot's command in u
@@ -344,7 +351,12 @@ class Realtime:
         if silent.shape[0] == 0 or k <= self.hold_frames:
             return
         u[silent] = brake(world.v[silent], world.scenario.dynamics.max_accel, self.h)
-        self.braked[silent] += 1
+        self._braked[silent] += 1
+
+    @property
+    def braked_frames(self) -> list[int]:
+        """Per robot: frames braked to rest for want of a fresh command."""
+        return [int(b) for b in self._braked]
 
 
 def brake(v: np.ndarray, max_accel: float, h: float) -> np.ndarray:

@@ -277,7 +277,7 @@ async def run_sim(
             delay_max_s=clock.tau_max,
             behind_max_s=clock.behind_max,
             rejoined_at=rejoined_at,
-            braked_frames=[int(b) for b in getattr(clock, "braked", [])],
+            braked_frames=clock.braked_frames,
         )
         await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report
