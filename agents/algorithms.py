@@ -68,6 +68,10 @@ class Peer(msgspec.Struct, frozen=True):
         ranged.
     mode : str
         Its supervisor mode, from its broadcast.
+    u_bar : (2,) [m/s², world] or None
+        The manoeuvre acceleration it announced while the leader avoids an obstacle
+        (``StateBroadcast.u_bar``); None: none. ``x_bar``, ``v_bar`` are then already held to
+        second order (:func:`agents.trigger.hold`).
     """
 
     robot: int
@@ -77,6 +81,7 @@ class Peer(msgspec.Struct, frozen=True):
     weight: float
     distance: float = float("inf")
     mode: str = ""
+    u_bar: FloatArray | None = None
 
     @property
     def position(self) -> FloatArray:
@@ -216,8 +221,17 @@ def _pin_state(ctx: Context) -> tuple[FloatArray, FloatArray]:
 
 
 def _eq11(ctx: Context, dx: FloatArray, dv: FloatArray) -> Output:
-    """``u = a_ref - k1 δx - k2 δv`` (eq. (11) with the feed-forward), unsaturated."""
-    return Output(formation_input(dx, dv, ctx.gains.k1, ctx.gains.k2, ctx.a_ref), dx, dv)
+    """``u = a_ref + ū_0 - k1 δx - k2 δv`` (eq. (11) with the feed-forward), unsaturated.
+
+    ū_0 is the pinning node's announced manoeuvre acceleration (0 if none): while the
+    leader swerves round an obstacle its followers accelerate with it rather than wait
+    for the error it causes (a labelled addition, docs/design.md, "Manoeuvres").
+    Without it the followers lag the swerve by about ``|ū_0| / k1``.
+    """
+    a = ctx.a_ref
+    if ctx.pin is not None and ctx.pin.u_bar is not None:
+        a = a + ctx.pin.u_bar
+    return Output(formation_input(dx, dv, ctx.gains.k1, ctx.gains.k2, a), dx, dv)
 
 
 def _consensus(ctx: Context) -> tuple[FloatArray, FloatArray]:
@@ -362,7 +376,9 @@ class BehaviourBased:
 
     Behaviours (accelerations, world frame):
 
-    * goal: go to the own slot of the reference path, ``-k1 x̄_i - k2 v̄_i`` (for the
+    * goal: go to the own slot, ``-k1 (x̄_i - x̄_0) - k2 (v̄_i - v̄_0)``: beside the
+      pinning node while it announces a manoeuvre (the leader swerving round an
+      obstacle, :attr:`Peer.u_bar`), else of the reference path (``x̄_0 = 0``; for the
       leader: its given task);
     * formation keeping: the feedback of eq. (11) pinned to the leader
       (:class:`ConsensusLaw` without the feed-forward); absent without neighbours or pin;
@@ -376,7 +392,12 @@ class BehaviourBased:
     §1 and §3 of the paper; with only the goal and the obstacle term this is exactly the
     leader's obstacle avoidance of §4 (the task unchanged, a control away from the
     obstacle added). Goal and formation keeping are normalised so that blending them
-    keeps the loop gains of eq. (11); the avoidance terms are added on top.
+    keeps the loop gains of eq. (11); the avoidance terms are added on top. While the
+    leader leaves its path on purpose to avoid an obstacle (§4), a follower's goal is
+    its slot beside the leader: one on the path would hold it back by
+    ``w_g / (w_g + w_f)`` of the detour (20 % with the defaults) and break the shape §4
+    asks the team to keep. Otherwise the goal stays on the path, where it does not
+    carry the leader's estimation noise.
     """
 
     name = "behaviour"
@@ -385,6 +406,8 @@ class BehaviourBased:
         """The blended behaviour-based control of robot i (§3, §4)."""
         w_g, w_f, w_o, w_c = (float(w) for w in ctx.gains.weights)
         goal_dx, goal_dv = ctx.x_bar, ctx.v_bar
+        if ctx.pin is not None and ctx.pin.u_bar is not None:
+            goal_dx, goal_dv = goal_dx - ctx.pin.x_bar, goal_dv - ctx.pin.v_bar
         has_form = ctx.pin is not None or len(ctx.neighbours) > 0
         if has_form:
             f_dx, f_dv = _consensus(ctx)

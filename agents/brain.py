@@ -22,9 +22,10 @@ no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
 4. the mode's formation algorithm (:mod:`agents.algorithms`: eq. (11) leader-follower,
    l-φ, l-l, behaviour-based with the §4 avoidance, virtual structure) gives u_i, with
    the delay τ <= h of eq. (11) if the scenario asks for one;
-5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)); a
-   mode switch is broadcast at once (neighbours switch on each other's modes), whatever
-   ``trigger.min_interval_s``.
+5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)), and
+   while the leader avoids an obstacle the acceleration ū_i too (held to second order by
+   the neighbours, docs/design.md, "Manoeuvres"); a mode switch is broadcast at once
+   (neighbours switch on each other's modes), whatever ``trigger.min_interval_s``.
 
 Odd but well-formed input never raises: a sensor frame not newer than the last one
 processed is dropped (:attr:`Brain.stale_frames`), a broadcast from an unknown robot or
@@ -75,7 +76,7 @@ from agents.supervisor import (
     ll_sigma,
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
-from agents.trigger import TriggerInput, delta_sigma, make_trigger
+from agents.trigger import TriggerInput, delta_sigma, hold, make_trigger
 from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import PathSample, Reference, formation_reference, sample_path
@@ -518,7 +519,27 @@ class Brain:
             sigma_v=sv,
             sigma_delta_x=delta_sigma(est.sigma_x, weights, held_sx, pin, pin_sx),
             sigma_delta_v=delta_sigma(sv, weights, [sv] * len(weights), pin, sv if pinned else 0.0),
+            state_u=self._manoeuvre(out),
         )
+
+    def _manoeuvre(self, out: Output) -> FloatArray | None:
+        """ū_i to announce: the own acceleration beyond the reference's, while manoeuvring.
+
+        The leader announces it in behaviour-based avoidance (§4), a follower in
+        behaviour-based mode while the leader's held broadcast announces one (it goes with
+        the leader's swerve); with ``trigger.hold = "zero"`` nobody does. Neighbours then
+        hold the state to second order (:func:`agents.trigger.hold`) and followers feed the
+        leader's ū_0 forward. Otherwise None: while a robot tracks its path or slot its
+        deviation is mostly estimation noise (:meth:`_shrunk`), and extrapolating it
+        costs messages (pinned behaviour-based in `circle`: 159 instead of 79).
+        """
+        if self.mode != "behaviour" or self.scenario.trigger.hold == "zero":
+            return None
+        if self.robot != 0:
+            lead = self.held_state(0, self._frame or 0)
+            if lead is None or lead.u_bar is None:
+                return None
+        return out.u - self._ref(self.robot).acceleration
 
     def _broadcast(
         self,
@@ -540,7 +561,7 @@ class Brain:
             return None
         self._resync = False
         self.seq += 1
-        x_bar, v_bar = est.x_bar, est.v_bar
+        x_bar, v_bar, u_bar = est.x_bar, est.v_bar, inp.state_u
         return StateBroadcast(
             robot=self.robot,
             seq=self.seq,
@@ -552,6 +573,7 @@ class Brain:
             mode=self.mode,
             reason=firing.reason,
             heading=float(frame.heading),
+            u_bar=None if u_bar is None else (float(u_bar[0]), float(u_bar[1])),
         )
 
     def _command(self, frame: SensorFrame, ref: Reference, fb: FloatArray) -> Command:
@@ -676,7 +698,8 @@ class Brain:
                 tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
                 rvx, rvy = self._ref(j).velocity.tolist()
-                v_rel = (st.v_bar[0] + rvx - vox, st.v_bar[1] + rvy - voy)
+                svx, svy = st.v_bar if st.u_bar is None else self._held(st)[1].tolist()
+                v_rel = (svx + rvx - vox, svy + rvy - voy)
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
@@ -743,7 +766,7 @@ class Brain:
         st = self._fresh(j, frame)
         if st is None or frame.t - st.t > self.scenario.estimator.peer_max_age_s:
             return None
-        centre = np.asarray(st.x_bar) + self._ref(j).position
+        centre = self._held(st)[0] + self._ref(j).position
         offs = module_offsets(st.heading, self.scenario.uwb.baseline_m)
         return centre, offs, st.sigma_x**2 * (1.0 + d2 / 4.0)
 
@@ -823,7 +846,7 @@ class Brain:
         estimation noise; once the leader leaves its reference (obstacle avoidance, §4)
         the deviation is real and the followers must follow it. The soft threshold
         ``x̄_0 max(0, 1 - d σ_0 / |x̄_0|)`` (d = ``trigger.deadband_sigmas``, σ_0 the
-        leader's broadcast σ) does both, continuously; v̄_0 is scaled alike.
+        leader's broadcast σ) does both, continuously; v̄_0 and ū_0 are scaled alike.
         """
         n = float(np.hypot(*leader.x_bar))
         thr = self.scenario.trigger.deadband_sigmas * sigma
@@ -836,6 +859,7 @@ class Brain:
             weight=leader.weight,
             distance=leader.distance,
             mode=leader.mode,
+            u_bar=None if leader.u_bar is None else leader.u_bar * scale,
         )
 
     def _tracked(self, j: int) -> bool:
@@ -856,22 +880,31 @@ class Brain:
         Relative mode (section 2 of the paper): ``x̄_j = x̂_i + r̂_ij - (x_0 + x_dj)``, so
         that every law's ``x_i - x_j`` is the tracked relative position ``-r̂_ij`` and the
         own absolute estimate cancels; v̄_j, the mode and the heading still come from
-        the broadcast (eq. (15)), which a robot cannot measure.
+        the broadcast (eq. (15)), which a robot cannot measure, held as
+        :meth:`_held` says.
         """
         ref = self._ref(st.robot).position
+        x_held, v_bar = self._held(st)
         if relative and self._tracked(st.robot):
             x_bar = self.ekf.position + self.tracks[st.robot].r - ref
         else:
-            x_bar = np.asarray(st.x_bar, dtype=np.float64)
+            x_bar = x_held
         return Peer(
             robot=st.robot,
             x_bar=x_bar,
-            v_bar=np.asarray(st.v_bar, dtype=np.float64),
+            v_bar=v_bar,
             ref=ref,
             weight=weight,
             distance=d,
             mode=st.mode,
+            u_bar=None if st.u_bar is None else np.array(st.u_bar, dtype=np.float64),
         )
+
+    def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:
+        """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, or second-order if it
+        announced a manoeuvre acceleration ū_j (:func:`agents.trigger.hold`)."""
+        t = st.t if self._t is None else self._t
+        return hold(st.x_bar, st.v_bar, st.u_bar, t - st.t, self.scenario.trigger.hold_horizon_s)
 
     def _situation(self, frame: SensorFrame, x_bar: FloatArray, topo: _Topology) -> Situation:
         """Composite information for the supervisor (§3).

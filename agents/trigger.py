@@ -57,6 +57,7 @@ __all__ = [
     "Trigger",
     "TriggerInput",
     "delta_sigma",
+    "hold",
     "make_trigger",
 ]
 
@@ -121,6 +122,11 @@ class TriggerInput:
         neighbours'), :func:`delta_sigma`; sets the noise term of :class:`Eq14Trigger`.
     sigma_delta_v : float [m/s]
         1-σ (per axis) of ``δ_iv(t)`` likewise.
+    state_u : (2,) [m/s², world] or None
+        ``ū_i``, the manoeuvre acceleration announced with the state (None: none, the
+        paper's zero-order hold). A robot that announces it is held to second order by
+        its neighbours (:func:`hold`), and the guarded and dynamic rules measure its hold
+        error against that same hold.
 
     Notes
     -----
@@ -139,6 +145,7 @@ class TriggerInput:
     sigma_v: float = 0.0
     sigma_delta_x: float = 0.0
     sigma_delta_v: float = 0.0
+    state_u: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         t = float(self.t)
@@ -152,6 +159,11 @@ class TriggerInput:
                 raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
             shape = arr.shape
             object.__setattr__(self, name, arr)
+        if self.state_u is not None:
+            arr = _vector(self.state_u, "state_u")
+            if arr.shape != shape:
+                raise ValueError(f"state_u has shape {arr.shape}, expected {shape}")
+            object.__setattr__(self, "state_u", arr)
         object.__setattr__(self, "sigma_x", _nonneg(self.sigma_x, "sigma_x", "m"))
         object.__setattr__(self, "sigma_v", _nonneg(self.sigma_v, "sigma_v", "m/s"))
         for name, unit in (("sigma_delta_x", "m"), ("sigma_delta_v", "m/s")):
@@ -318,6 +330,50 @@ def _norm(v: NDArray[np.float64]) -> float:
     return float(np.linalg.norm(v))
 
 
+def hold(
+    x: ArrayLike, v: ArrayLike, u: ArrayLike | None, tau: float, horizon: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """What a neighbour holds of a broadcast ``(x̄_k, v̄_k, ū_k)`` ``tau`` seconds after it.
+
+    Parameters
+    ----------
+    x, v : (2,) [m], [m/s], world
+        The broadcast ``x̄_i(t_k)``, ``v̄_i(t_k)`` (eq. (15)).
+    u : (2,) [m/s², world] or None
+        The manoeuvre acceleration ``ū_i(t_k)`` announced with them; None: none.
+    tau : float [s]
+        ``t - t_k`` (negative values count as 0).
+    horizon : float [s]
+        ``trigger.hold_horizon_s``: τ is capped at it, so that a lost broadcast leaves
+        the neighbours holding the state where the extrapolation ended, not one that
+        runs away quadratically.
+
+    Returns
+    -------
+    (x̄, v̄) : (2,), (2,)
+        ``(x̄_k, v̄_k)`` without ``ū`` (the paper's zero-order hold); with it the
+        double integrator of eq. (8) run forward, ``(x̄_k + v̄_k τ + ½ ū_k τ², v̄_k + ū_k τ)``
+        with τ at most ``horizon``.
+
+    Notes
+    -----
+    The zero-order hold is the paper's ("the zero-order retainer will be used to maintain
+    its status when not transmitting", after eq. (14)). The second-order hold is a
+    labelled addition for a robot that manoeuvres on purpose (the leader avoiding an
+    obstacle, §4): a model-based hold in the sense of J. Lunze and D. Lehmann, "A
+    state-feedback approach to event-based control", Automatica 46(1):211-215, 2010, with
+    the sender's trigger measuring its hold error against the same model
+    (docs/design.md, "Manoeuvres").
+    """
+    xk = np.asarray(x, dtype=np.float64)
+    vk = np.asarray(v, dtype=np.float64)
+    if u is None:
+        return xk, vk
+    tau = min(max(float(tau), 0.0), horizon)
+    uk = np.asarray(u, dtype=np.float64)
+    return xk + vk * tau + 0.5 * uk * tau * tau, vk + uk * tau
+
+
 class _Guarded(_Base):
     """Shared by GuardedTrigger and DynamicTrigger: parameters, thresholds, hold errors."""
 
@@ -328,17 +384,30 @@ class _Guarded(_Base):
         self.deadband_sigmas = spec.deadband_sigmas
         self.heartbeat_s = spec.heartbeat_s
         self.min_interval_s = spec.min_interval_s
+        self.hold_horizon_s = spec.hold_horizon_s
 
     def _limits(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
-        """``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)`` with ``t_k`` = ``last``."""
+        """``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)`` with ``t_k`` = ``last``.
+
+        While the last broadcast announced a manoeuvre (``state_u``), the dead-band alone:
+        the robot's δ is then the deviation it makes on purpose (the leader swerving round
+        an obstacle), and the followers that take its state as their reference need that
+        state to the dead-band, not to a fraction of the swerve.
+        """
+        if last.state_u is not None:
+            return self.deadband_sigmas * inp.sigma_x, self.deadband_sigmas * inp.sigma_v
         thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
         thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
         return thr_x, thr_v
 
-    @staticmethod
-    def _hold_errors(inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
-        """``(‖x̄_i(t) - x̄_i(t_k)‖, ‖v̄_i(t) - v̄_i(t_k)‖)``."""
-        return _norm(inp.state_x - last.state_x), _norm(inp.state_v - last.state_v)
+    def _hold_errors(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
+        """``(‖x̄_i(t) - x̂_i(t)‖, ‖v̄_i(t) - v̂_i(t)‖)``, (x̂, v̂) what the neighbours hold.
+
+        The held state is :func:`hold` of the last broadcast: ``x̄_i(t_k)``, ``v̄_i(t_k)``
+        (zero-order), or their second-order hold when ``ū`` was announced with them.
+        """
+        x, v = hold(last.state_x, last.state_v, last.state_u, inp.t - last.t, self.hold_horizon_s)
+        return _norm(inp.state_x - x), _norm(inp.state_v - v)
 
 
 class PaperTrigger(_Base):
@@ -586,6 +655,10 @@ class GuardedTrigger(_Guarded):
       ``‖v̄_i(t) - v̄_i(t_k)‖ > β‖δ_iv(t_k)‖ + d·σ_v`` (``d = deadband_sigmas``, σ of the
       current frame);
     * otherwise ``"heartbeat"`` if ``s >= heartbeat_s``.
+
+    A broadcast that announced a manoeuvre acceleration (``TriggerInput.state_u``) is
+    held to second order (:func:`hold`): ``x̄_i(t_k)``, ``v̄_i(t_k)`` above then stand
+    for what the neighbours hold at t, not for the values sent.
 
     Time comparisons allow :data:`TIME_EPS_S` of slack. Called once per frame, so two
     firings are always at least one frame apart, and the longest silence is

@@ -126,6 +126,11 @@ class StateBroadcast(_Wire, frozen=True, tag="state"):
     #: what fired: "first", "threshold", "heartbeat", "periodic", "mode", "rejoin"
     reason: str
     heading: Real = 0.0  #: heading of the sender's module baseline [rad, world] (its UWB geometry)
+    #: the manoeuvre acceleration ū = u - a_ref [m/s², world] while the leader avoids an
+    #: obstacle (its own, and that of followers going with it; trigger.hold = "manoeuvre"):
+    #: receivers hold this state to second order, and followers feed the leader's forward;
+    #: None: held zero-order (the paper's)
+    u_bar: Vec2 | None = None
 
 
 class Truth(_Wire, frozen=True, tag="truth"):

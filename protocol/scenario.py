@@ -413,6 +413,26 @@ class TriggerSpec(_Spec, frozen=True):
         NonNeg,
         about("eq14 rule: noise term ε = noise_sigmas × σ of δ (propagated from the estimates' σ)"),
     ] = 3.0
+    hold: Annotated[
+        Literal["zero", "manoeuvre"],
+        about(
+            "zero: every broadcast is held zero-order (the paper's); manoeuvre: the leader in "
+            "behaviour-based avoidance, and followers in behaviour-based mode while it is, "
+            "also send their acceleration ū, neighbours hold their state to second order, "
+            "followers feed the leader's ū forward, and the sender's trigger measures its hold "
+            'error against that hold with the dead-band alone (docs/design.md, "Manoeuvres")'
+        ),
+    ] = "manoeuvre"
+    hold_horizon_s: Annotated[
+        Pos,
+        about(
+            "manoeuvre hold: a state is extrapolated at most this long after its broadcast, "
+            "then held where the extrapolation ended, so a lost broadcast cannot run the "
+            "hold away; longer than the gaps between manoeuvre broadcasts (at most 2.9 s in "
+            "`obstacle`, seeds 1-2) [s]",
+            "s",
+        ),
+    ] = 3.0
 
     def __post_init__(self) -> None:
         _check_finite(self)

@@ -174,7 +174,8 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "--paper-literal",
         action="store_true",
         help="the paper's configuration as written: trigger.rule = paper (eqs. 12-14, no "
-        "noise term, no heartbeat), control.sample = trigger (eq. 11: u from δ held at the "
+        "noise term, no heartbeat), trigger.hold = zero (every state held zero-order), "
+        "control.sample = trigger (eq. 11: u from δ held at the "
         "last trigger instant) and control.delay_s = h/2 (eq. 11's τ, 0 <= τ <= h). Not "
         "with --rule or --trigger periodic",
     )
@@ -186,6 +187,14 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "each follower fixes its neighbours from its own two UWB modules, no anchor range) "
         "or anchors (followers localise from the arena's anchors); the leader keeps the "
         "scenario's localisation.leader",
+    )
+    run.add_argument(
+        "--hold",
+        choices=["manoeuvre", "zero"],
+        help="overrides the scenario's trigger.hold: manoeuvre (default) = while the "
+        "leader avoids an obstacle, it and the followers going with it also broadcast their "
+        "acceleration, neighbours hold their state to second order and followers feed the "
+        "leader's forward; zero = every broadcast held zero-order, as the paper does",
     )
     run.add_argument(
         "--clock",
@@ -689,7 +698,10 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
         rule = args.rule
     elif rule == "periodic":
         rule = "guarded"
-    return sc.with_overrides(**changes, trigger={"rule": rule})
+    trigger: dict[str, object] = {"rule": rule}
+    if args.hold is not None:
+        trigger["hold"] = args.hold
+    return sc.with_overrides(**changes, trigger=trigger)
 
 
 def _run_conflict(args: argparse.Namespace) -> str | None:

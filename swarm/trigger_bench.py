@@ -66,7 +66,8 @@ def paper_literal(sc: Scenario) -> Scenario:
     Returns
     -------
     Scenario
-        ``trigger.rule = "paper"`` (eqs. (12)-(14) as written), ``control.sample =
+        ``trigger.rule = "paper"`` (eqs. (12)-(14) as written), ``trigger.hold =
+        "zero"`` (every state held zero-order, after eq. (14)), ``control.sample =
         "trigger"`` (u_i from δ held since the last trigger instant t_k) and
         ``control.delay_s = period_s / 2`` (τ of eq. (11), within 0 <= τ <= h); nothing
         else changed.
@@ -76,7 +77,8 @@ def paper_literal(sc: Scenario) -> Scenario:
     Eqs. (11)-(14) of the paper, literally.
     """
     return sc.with_overrides(
-        control={"sample": "trigger", "delay_s": sc.period_s / 2}, trigger={"rule": "paper"}
+        control={"sample": "trigger", "delay_s": sc.period_s / 2},
+        trigger={"rule": "paper", "hold": "zero"},
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -100,13 +101,51 @@ def test_l_l_holds_the_distances_to_two_neighbours() -> None:
     np.testing.assert_allclose(x1, [0.3, -0.2], atol=1e-3)
 
 
-def test_behaviour_based_blends_goal_and_formation_by_weights() -> None:
-    """§3 behaviour-based: goal (own slot) and formation keeping (eq. (11)) by weights."""
+def test_behaviour_based_goal_is_the_slot_beside_a_swerving_leader_section_4() -> None:
+    """§3 behaviour-based, §4: while the leader announces a manoeuvre, the goal (own slot
+    beside it) and formation keeping (eq. (11)) agree whatever the weights, so a follower
+    keeps the shape while the leader leaves its path; otherwise the goal is the slot of
+    the reference path, and equal weights settle half-way."""
+    swerving = msgspec.structs.replace(_leader(), u_bar=np.zeros(2))
+    for w in ([1.0, 1.0, 1.0, 1.0], [1.0, 0.0, 0.0, 0.0], [0.25, 1.0, 1.0, 1.0]):
+        x = _settle(BehaviourBased(), pin=swerving, weights=np.array(w))
+        np.testing.assert_allclose(x, [0.3, -0.2], atol=1e-3)
     w = np.array([1.0, 1.0, 1.0, 1.0])
-    x = _settle(BehaviourBased(), pin=_leader(), weights=w)
-    np.testing.assert_allclose(x, [0.15, -0.1], atol=1e-3)  # half-way: equal weights
+    np.testing.assert_allclose(
+        _settle(BehaviourBased(), pin=_leader(), weights=w), [0.15, -0.1], atol=1e-3
+    )
     x_goal = _settle(BehaviourBased(), pin=_leader(), weights=np.array([1.0, 0.0, 0, 0]))
     np.testing.assert_allclose(x_goal, [0.0, 0.0], atol=1e-3)
+
+
+def test_behaviour_based_blends_goal_and_formation_by_weights() -> None:
+    """§3 behaviour-based: the goal beside a swerving leader sees it alone, formation
+    keeping its neighbours too (eq. (11)); blended, each pulls with its weight times its
+    stiffness."""
+    other = Peer(2, np.array([0.4, 0.0]), np.zeros(2), np.array([-0.6, 1.04]), 1.0, 1.8, "")
+    swerving = Peer(0, np.zeros(2), np.zeros(2), LEADER_REF, 0.0, 1.2, "behaviour", np.zeros(2))
+    kw = {"pin": swerving, "neighbours": (other,)}
+    x_goal = _settle(BehaviourBased(), weights=np.array([1.0, 0.0, 0.0, 0.0]), **kw)
+    x_form = _settle(BehaviourBased(), weights=np.array([0.0, 1.0, 0.0, 0.0]), **kw)
+    x_both = _settle(BehaviourBased(), weights=np.array([1.0, 1.0, 0.0, 0.0]), **kw)
+    np.testing.assert_allclose(x_goal, [0.0, 0.0], atol=1e-3)
+    np.testing.assert_allclose(x_form, [0.2, 0.0], atol=1e-3)  # pinning 1, a_ij 1: half-way
+    # goal: x (towards 0); formation: 2x - 0.4 (towards 0.2, stiffness c_i0 + a_ij = 2)
+    np.testing.assert_allclose(x_both, [0.4 / 3.0, 0.0], atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["consensus", "l-phi", "l-l", "behaviour"])
+def test_followers_feed_the_leaders_manoeuvre_forward(name: str) -> None:
+    """The leader's announced ū_0 enters every pinned law as feed-forward (docs/design.md,
+    "Manoeuvres"): at zero error the follower accelerates exactly with the leader."""
+    lead = Peer(
+        0, np.zeros(2), np.zeros(2), LEADER_REF, 0.0, 1.2, "behaviour", np.array([0.1, -0.3])
+    )
+    other = Peer(2, np.zeros(2), np.zeros(2), np.array([-0.6, 1.04]), 0.25, 1.8, "")
+    ctx = _ctx(np.zeros(2), np.zeros(2), pin=lead, neighbours=(other,))
+    np.testing.assert_allclose(make_algorithm(name).control(ctx).u, [0.1, -0.3], atol=1e-12)
+    leaderless = _ctx(np.zeros(2), np.zeros(2), pin=None)
+    np.testing.assert_allclose(VirtualStructure().control(leaderless).u, [0.0, 0.0], atol=1e-12)
 
 
 def test_behaviour_based_adds_obstacle_and_collision_terms_section_4() -> None:

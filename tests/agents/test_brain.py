@@ -146,6 +146,59 @@ def test_followers_hold_the_shape_round_the_obstacle_section_4(loop: Any, scen: 
     assert worst < 0.15
 
 
+@pytest.mark.parametrize("hold", ["manoeuvre", "zero"])
+def test_the_leader_announces_its_manoeuvre_and_followers_hold_it(
+    loop: Any, scen: Any, hold: str
+) -> None:
+    """docs/design.md, "Manoeuvres": in behaviour-based avoidance the leader's broadcasts
+    carry ū_0 = u_0 - a_ref; a follower holds them to second order (eq. (8) run forward)
+    and its laws feed ū_0 forward; on its path, or with ``trigger.hold = "zero"`` (the
+    paper's), every broadcast is held zero-order."""
+    sc = scen(
+        path={"kind": "line", "center": (-4.0, 0.0), "phase": 0.0, "speed": 0.2},
+        duration_s=60.0,
+        trigger={"hold": hold},
+    )
+    lp = loop(sc, seed=1, obstacles=[((0.0, 0.0), 0.5)])
+    lp.run(25.0)
+    sent = [s[0].broadcast for s in lp.steps if s[0] is not None and s[0].broadcast]
+    announced = [st for st in sent if st.u_bar is not None]
+    assert all(st.mode == "behaviour" for st in announced)
+    if hold == "zero":
+        assert not announced
+        return
+    assert len(announced) >= 2 and any(np.hypot(*st.u_bar) > 0.05 for st in announced)
+    assert all(st.u_bar is None for st in sent if st.mode != "behaviour")
+    follower = lp.brains[1]
+    st = follower.held_state(0, follower._frame + 1)
+    assert st is not None and st.u_bar is not None
+    peer = follower._peer(st, 0.0, 1.0, relative=False)
+    tau = follower._t - st.t
+    assert tau > 0.0
+    u = np.array(st.u_bar)
+    np.testing.assert_allclose(peer.v_bar, np.array(st.v_bar) + u * tau, atol=1e-12)
+    np.testing.assert_allclose(
+        peer.x_bar, np.array(st.x_bar) + np.array(st.v_bar) * tau + 0.5 * u * tau**2, atol=1e-12
+    )
+    np.testing.assert_array_equal(peer.u_bar, u)
+    # The followers going with the swerve announce theirs, in behaviour-based mode only.
+    going = [s[1].broadcast for s in lp.steps if s[1] is not None and s[1].broadcast]
+    assert any(st.u_bar is not None for st in going)
+    assert all(st.mode == "behaviour" for st in going if st.u_bar is not None)
+
+
+def test_followers_in_behaviour_mode_announce_nothing_while_the_leader_tracks(
+    loop: Any, scen: Any
+) -> None:
+    """docs/design.md, "Manoeuvres": pinned to behaviour-based mode on `circle`, where
+    the leader never swerves, followers hold zero-order (their deviation is noise)."""
+    lp = loop(scen(supervisor={"fixed_mode": "behaviour"}), seed=1)
+    lp.run(15.0)
+    sent = [s.broadcast for row in lp.steps for s in row if s is not None and s.broadcast]
+    assert sent and all(st.u_bar is None for st in sent)
+    assert all(b.mode == "behaviour" for b in lp.brains[1:])
+
+
 def test_no_anchors_formation_error_relative_to_the_leader_is_bounded(loop: Any, scen: Any) -> None:
     """§2 / Fig. 2 without anchors: neighbour ranges + odometry keep the shape."""
     lp = loop(scen(arena={"anchors": []}), seed=4)

@@ -26,6 +26,7 @@ from agents.trigger import (
     Trigger,
     TriggerInput,
     delta_sigma,
+    hold,
     make_trigger,
 )
 from protocol.scenario import ScenarioError, TriggerSpec, load_scenario
@@ -454,6 +455,78 @@ def test_guarded_threshold_takes_precedence_over_heartbeat_and_min_interval_bloc
     assert g.decide(inp(0.5, x=(5.0, 0.0), sx=0.1)) == Firing("threshold")
     assert g.decide(inp(1.5, x=(9.0, 0.0), sx=0.1)) == Firing("threshold")  # not heartbeat
     assert g.decide(inp(2.5, x=(9.0, 0.0), sx=0.1)) == Firing("heartbeat")
+
+
+# --------------------------------------------------------------------------- manoeuvre hold
+
+
+def test_hold_is_zero_order_without_u_and_the_double_integrator_with_it() -> None:
+    """After eq. (14): zero-order hold; with an announced ū, eq. (8) run forward."""
+    x, v = hold((1.0, 2.0), (0.5, -0.5), None, 3.0, 5.0)
+    np.testing.assert_array_equal(x, [1.0, 2.0])
+    np.testing.assert_array_equal(v, [0.5, -0.5])
+    x, v = hold((1.0, 2.0), (0.5, -0.5), (0.2, 0.0), 2.0, 5.0)
+    np.testing.assert_allclose(x, [1.0 + 1.0 + 0.4, 2.0 - 1.0])  # x + vτ + ½uτ²
+    np.testing.assert_allclose(v, [0.5 + 0.4, -0.5])
+    x, v = hold((1.0, 2.0), (0.5, -0.5), (0.2, 0.0), -1.0, 5.0)  # a future broadcast: as sent
+    np.testing.assert_allclose(x, [1.0, 2.0])
+    # Beyond the horizon (a lost broadcast): held where the extrapolation ended.
+    late = hold((1.0, 2.0), (0.5, -0.5), (0.2, 0.0), 60.0, 2.0)
+    at_horizon = hold((1.0, 2.0), (0.5, -0.5), (0.2, 0.0), 2.0, 2.0)
+    for got, want in zip(late, at_horizon, strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("rule", ["guarded", "dynamic"])
+def test_a_manoeuvre_followed_as_announced_stays_silent_and_a_change_fires(rule: str) -> None:
+    """A robot accelerating at the ū it announced: its neighbours' second-order hold is
+    exact, so the hold error stays 0 until the hold's horizon ends; the same motion
+    without ū fires at once; a change of acceleration fires."""
+    spec = TriggerSpec(rule=rule, deadband_sigmas=3.0, heartbeat_s=10.0, hold_horizon_s=8.0)
+    u = vec(0.2, 0.0)
+
+    def state(t: float, accel: NDArray[np.float64]) -> TriggerInput:
+        return TriggerInput(
+            t, vec(0.3, 0), vec(0.2, 0), 0.5 * accel * t * t, accel * t, 0.01, 0.01, state_u=u
+        )
+
+    trig = make_trigger(spec)
+    fired = run(trig, [state(k * H, u) for k in range(50)])
+    assert fired == [(0.0, "first")]
+    plain = make_trigger(spec)
+    zoh = [
+        TriggerInput(k * H, vec(0.3, 0), vec(0.2, 0), 0.5 * u * (k * H) ** 2, u * k * H, 0.01, 0.01)
+        for k in range(50)
+    ]
+    assert len(run(plain, zoh)) > 5
+    trig2 = make_trigger(spec)
+    swerve = [state(k * H, u if k < 20 else vec(0.2, 0.3)) for k in range(50)]
+    assert any(t > 2.0 and r == "threshold" for t, r in run(trig2, swerve))
+    short = make_trigger(TriggerSpec(rule=rule, deadband_sigmas=3.0, hold_horizon_s=2.0))
+    fired = run(short, [state(k * H, u) for k in range(50)])
+    assert fired[0] == (0.0, "first") and 2.0 < fired[1][0] < 3.0  # the hold ended at 2 s
+
+
+def test_while_announcing_a_manoeuvre_the_threshold_is_the_deadband_alone() -> None:
+    """The relative terms α‖δ(t_k)‖, β‖δ(t_k)‖ measure the robot's own error; while it
+    manoeuvres on purpose (ū announced) its neighbours need its state to the dead-band."""
+    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    first = TriggerInput(
+        0.0, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01, state_u=vec(0.0, 0.0)
+    )
+    g.decide(first)
+    still = TriggerInput(0.1, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01)
+    assert g.margins(still) == pytest.approx((-0.1, -0.02))  # 2 σ only: no 0.5 + 0.2
+    g2 = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    g2.decide(TriggerInput(0.0, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01))
+    assert g2.margins(still) == pytest.approx((-0.6, -0.22))
+
+
+def test_trigger_input_checks_state_u() -> None:
+    with pytest.raises(ValueError, match="state_u"):
+        TriggerInput(0.0, vec(0, 0), vec(0, 0), vec(0, 0), vec(0, 0), state_u=vec(0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="state_u"):
+        TriggerInput(0.0, vec(0, 0), vec(0, 0), vec(0, 0), vec(0, 0), state_u=vec(math.nan, 0))
 
 
 # --------------------------------------------------------------------------- dynamic

@@ -18,6 +18,10 @@ def test_obstacle_run_enters_and_leaves_avoidance_with_few_switches(tmp_path: Pa
         assert r.rmse_m < 0.5, r
         assert r.state_messages == r.triggers
     assert s.totals.message_ratio < 0.5
+    # §4 "maintain the team shape", issue 7's bound: relative to the leader the followers
+    # stay within 0.10 m RMSE round the swerve (docs/design.md, "Manoeuvres").
+    for r in s.robots[1:]:
+        assert r.formation_rmse_m is not None and r.formation_rmse_m <= 0.10, r
 
 
 def test_followers_go_leaderless_when_the_leader_is_lost(tmp_path: Path) -> None:

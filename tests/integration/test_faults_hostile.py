@@ -14,7 +14,11 @@ stop: that is what the secured bus's access control is for (swarm run --secure).
 The attack is paced (46 messages per 10 ms): the same 10,120 messages published in one
 burst from one client did not all reach the busy agents and sim through the router
 (zenoh 1.10: 2-12% never arrived at their subscriptions, while the idle tap got them all),
-so exact counts would measure zenoh's queues, not our accounting.
+so exact counts would measure zenoh's queues, not our accounting. It is also paced by the
+run's own frames (one round per FRAMES_PER_ROUND frames of ground truth), so that it ends
+well inside the run however slow a loaded machine makes either side: paced by the wall
+clock alone, an attack slowed by four busy loops outlasted the sim (a robot counted 2187
+of its 5500 bad payloads), and the test checks that the sim had not ended first.
 """
 
 from __future__ import annotations
@@ -23,12 +27,13 @@ import asyncio
 import signal
 from pathlib import Path
 
+import msgspec
 from faults_harness import end, popen, router
 from harness import SWARM, new_swarm_id
 
-from protocol.codec import encode
+from protocol.codec import decoder, encode
 from protocol.keys import Keys
-from protocol.messages import Command, SensorFrame, StateBroadcast
+from protocol.messages import Command, SensorFrame, SimEvent, StateBroadcast, Truth
 from protocol.scenario import load_scenario
 from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RunOptions, run_swarm
@@ -39,6 +44,10 @@ from swarm.summary import read_summary
 #: ~16x real time (60 s of sim took under 4 s and ended first)
 DURATION = 240.0
 ROUNDS = 220
+#: the attack starts at this frame and sends one round every FRAMES_PER_ROUND frames: it
+#: is over by frame 900 of the run's 2400
+FIRST_FRAME = 20
+FRAMES_PER_ROUND = 4
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]
 
 
@@ -68,6 +77,25 @@ def _round(keys: Keys) -> list[tuple[str, bytes]]:
 async def _attack(ep: str, keys: Keys) -> int:
     bus = await ZenohBus.open("client", connect=[ep])
     sent = 0
+    run_frames = bus.subscribe(keys.truth, keys.clock)
+    dec = decoder(Truth | SimEvent)
+    frame, ended = -1, False
+
+    async def await_frame(k: int) -> None:
+        """Until the run's ground truth reaches frame k (the sim must not have ended)."""
+        nonlocal frame, ended
+        while frame < k and not ended:
+            for sample in await asyncio.wait_for(run_frames.batch(), 120):
+                try:
+                    msg = dec.decode(sample.payload)
+                except msgspec.DecodeError:  # the attack's own junk on these keys
+                    continue
+                if isinstance(msg, Truth):
+                    frame = max(frame, msg.frame)
+                elif msg.kind == "end":
+                    ended = True
+        assert not ended, "the run ended before the attack did: lengthen it"
+
     try:
         # Agents declare their tokens after their subscriptions, the sim after its own:
         # once all are up, everything sent from here on is heard.
@@ -77,14 +105,15 @@ async def _attack(ep: str, keys: Keys) -> int:
         while not everyone <= alive:
             alive |= {ev.key for ev in await asyncio.wait_for(watch.batch(), 60) if ev.alive}
         bogus = [bus.declare_token(keys.alive(r)) for r in (99, 7, 2)]  # 2 is alive already
-        for _ in range(ROUNDS):
+        for k in range(ROUNDS):
+            await await_frame(FIRST_FRAME + k * FRAMES_PER_ROUND)
             for key, payload in _round(keys):
                 bus.publish(key, payload)
                 sent += 1
             await asyncio.sleep(0.01)  # paced: see the module docstring
         for tok in bogus:
             tok.undeclare()
-        await asyncio.sleep(2.0)
+        await await_frame(FIRST_FRAME + (ROUNDS + 20) * FRAMES_PER_ROUND)  # all delivered
     finally:
         await bus.close()
     return sent

@@ -55,9 +55,20 @@ def test_state_broadcast_is_small() -> None:
     assert len(encode(_state())) < 100
 
 
+def test_a_manoeuvre_acceleration_costs_bytes_only_when_announced() -> None:
+    """``u_bar`` (docs/design.md, "Manoeuvres"): None encodes as one byte."""
+    plain, manoeuvre = _state(), _state(u_bar=(0.1, -0.2))
+    fields = msgspec.msgpack.decode(encode(plain))  # the positional array, tag first
+    assert fields[-1] is None
+    assert len(encode(plain)) == len(msgspec.msgpack.encode(fields[:-1])) + 1
+    assert decoder(AgentMessage).decode(encode(manoeuvre)) == manoeuvre
+    assert len(encode(manoeuvre)) <= len(encode(plain)) + 19  # two float64 and a header
+
+
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e9])
-def test_nan_inf_and_absurd_values_fail_to_decode(bad: float) -> None:
-    payload = encode(_state(x_bar=(bad, 0.0)))
+@pytest.mark.parametrize("field", ["x_bar", "u_bar"])
+def test_nan_inf_and_absurd_values_fail_to_decode(bad: float, field: str) -> None:
+    payload = encode(_state(**{field: (bad, 0.0)}))
     with pytest.raises(msgspec.ValidationError):
         decoder(AgentMessage).decode(payload)
 

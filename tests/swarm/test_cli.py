@@ -37,6 +37,17 @@ def test_localisation_override() -> None:
         build_parser().parse_args(["run", "--localisation", "gps"])
 
 
+def test_hold_override() -> None:
+    """docs/design.md, "Manoeuvres": the second-order hold by default, the paper's
+    zero-order hold one flag away; the rule is kept."""
+    assert _resolve("obstacle").trigger.hold == "manoeuvre"
+    sc = _resolve("obstacle", "--hold", "zero", "--rule", "eq14")
+    assert (sc.trigger.hold, sc.trigger.rule) == ("zero", "eq14")
+    assert _resolve("--paper-literal").trigger.hold == "zero"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--hold", "first"])
+
+
 def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "no-such-scenario"]) == ExitCode.SCENARIO
     assert "unknown scenario" in capsys.readouterr().err

@@ -28,15 +28,17 @@ def _diff(a: object, b: object, path: str = "") -> set[str]:
 
 @pytest.mark.parametrize("name", ["circle", "sine", "obstacle"])
 def test_paper_literal_sets_exactly_what_it_claims(name: str) -> None:
-    """eqs. (11)-(14) as written: the paper rule, u held from t_k, τ = h/2; nothing else."""
+    """eqs. (11)-(14) as written: the paper rule, zero-order hold, u held from t_k, τ = h/2;
+    nothing else."""
     base = load_scenario(name)
     lit = _resolve(name, "--paper-literal")
     assert lit.trigger.rule == "paper"
+    assert lit.trigger.hold == "zero"
     assert lit.control.sample == "trigger"
     assert lit.control.delay_s == pytest.approx(base.period_s / 2)
     assert 0.0 < lit.control.delay_s <= base.period_s  # eq. (11): 0 <= τ <= h, τ > 0
     changed = _diff(msgspec.to_builtins(base), msgspec.to_builtins(lit))
-    assert changed == {"trigger.rule", "control.sample", "control.delay_s"}
+    assert changed == {"trigger.rule", "trigger.hold", "control.sample", "control.delay_s"}
     assert msgspec.to_builtins(paper_literal(base)) == msgspec.to_builtins(lit)
 
 
@@ -45,7 +47,8 @@ def test_paper_literal_is_documented_in_help(capsys: pytest.CaptureFixture[str])
         build_parser().parse_args(["run", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "--paper-literal" in out
-    for claim in ("trigger.rule = paper", "control.sample = trigger", "control.delay_s = h/2"):
+    claims = ("trigger.rule = paper", "trigger.hold = zero", "control.sample = trigger")
+    for claim in (*claims, "control.delay_s = h/2"):
         assert claim in out
 
 
