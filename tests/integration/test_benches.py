@@ -21,5 +21,9 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
                  "--out", str(tmp_path)]) == 0  # fmt: skip
     (row,) = json.loads((tmp_path / "latency.json").read_text())["rows"]
     assert row["robots"] == 3
-    assert row["samples"] >= 3 * 20 * 0.9  # ~every robot's every frame, seen both ways
+    # At most every robot's every frame (2 s at h = 0.1 s, plus the last). Not "nearly
+    # all": on the realtime clock an agent that falls behind skips to the newest frame, so
+    # a loaded machine pairs fewer (50 of 60 under four busy loops). The pairing itself is
+    # tests/swarm/test_latency.py's.
+    assert 3 <= row["samples"] <= 3 * 21
     assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
