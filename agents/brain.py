@@ -823,7 +823,7 @@ class Brain:
                 leader = self._shrunk(self._peer(st, 0.0, d, relative=False), st.sigma_x)
                 if self._tracked(0):
                     # Relative mode: its position from the own fixes, not its broadcast.
-                    leader = msgspec.structs.replace(leader, x_bar=self._peer(st, 0.0, d).x_bar)
+                    leader = msgspec.structs.replace(leader, x_bar=self._tracked_x_bar(0))
             elif d <= ctl.comm_range_m:
                 cands.append((j, st, d))
         cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
@@ -885,10 +885,7 @@ class Brain:
         """
         ref = self._ref(st.robot).position
         x_held, v_bar = self._held(st)
-        if relative and self._tracked(st.robot):
-            x_bar = self.ekf.position + self.tracks[st.robot].r - ref
-        else:
-            x_bar = x_held
+        x_bar = self._tracked_x_bar(st.robot) if relative and self._tracked(st.robot) else x_held
         return Peer(
             robot=st.robot,
             x_bar=x_bar,
@@ -899,6 +896,10 @@ class Brain:
             mode=st.mode,
             u_bar=None if st.u_bar is None else np.array(st.u_bar, dtype=np.float64),
         )
+
+    def _tracked_x_bar(self, j: int) -> FloatArray:
+        """Neighbour j's x̄_j placed by the own track: ``x̂_i + r̂_ij - (x_0 + x_dj)``."""
+        return self.ekf.position + self.tracks[j].r - self._ref(j).position
 
     def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:
         """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, or second-order if it

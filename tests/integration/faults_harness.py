@@ -79,6 +79,14 @@ def agent(ep: str, sid: str, robot: int, scenario: str | Path = "circle") -> lis
     ]  # fmt: skip
 
 
+def realtime_run(ep: str, sid: str, out: Path, duration_s: float) -> list[str]:
+    """The command line of `swarm run circle` on the realtime clock through router ``ep``."""
+    return [
+        *SWARM, "run", "circle", "--clock", "realtime", "--duration", f"{duration_s:g}",
+        "--connect", ep, "--swarm-id", sid, "--out", str(out),
+    ]  # fmt: skip
+
+
 def sim(ep: str, sid: str, scenario: str | Path = "circle", *extra: str) -> list[str]:
     """The command line of the sim process."""
     return [

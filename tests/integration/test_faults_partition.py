@@ -21,8 +21,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from faults_harness import Observer, agent, end, pid_of, popen, router, signal_pid
-from harness import SWARM, new_swarm_id, wait_progress, wait_until
+from faults_harness import Observer, agent, end, pid_of, popen, realtime_run, router, signal_pid
+from harness import new_swarm_id, wait_progress, wait_until
 
 from swarm.summary import read_summary
 
@@ -71,10 +71,7 @@ def test_a_cut_link_brakes_the_robot_and_it_comes_back(
     sid = new_swarm_id()
     moved = None
     with router(f"tcp/{address}:{7700 + os.getpid() % 200}") as ep, Observer(ep, sid) as seen:
-        run = popen(
-            *SWARM, "run", "circle", "--clock", "realtime", "--duration", "30", "--connect",
-            ep, "--swarm-id", sid, "--out", str(tmp_path),
-        )  # fmt: skip
+        run = popen(*realtime_run(ep, sid, tmp_path, 30))
         try:
             wait_progress(run, 20)
             signal_pid(pid_of(sid, " --id 2 "), signal.SIGKILL)

@@ -14,8 +14,8 @@ import signal
 import time
 from pathlib import Path
 
-from faults_harness import agent, end, pid_of, popen, router, signal_pid
-from harness import SWARM, new_swarm_id, wait_progress
+from faults_harness import agent, end, pid_of, popen, realtime_run, router, signal_pid
+from harness import new_swarm_id, wait_progress
 
 from swarm.summary import read_summary
 
@@ -27,10 +27,7 @@ def test_a_restarted_agent_rejoins_the_formation(tmp_path: Path) -> None:
     sid = new_swarm_id()
     again = None
     with router() as ep:
-        run = popen(
-            *SWARM, "run", "circle", "--clock", "realtime", "--duration", "15", "--connect",
-            ep, "--swarm-id", sid, "--out", str(tmp_path),
-        )  # fmt: skip
+        run = popen(*realtime_run(ep, sid, tmp_path, 15))
         try:
             wait_progress(run, 30)
             signal_pid(pid_of(sid, " --id 2 "), signal.SIGKILL)

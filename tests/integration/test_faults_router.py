@@ -14,7 +14,7 @@ import signal
 import time
 from pathlib import Path
 
-from faults_harness import end, listening, popen, router
+from faults_harness import end, listening, popen, realtime_run, router
 from harness import SWARM, new_swarm_id, wait_progress, wait_until
 
 from protocol.zenoh_bus import free_endpoint
@@ -25,10 +25,7 @@ def test_a_router_restart_mid_run_is_survived_and_counted(tmp_path: Path) -> Non
     ep, sid = free_endpoint(), new_swarm_id()
     first = popen(*SWARM, "router", "--listen", ep)
     wait_until(lambda: listening(ep), 30, "the router")
-    run = popen(
-        *SWARM, "run", "circle", "--clock", "realtime", "--duration", "15", "--connect", ep,
-        "--swarm-id", sid, "--out", str(tmp_path),
-    )  # fmt: skip
+    run = popen(*realtime_run(ep, sid, tmp_path, 15))
     try:
         wait_progress(run, 30)
         t0 = time.monotonic()
