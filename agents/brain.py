@@ -678,9 +678,10 @@ class Brain:
         Eqs. (1)-(7) of the paper on the four module ranges (:func:`agents.uwb.relative_fix`),
         the mirror decided by the neighbour's broadcast heading and the track's
         prediction; each fix then updates the neighbour's :class:`RelativeTrack`, which
-        predicts with ``v_j - v_i`` (the neighbour's broadcast velocity, eq. (15), minus
-        the own estimate). A neighbour not heard from moves with the own velocity, at
-        ten times the velocity σ. New tracks start at the formation slots' difference.
+        predicts with ``v_j - v_i`` (the neighbour's broadcast velocity, eq. (15), as
+        :meth:`_track_v_bar` takes it, minus the own estimate). A neighbour not heard from
+        moves with the own velocity, at ten times the velocity σ. New tracks start at the
+        formation slots' difference.
         """
         sc = self.scenario
         loc = sc.localisation
@@ -698,7 +699,7 @@ class Brain:
                 tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
                 rvx, rvy = self._ref(j).velocity.tolist()
-                svx, svy = st.v_bar if st.u_bar is None else self._held(st)[1].tolist()
+                svx, svy = self._track_v_bar(st)
                 v_rel = (svx + rvx - vox, svy + rvy - voy)
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
@@ -742,9 +743,35 @@ class Brain:
         track = self.tracks.get(0)
         if st is None or track is None or track.updates == 0:
             return
-        lead = self._shrunk(self._peer(st, 0.0, math.inf, relative=False), st.sigma_x)
+        lead = self._leader_shrunk(st)
         cov = track.P + np.eye(2) * st.sigma_x**2
         self.ekf.update_position(lead.position - track.r, cov)
+
+    def _leader_shrunk(self, st: StateBroadcast) -> Peer:
+        """The leader's held broadcast ``st``, soft-thresholded (:meth:`_shrunk`)."""
+        return self._shrunk(self._peer(st, 0.0, math.inf, relative=False), st.sigma_x)
+
+    def _track_v_bar(self, st: StateBroadcast) -> tuple[float, float]:
+        """v̄_j that neighbour j's track predicts with: held (:meth:`_held`), the leader's
+        soft-thresholded as the pinning term takes it (:meth:`_shrunk`).
+
+        Notes
+        -----
+        A fix measures the distance well and the bearing poorly (section 2; at 2 m its
+        bearing is worth ~1 m of lateral error), so a track's lateral position is mostly
+        its prediction integrated over tens of seconds. A held v̄_0 is one noisy sample of
+        the leader's velocity, kept for seconds while the leader tracks its reference,
+        and dead-reckoning it drifted the tracks of the leader by 0.1-0.2 m (`obstacle`,
+        seed 4); its soft-thresholded value is the reference's velocity until the leader
+        really deviates.
+        """
+        if st.robot == 0:
+            vx, vy = self._leader_shrunk(st).v_bar.tolist()
+            return vx, vy
+        if st.u_bar is None:
+            return st.v_bar
+        vx, vy = self._held(st)[1].tolist()
+        return vx, vy
 
     def _nearest(self, frame: SensorFrame) -> set[int] | None:
         """The ``control.max_neighbours`` nearest ranged robots (None: no limit)."""

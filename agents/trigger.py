@@ -19,7 +19,7 @@ Five rules share that interface:
     minimum interval.
 ``GuardedTrigger``
     the paper's relative threshold on the hold error of the broadcast state ``x̄``,
-    plus an absolute dead-band from the estimate's uncertainty, a heartbeat (maximum
+    plus an absolute dead-band from the hold error's uncertainty, a heartbeat (maximum
     silence) and a minimum interval.
 ``DynamicTrigger``
     Girard's dynamic triggering (IEEE TAC 60(7), 2015) on the guarded rule's quantities:
@@ -382,23 +382,40 @@ class _Guarded(_Base):
         self.alpha = spec.alpha
         self.beta = spec.beta
         self.deadband_sigmas = spec.deadband_sigmas
+        self.deadband_sigma = spec.deadband_sigma
         self.heartbeat_s = spec.heartbeat_s
         self.min_interval_s = spec.min_interval_s
         self.hold_horizon_s = spec.hold_horizon_s
 
+    def _deadbands(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
+        """The dead-bands ``(d σ_x, d σ_v)`` [m, m/s] of this frame, ``t_k`` = ``last``.
+
+        Notes
+        -----
+        ``deadband_sigma = "hold"``: σ is that of the hold error ``x̄_i(t) - x̄_i(t_k)``,
+        the difference of two estimates, ``√(σ(t)² + σ(t_k)²)`` if their errors are
+        independent (a labelled addition; docs/design.md, "What to broadcast").
+        ``"estimate"``: σ(t) alone; a still robot's noise then crosses the dead-band on
+        ``exp(-d²/4)`` of its frames, not ``exp(-d²/2)`` (:class:`GuardedTrigger`).
+        """
+        d = self.deadband_sigmas
+        if self.deadband_sigma == "estimate":
+            return d * inp.sigma_x, d * inp.sigma_v
+        return d * math.hypot(inp.sigma_x, last.sigma_x), d * math.hypot(inp.sigma_v, last.sigma_v)
+
     def _limits(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
         """``(α‖δ_ix(t_k)‖ + d σ_x, β‖δ_iv(t_k)‖ + d σ_v)`` with ``t_k`` = ``last``.
 
-        While the last broadcast announced a manoeuvre (``state_u``), the dead-band alone:
-        the robot's δ is then the deviation it makes on purpose (the leader swerving round
-        an obstacle), and the followers that take its state as their reference need that
-        state to the dead-band, not to a fraction of the swerve.
+        ``d σ`` is :meth:`_deadbands`. While the last broadcast announced a manoeuvre
+        (``state_u``), the dead-band alone: the robot's δ is then the deviation it makes
+        on purpose (the leader swerving round an obstacle), and the followers that take
+        its state as their reference need that state to the dead-band, not to a fraction
+        of the swerve.
         """
+        band_x, band_v = self._deadbands(inp, last)
         if last.state_u is not None:
-            return self.deadband_sigmas * inp.sigma_x, self.deadband_sigmas * inp.sigma_v
-        thr_x = self.alpha * _norm(last.delta_x) + self.deadband_sigmas * inp.sigma_x
-        thr_v = self.beta * _norm(last.delta_v) + self.deadband_sigmas * inp.sigma_v
-        return thr_x, thr_v
+            return band_x, band_v
+        return self.alpha * _norm(last.delta_x) + band_x, self.beta * _norm(last.delta_v) + band_v
 
     def _hold_errors(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
         """``(‖x̄_i(t) - x̂_i(t)‖, ‖v̄_i(t) - v̂_i(t)‖)``, (x̂, v̂) what the neighbours hold.
@@ -652,8 +669,9 @@ class GuardedTrigger(_Guarded):
 
     * nothing if ``s < min_interval_s`` (heartbeat included);
     * ``"threshold"`` if ``‖x̄_i(t) - x̄_i(t_k)‖ > α‖δ_ix(t_k)‖ + d·σ_x`` or
-      ``‖v̄_i(t) - v̄_i(t_k)‖ > β‖δ_iv(t_k)‖ + d·σ_v`` (``d = deadband_sigmas``, σ of the
-      current frame);
+      ``‖v̄_i(t) - v̄_i(t_k)‖ > β‖δ_iv(t_k)‖ + d·σ_v`` (``d = deadband_sigmas``; σ that of
+      the hold error, ``√(σ(t)² + σ(t_k)²)``, or with ``deadband_sigma = "estimate"`` σ(t)
+      of the current frame);
     * otherwise ``"heartbeat"`` if ``s >= heartbeat_s``.
 
     A broadcast that announced a manoeuvre acceleration (``TriggerInput.state_u``) is
@@ -669,10 +687,12 @@ class GuardedTrigger(_Guarded):
     spec : TriggerSpec
         ``alpha``, ``beta``: the relative thresholds α, β on the position and velocity
         channels (the paper's); ``deadband_sigmas``: the absolute dead-band d in units of
-        the estimate's 1-σ. If successive estimates had independent Gaussian errors of σ
-        per axis (2-D), the hold error of a still robot would exceed ``d·σ`` on a
-        fraction ``exp(-d²/4)`` of the frames: 37 % for d = 2, 10.5 % for d = 3, 1.8 %
-        for d = 4; filtered estimates are correlated from frame to frame and fire less.
+        ``deadband_sigma``'s 1-σ. If successive estimates had independent Gaussian errors
+        of σ per axis (2-D), the hold error of a still robot would have σ√2 per axis and
+        exceed ``d·σ√2`` (``"hold"``) on a fraction ``exp(-d²/2)`` of the frames: 13.5 %
+        for d = 2, 1.1 % for d = 3; ``d·σ`` (``"estimate"``) on ``exp(-d²/4)``: 37 % for
+        d = 2, 10.5 % for d = 3. Filtered estimates are correlated from frame to frame
+        and fire less.
         ``heartbeat_s``: maximum silence, which lets neighbours tell a quiet robot from a
         dead one and bounds the age of what they hold; ``min_interval_s``: minimum time
         between two broadcasts.

@@ -395,7 +395,18 @@ class TriggerSpec(_Spec, frozen=True):
     beta: Annotated[NonNeg, about('eq. (13) relative threshold on δ_iv (> 0 for rule "paper")')] = (
         0.2
     )
-    deadband_sigmas: Annotated[NonNeg, about("absolute dead-band, in σ of the estimate")] = 3.0
+    deadband_sigmas: Annotated[NonNeg, about("absolute dead-band, in σ (see `deadband_sigma`)")] = (
+        3.0
+    )
+    deadband_sigma: Annotated[
+        Literal["hold", "estimate"],
+        about(
+            "guarded and dynamic rules: the σ the dead-band counts in. hold: the σ of the hold "
+            "error, √(σ(t)² + σ(t_k)²), which is the difference of two noisy estimates (a still "
+            "robot crosses 3 of it on ~1 % of frames); estimate: σ(t) of the current estimate "
+            'alone (~10 % of frames; the rule before, docs/design.md, "What to broadcast")'
+        ),
+    ] = "hold"
     heartbeat_s: Annotated[
         Pos, about("maximum silence [s] (finite; a longer one than the run means none)", "s")
     ] = 10.0

@@ -264,3 +264,31 @@ def test_formation_holds_while_the_leaders_broadcasts_are_withheld(loop: Any, sc
     assert max(track_err) < 0.25
     assert float(np.sqrt(np.mean(np.square(shape)))) < 0.1
     assert all(b.tracks[0].rejected < 20 for b in lp.brains[1:])
+
+
+def test_a_biased_leader_velocity_sample_does_not_drift_the_tracks(loop: Any, scen: Any) -> None:
+    """Every leader broadcast's v̄_0 off by 0.03 m/s sideways (a noise sample of ~2.5 σ_v,
+    held for seconds) while x̄_0 stays within its noise: the tracks predict with the
+    soft-thresholded v̄_0, the reference's velocity, and do not dead-reckon the bias into
+    their poorly observed bearing (0.03 m/s for 20 s would be 0.6 m)."""
+    import msgspec
+
+    sc = scen(localisation={"followers": "relative"})
+    off = np.array(sc.formation.offsets[: sc.robots])
+    facing = [0.0, *(math.atan2(*(off[0] - o)[::-1]) for o in off[1:])]
+    lp = loop(sc, seed=4, headings=facing)
+    track_err: list[float] = []
+
+    def bias(lp: Any) -> None:
+        lp.pending = [
+            msgspec.structs.replace(m, v_bar=(m.v_bar[0], m.v_bar[1] + 0.03)) if m.robot == 0 else m
+            for m in lp.pending
+        ]
+        if lp.t > 10.0:
+            for b in lp.brains[1:]:
+                gap = lp.p[0] - lp.p[b.robot]
+                track_err.append(float(np.hypot(*(b.tracks[0].r - gap))))
+
+    lp.run(30.0, bias)
+    assert len(track_err) == 200 * (sc.robots - 1)
+    assert max(track_err) < 0.1  # 0.07 m; dead-reckoning the held v̄_0: 0.30 m

@@ -426,11 +426,45 @@ def test_make_trigger_builds_eq14_with_its_own_noise_factor() -> None:
     assert (e.alpha, e.noise_sigmas, e.heartbeat_s) == (0.3, 2.5, 4.0)
 
 
+def test_guarded_hold_deadband_counts_in_the_hold_errors_sigma() -> None:
+    """deadband_sigma = "hold": d √(σ(t)² + σ(t_k)²), σ(t_k) from the broadcast frame."""
+    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    assert g.decide(inp(0.0, dx=(0.2, 0.0), sx=0.05, sv=0.01)) == Firing("first")
+    m = g.margins(inp(0.1, dx=(0.2, 0.0), sx=0.05, sv=0.01))
+    assert m == pytest.approx(
+        (-(0.1 + 2.0 * math.hypot(0.05, 0.05)), -2.0 * math.hypot(0.01, 0.01))
+    )
+    m = g.margins(inp(0.1, dx=(0.2, 0.0), sx=0.12, sv=0.02))  # the estimate got worse
+    assert m == pytest.approx((-(0.1 + 2.0 * 0.13), -2.0 * math.hypot(0.01, 0.02)))
+
+
+@pytest.mark.parametrize(
+    ("band", "exponent"), [("hold", 2.0), ("estimate", 4.0)], ids=["hold", "estimate"]
+)
+def test_guarded_false_alarm_rate_on_independent_noise(band: str, exponent: float) -> None:
+    """A still robot whose estimate has independent noise of σ per axis, α = β = 0, d = 2:
+    its hold error (σ√2 per axis) crosses d σ√2 on exp(-d²/2) of the frames ("hold"),
+    d σ on exp(-d²/4) ("estimate")."""
+    rng = np.random.default_rng(3)
+    n, s, d = 30_000, 0.02, 2.0
+    x = rng.normal(0.0, s, (n, 2))
+    g = GuardedTrigger(
+        TriggerSpec(alpha=0.0, beta=0.0, deadband_sigmas=d, deadband_sigma=band, heartbeat_s=NEVER)
+    )
+    fired = run(g, (inp(k * H, x=x[k], sx=s, sv=1.0) for k in range(n)))
+    rate = (len(fired) - 1) / (n - 1)
+    assert rate == pytest.approx(math.exp(-(d**2) / exponent), rel=0.15)
+
+
 # --------------------------------------------------------------------------- guarded: exact
 
 
 def test_guarded_threshold_exact_values() -> None:
-    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    g = GuardedTrigger(
+        TriggerSpec(
+            alpha=0.5, beta=0.5, deadband_sigmas=2.0, deadband_sigma="estimate", heartbeat_s=10.0
+        )
+    )
     assert g.decide(inp(0.0, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) == Firing("first")
     # threshold_x = 0.5 * 0.2 + 2 * 0.05 = 0.2; threshold_v = 0 + 2 * 0.01 = 0.02
     still = inp(0.1, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)  # no hold error
@@ -516,10 +550,11 @@ def test_while_announcing_a_manoeuvre_the_threshold_is_the_deadband_alone() -> N
     )
     g.decide(first)
     still = TriggerInput(0.1, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01)
-    assert g.margins(still) == pytest.approx((-0.1, -0.02))  # 2 σ only: no 0.5 + 0.2
+    band = 2.0 * math.sqrt(2.0)  # 2 σ of the hold error: σ(t) = σ(t_k)
+    assert g.margins(still) == pytest.approx((-0.05 * band, -0.01 * band))  # no 0.5 + 0.2
     g2 = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
     g2.decide(TriggerInput(0.0, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01))
-    assert g2.margins(still) == pytest.approx((-0.6, -0.22))
+    assert g2.margins(still) == pytest.approx((-0.5 - 0.05 * band, -0.2 - 0.01 * band))
 
 
 def test_trigger_input_checks_state_u() -> None:
@@ -592,7 +627,13 @@ def test_dynamic_eta_stays_nonnegative_with_coarse_steps() -> None:
 def test_dynamic_budget_absorbs_a_marginal_crossing() -> None:
     # After a quiet period η has saved budget; a small crossing of the threshold passes,
     # where the guarded rule fires at once.
-    kw = {"alpha": 0.0, "beta": 0.0, "deadband_sigmas": 1.0, "heartbeat_s": NEVER}
+    kw = {
+        "alpha": 0.0,
+        "beta": 0.0,
+        "deadband_sigmas": 1.0,
+        "deadband_sigma": "estimate",
+        "heartbeat_s": NEVER,
+    }
     d = DynamicTrigger(TriggerSpec(**kw, dynamic_lambda=0.1, dynamic_theta=1.0))
     g = GuardedTrigger(TriggerSpec(**kw))
     seq = [inp(k * H, sx=0.1, sv=0.1) for k in range(100)]
