@@ -197,6 +197,13 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "leader's forward; zero = every broadcast held zero-order, as the paper does",
     )
     run.add_argument(
+        "--deadband",
+        choices=["hold", "estimate"],
+        help="overrides the scenario's trigger.deadband_sigma, the σ the guarded and dynamic "
+        "rules' dead-band counts in: hold (default) = the hold error's, √(σ(t)² + σ(t_k)²); "
+        "estimate = the current estimate's σ(t) alone (noise alone then fires ~10x as often)",
+    )
+    run.add_argument(
         "--clock",
         choices=["lockstep", "realtime"],
         help="lockstep: deterministic, faster than real time; realtime: wall clock "
@@ -481,12 +488,12 @@ def _add_bench_trigger(bench_sub: _Commands) -> None:
         help="trigger rules side by side: guarded, eq14, paper-literal (messages, RMSE)",
         description="Run each case (default: circle, sine, obstacle with 4 robots; circle "
         "with 10 and 20) under each trigger configuration, same seed, lockstep: guarded "
-        "(hold error of x̄ with a 3σ dead-band), eq14 (eqs. 12-14 on the paper's e_ix plus "
-        "a noise term ε = noise_sigmas x σ of δ, and a heartbeat) and paper-literal "
-        "(what `swarm run --paper-literal` sets). Prints state messages, the ratio to "
-        "periodic, heartbeats, follower RMSE and max error, formation RMSE, then eq14 / "
-        "guarded per case and whether eq14 is within 10%. Writes DIR/trigger.json and "
-        "each run's summary under DIR.",
+        "(hold error of x̄ with a dead-band of 3σ of the hold error), eq14 (eqs. 12-14 on "
+        "the paper's e_ix plus a noise term ε = noise_sigmas x σ of δ, and a heartbeat) "
+        "and paper-literal (what `swarm run --paper-literal` sets). Prints state messages, "
+        "the ratio to periodic, heartbeats, follower RMSE and max error, formation RMSE, "
+        "then eq14 / guarded per case and whether eq14 is within 10%. Writes "
+        "DIR/trigger.json and each run's summary under DIR.",
     )
     bench_trig.add_argument(
         "--cases",
@@ -701,6 +708,8 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
     trigger: dict[str, object] = {"rule": rule}
     if args.hold is not None:
         trigger["hold"] = args.hold
+    if args.deadband is not None:
+        trigger["deadband_sigma"] = args.deadband
     return sc.with_overrides(**changes, trigger=trigger)
 
 

@@ -48,6 +48,15 @@ def test_hold_override() -> None:
         build_parser().parse_args(["run", "--hold", "first"])
 
 
+def test_deadband_override() -> None:
+    """The dead-band in σ of the hold error by default, in σ of the estimate one flag away."""
+    assert _resolve("circle").trigger.deadband_sigma == "hold"
+    sc = _resolve("circle", "--deadband", "estimate", "--rule", "dynamic")
+    assert (sc.trigger.deadband_sigma, sc.trigger.rule) == ("estimate", "dynamic")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--deadband", "wide"])
+
+
 def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "no-such-scenario"]) == ExitCode.SCENARIO
     assert "unknown scenario" in capsys.readouterr().err
