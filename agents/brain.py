@@ -3,7 +3,8 @@
 Pure: it sees only the messages it is given, the scenario and its own history; no clock,
 no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
 
-1. ranging → estimation: every ranged neighbour is fixed in the body frame from the four
+1. ranging → estimation: every ranged neighbour (with a limited N_i(t), every one near
+   enough to be read, :meth:`Brain._kept`) is fixed in the body frame from the four
    module-to-module ranges (eqs. (1)-(7), :func:`agents.uwb.relative_fix`, in
    :attr:`Brain.fixes`) and tracked (:class:`agents.relative.RelativeTrack`, in
    :attr:`Brain.tracks`). With ``localisation.followers = "relative"`` (the built-in
@@ -44,6 +45,7 @@ time").
 from __future__ import annotations
 
 import math
+from collections.abc import KeysView
 from dataclasses import dataclass, field
 
 import msgspec
@@ -93,6 +95,12 @@ _VIRTUAL = VirtualStructure()
 _CONSENSUS = ConsensusLaw()
 #: the supervisor's leader-following modes (§3) and their laws
 _FOLLOWER_LAWS: dict[str, Algorithm] = {"l-phi": LeaderFollowerLPhi(), "l-l": LeaderFollowerLL()}
+#: with N_i(t) limited to the k nearest (``control.max_neighbours``), the robots fixed and
+#: tracked: the leader and the TRACK_MARGIN k nearest candidates (:meth:`Brain._kept`) ...
+TRACK_MARGIN = 2
+#: ... and those among them up to this long ago [s]: a frame without a robot's ranges (a
+#: dropped exchange) or a noisy rank must not restart its track
+TRACK_HOLD_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -158,9 +166,11 @@ class Brain:
     relative : bool
         A follower on its own two-module fixes (``localisation.followers = "relative"``).
     fixes : dict[int, RelativeFix]
-        This frame's fix of each ranged neighbour (eqs. (1)-(7)), filled in estimation.
+        This frame's fix of each ranged neighbour (eqs. (1)-(7)), filled in estimation;
+        with ``control.max_neighbours`` set, of those :meth:`_kept` names only.
     tracks : dict[int, RelativeTrack]
-        The tracking filter of each neighbour's relative position (world axes).
+        The tracking filter of each neighbour's relative position (world axes); with
+        ``control.max_neighbours`` set, of those :meth:`_kept` names only.
     stale_frames : int
         Sensor frames dropped because their frame number or time was not newer than
         the last one processed (a duplicate or reordered frame).
@@ -226,6 +236,15 @@ class Brain:
         self._path: PathSample | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
+        #: this frame's measured distances and N_i(t) candidates (once per frame)
+        self._dist: dict[int, float] | None = None
+        self._cands: list[tuple[int, StateBroadcast, float]] | None = None
+        #: limited N_i(t): when each robot was last among those to track (:meth:`_kept`)
+        self._kept_t: dict[int, float] = {}
+        self._kept_now: set[int] | None = None
+        #: :meth:`_fresh` of this frame, by robot
+        self._fresh_frame: SensorFrame | None = None
+        self._fresh_states: dict[int, StateBroadcast | None] = {}
         self._gains = Gains.from_spec(ctl, scenario.avoidance)
 
     # ------------------------------------------------------------------ shell interface
@@ -295,6 +314,7 @@ class Brain:
         j = msg.robot
         if j == self.robot:
             return
+        self._fresh_frame = None
         if j >= self.scenario.robots or self._future(msg):
             self.rejected_states += 1
             return
@@ -372,6 +392,7 @@ class Brain:
         composite information for the supervisor (§3).
         """
         self.lost.add(robot)
+        self._fresh_frame = None
 
     def mark_alive(self, robot: int) -> None:
         """A lost neighbour's liveliness token is back: use its broadcasts again.
@@ -391,6 +412,7 @@ class Brain:
             # A rejoining robot holds nothing of ours: broadcast at the next frame.
             self._resync = True
         self.lost.discard(robot)
+        self._fresh_frame = None
 
     # ------------------------------------------------------------------------ the loop
 
@@ -466,6 +488,9 @@ class Brain:
         self._refs = {}
         self._path = None
         self._groups = None
+        self._dist = None
+        self._cands = None
+        self._kept_now = None
         if self._t0 is None:
             self._t0 = t
             self._drop_future()
@@ -485,7 +510,7 @@ class Brain:
     def _topology(self, frame: SensorFrame) -> _Topology:
         """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
         dist = self._distances(frame)
-        neighbours, leader = self._peers(frame, frame.t, dist)
+        neighbours, leader = self._peers(frame, dist)
         return _Topology(dist, neighbours, leader)
 
     def _obstacle(self, frame: SensorFrame) -> Obstacle | None:
@@ -504,9 +529,10 @@ class Brain:
         """
         nb = topo.neighbours
         weights = [p.weight for p in nb]
-        held_sx = [getattr(self.held_state(p.robot, frame.frame), "sigma_x", 0.0) for p in nb]
+        # N_i(t) and a pinning leader hold fresh states (_peers): _fresh's, remembered.
+        held_sx = [getattr(self._fresh(p.robot, frame), "sigma_x", 0.0) for p in nb]
         pinned = topo.leader is not None and self.mode != "virtual_structure"
-        pin_sx = getattr(self.held_state(0, frame.frame), "sigma_x", 0.0) if pinned else 0.0
+        pin_sx = getattr(self._fresh(0, frame), "sigma_x", 0.0) if pinned else 0.0
         pin = self.scenario.control.pinning
         sv = est.sigma_v
         return TriggerInput(
@@ -605,7 +631,7 @@ class Brain:
         -----
         Anchors (if this robot uses them) and odometry: :meth:`RangeEkf.update`; without
         anchors the filter starts from the deployment slot (:meth:`RangeEkf.start_at`).
-        Followers then fix and track every ranged neighbour (:meth:`_fix_neighbours`); in
+        Followers then fix and track the ranged neighbours (:meth:`_fix_neighbours`); in
         relative mode they place themselves through the leader (:meth:`_place_by_leader`),
         in anchor mode they fuse the module-to-module ranges to every held neighbour
         (:meth:`RangeEkf.update_peers`). The leader does neither (its information would
@@ -662,16 +688,23 @@ class Brain:
             self._used.add("robots")
 
     def _fresh(self, j: int, frame: SensorFrame) -> StateBroadcast | None:
-        """Neighbour j's held broadcast if it is alive and not older than ``stale_s``."""
-        if j in self.lost:
-            return None
-        st = self.held_state(j, frame.frame)
-        if st is None or frame.t - st.t > self.scenario.control.stale_s:
-            return None
+        """Neighbour j's held broadcast if it is alive and not older than ``stale_s``.
+
+        Remembered for the frame (estimation, topology and trigger each ask it of every
+        neighbour); :meth:`receive`, :meth:`mark_lost` and :meth:`mark_alive` forget it.
+        """
+        if frame is not self._fresh_frame:
+            self._fresh_frame, self._fresh_states = frame, {}
+        elif j in self._fresh_states:
+            return self._fresh_states[j]
+        st = None if j in self.lost else self.held_state(j, frame.frame)
+        if st is not None and frame.t - st.t > self.scenario.control.stale_s:
+            st = None
+        self._fresh_states[j] = st
         return st
 
     def _fix_neighbours(self, frame: SensorFrame) -> None:
-        """Fix every ranged neighbour from the own modules and track it (section 2).
+        """Fix each ranged neighbour from the own modules and track it (section 2).
 
         Notes
         -----
@@ -681,6 +714,9 @@ class Brain:
         predicts with ``v_j - v_i`` (the neighbour's broadcast velocity, eq. (15), minus
         the own estimate). A neighbour not heard from moves with the own velocity, at
         ten times the velocity σ. New tracks start at the formation slots' difference.
+        With a limited N_i(t) only the robots :meth:`_kept` names are fixed and tracked
+        (the others' tracks and fix windows are dropped): at 100 robots each follower
+        ranges about 30, of which N_i(t) uses 6.
         """
         sc = self.scenario
         loc = sc.localisation
@@ -689,8 +725,13 @@ class Brain:
         own_ref = self._ref(self.robot)
         v_own = self.ekf.velocity
         groups = self._by_peer(frame)
+        kept = self._kept(frame)
+        ranged: set[int] | KeysView[int] = groups.keys()
+        if kept is not None:
+            self._forget(kept)
+            ranged = ranged & kept
         # Held states of the robots tracked or ranged this frame (nothing reads the others').
-        held = {j: self._fresh(j, frame) for j in self.tracks.keys() | groups.keys()}
+        held = {j: self._fresh(j, frame) for j in self.tracks.keys() | ranged}
         vox, voy = v_own.tolist()
         for j, tr in self.tracks.items():
             st = held.get(j)
@@ -703,7 +744,7 @@ class Brain:
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
-        for j in sorted(k for k in groups if k < sc.robots):
+        for j in sorted(k for k in ranged if k < sc.robots):
             ranges = range_row(groups[j])
             if ranges is None:
                 continue
@@ -727,6 +768,21 @@ class Brain:
             self.fixes[j] = fix
             if track.update(fix, frame.heading) and self.relative:
                 self._used.add("robots")
+
+    def _forget(self, kept: set[int]) -> None:
+        """Drop the tracks and fix windows of the robots that left :meth:`_kept`.
+
+        Notes
+        -----
+        A robot coming back starts afresh, at the formation slots' difference
+        (:meth:`_fix_neighbours`): a track not updated for a while has drifted with the
+        held velocities anyway, and the frames it was not watched must not count in its
+        fix window (§3).
+        """
+        for j in [j for j in self.tracks if j not in kept]:
+            del self.tracks[j]
+        for j in [j for j in self._fix_windows if j not in kept]:
+            del self._fix_windows[j]
 
     def _place_by_leader(self, frame: SensorFrame) -> None:
         """Relative mode: the own position is the leader's minus the tracked gap to it.
@@ -778,18 +834,79 @@ class Brain:
         Section 2 of the paper: four ranges per robot pair; their mean estimates |DC|
         to within O(l0²/d) (the distance of eq. (4) is the well-determined part).
         """
-        robots = self.scenario.robots
-        return {j: _mean(g) for j, g in self._by_peer(frame).items() if j < robots}
+        if self._dist is None:  # once per frame: the topology and the estimator read it
+            robots = self.scenario.robots
+            self._dist = {j: _mean(g) for j, g in self._by_peer(frame).items() if j < robots}
+        return self._dist
 
-    def _peers(
-        self, frame: SensorFrame, t: float, dist: dict[int, float]
-    ) -> tuple[list[Peer], Peer | None]:
+    def _candidates(self, frame: SensorFrame) -> list[tuple[int, StateBroadcast, float]]:
+        """The followers N_i(t) is drawn from: (robot, held state, distance), by robot id.
+
+        Notes
+        -----
+        Eqs. (9) and (11): a follower ranged this frame within ``control.comm_range_m``,
+        alive (liveliness) and with a held state younger than ``control.stale_s``
+        (:meth:`_fresh`). Computed once per frame: :meth:`_peers` takes N_i(t) from it,
+        and :meth:`_kept` the robots worth fixing and tracking before that.
+        """
+        if self._cands is None:
+            dist = self._distances(frame)
+            reach = self.scenario.control.comm_range_m
+            cands = []
+            for j in sorted(self.held):
+                d = dist.get(j, math.inf)
+                # The distance first: at hundreds of robots most held ones are out of range.
+                if j == 0 or not d <= reach:
+                    continue
+                st = self._fresh(j, frame)
+                if st is not None:
+                    cands.append((j, st, d))
+            self._cands = cands
+        return self._cands
+
+    def _kept(self, frame: SensorFrame) -> set[int] | None:
+        """The robots whose fixes, tracks and fix quality something reads (None: all).
+
+        Returns
+        -------
+        set of int or None
+            With ``control.max_neighbours`` = k: the leader and the robots among the
+            ``TRACK_MARGIN`` k nearest candidates of N_i(t) (:meth:`_candidates`) this
+            frame or within the last ``TRACK_HOLD_S``, a superset of N_i(t); None without
+            a limit (every ranged robot is fixed and tracked).
+
+        Notes
+        -----
+        Eqs. (1)-(7) and the tracks of section 2 are needed only where something reads
+        them: the laws of eq. (11) and the trigger read N_i(t) (:meth:`_peers`), relative
+        followers place themselves through the leader's track (:meth:`_place_by_leader`),
+        and the supervisor (§3) reads the fix quality of the leader and of a robot of
+        N_i(t) (:meth:`_fix_quality`). A robot at rank k + 1..``TRACK_MARGIN`` k is
+        tracked too, and a robot stays tracked for ``TRACK_HOLD_S`` after it last ranked
+        there (a frame it was not ranged in, an outlying range), so that one entering
+        N_i(t) brings a track and a full fix window rather than the formation slots'
+        difference.
+        """
+        k = self.scenario.control.max_neighbours
+        if not k:
+            return None
+        if self._kept_now is None:  # once per frame
+            t, last = frame.t, self._kept_t
+            cands = self._candidates(frame)
+            for n in nearest_neighbours([d for _, _, d in cands], TRACK_MARGIN * k).tolist():
+                last[cands[n][0]] = t
+            last[0] = t
+            for j in [j for j, tj in last.items() if t - tj > TRACK_HOLD_S]:
+                del last[j]
+            self._kept_now = set(last)
+        return self._kept_now
+
+    def _peers(self, frame: SensorFrame, dist: dict[int, float]) -> tuple[list[Peer], Peer | None]:
         """N_i(t) with a_ij(t), and the leader's held state (the pinning node).
 
         Parameters
         ----------
         frame : SensorFrame
-        t : float [s]
         dist : dict[int, float]
             Measured distances this frame, from :meth:`_distances`.
 
@@ -807,25 +924,17 @@ class Brain:
         """
         if self.robot == 0:
             return [], None
-        sc = self.scenario
-        ctl = sc.control
-        stale = ctl.stale_s
+        ctl = self.scenario.control
         leader: Peer | None = None
-        cands: list[tuple[int, StateBroadcast, float]] = []
-        for j in sorted(self.held):
-            if j in self.lost:
-                continue
-            st = self.held_state(j, frame.frame)
-            if st is None or t - st.t > stale:
-                continue
-            d = dist.get(j, math.inf)
-            if j == 0:
-                leader = self._shrunk(self._peer(st, 0.0, d, relative=False), st.sigma_x)
-                if self._tracked(0):
-                    # Relative mode: its position from the own fixes, not its broadcast.
-                    leader = msgspec.structs.replace(leader, x_bar=self._tracked_x_bar(0))
-            elif d <= ctl.comm_range_m:
-                cands.append((j, st, d))
+        st0 = self._fresh(0, frame)
+        if st0 is not None:
+            leader = self._shrunk(
+                self._peer(st0, 0.0, dist.get(0, math.inf), relative=False), st0.sigma_x
+            )
+            if self._tracked(0):
+                # Relative mode: its position from the own fixes, not its broadcast.
+                leader = msgspec.structs.replace(leader, x_bar=self._tracked_x_bar(0))
+        cands = self._candidates(frame)
         cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
         w = cap_total_weight(
             edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
@@ -899,7 +1008,11 @@ class Brain:
 
     def _tracked_x_bar(self, j: int) -> FloatArray:
         """Neighbour j's x̄_j placed by the own track: ``x̂_i + r̂_ij - (x_0 + x_dj)``."""
-        return self.ekf.position + self.tracks[j].r - self._ref(j).position
+        # In floats (one per neighbour per frame), added in numpy's order: the same bits.
+        ex, ey = self.ekf.position.tolist()
+        rx, ry = self.tracks[j].xy
+        fx, fy = self._ref(j).position.tolist()
+        return np.array([ex + rx - fx, ey + ry - fy])
 
     def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:
         """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, or second-order if it
@@ -961,15 +1074,18 @@ class Brain:
         sc = self.scenario
         t = frame.t
         groups = self._by_peer(frame)
+        kept = self._kept(frame)
+        ranged: set[int] | KeysView[int] = groups.keys() if kept is None else groups.keys() & kept
         q0 = None
-        for j in sorted(groups.keys() | self._fix_windows.keys()):
-            q = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+        for j in sorted(ranged | self._fix_windows.keys()):
             window = self._fix_windows.get(j)
             if window is None:
                 window = self._fix_windows[j] = FixWindow(self._fix_frames)
-            window.add(q)
             if j == 0:
-                q0 = q
+                q0 = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+                window.add(q0)
+            else:  # scored only if read: the window of the l-l reference below
+                window.add_unscored(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
         if q0 is not None and q0.ranges > 0:
             self._leader_seen_t = t
         seen = self._leader_seen_t if self._leader_seen_t is not None else self._t0
@@ -979,13 +1095,10 @@ class Brain:
         e_ll = math.inf
         blocked = ""
         own = self._ref(self.robot).position
-        others = sorted(
-            (p for p in neighbours if p.robot in self._fix_windows),
-            key=lambda p: (round(float(np.hypot(*(p.ref - own))), 6), p.robot),
-        )
-        if w0 is not None and others:
-            j = others[0].robot
-            if others[0].mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
+        ref = self._ll_peer(neighbours, own) if w0 is not None else None
+        if w0 is not None and ref is not None:
+            j = ref.robot
+            if ref.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
                 # Two robots holding only distances to each other and the leader can
                 # rotate about the leader unobserved; the lower id keeps l-l.
                 blocked = f"robot {j}, its l-l reference, is in l-l on this robot"
@@ -1013,6 +1126,27 @@ class Brain:
             "leader_unseen_s": max(t - (seen if seen is not None else t), 0.0),
             "ll_blocked": blocked,
         }
+
+    def _ll_peer(self, neighbours: list[Peer], own: FloatArray) -> Peer | None:
+        """The neighbour of N_i(t) with the slot nearest the own slot ``own`` (l-l's).
+
+        Notes
+        -----
+        Slot distances rounded to the micrometre, ties to the lower id, as in
+        :meth:`_ll_reference`; only robots with a fix window (ranged at some frame).
+        """
+        ox, oy = own.tolist()
+        best: tuple[float, int] | None = None
+        found: Peer | None = None
+        for p in neighbours:
+            if p.robot not in self._fix_windows:
+                continue
+            rx, ry = p.ref.tolist()
+            # np.hypot of floats: the same C hypot as of the 2-vector's entries.
+            key = (round(float(np.hypot(rx - ox, ry - oy)), 6), p.robot)
+            if best is None or key < best:
+                best, found = key, p
+        return found
 
     def _ll_reference(self, robot: int) -> int | None:
         """The follower ``robot``'s l-l reference besides the leader: the nearest slot.

@@ -177,6 +177,11 @@ class RelativeTrack:
         return np.array(self._r)
 
     @property
+    def xy(self) -> tuple[float, float]:
+        """:attr:`r` as floats."""
+        return self._r
+
+    @property
     def P(self) -> FloatArray:
         """Its covariance [m²], (2, 2)."""
         pxx, pxy, pyy = self._p
@@ -249,17 +254,17 @@ class RelativeTrack:
         """
         c, s = math.cos(heading), math.sin(heading)
         rx, ry = self._r
-        ox, oy = fix.offset.tolist()
-        bx, by = self.in_body(heading)
+        ox, oy = fix.offset_xy
+        bx, by = c * rx + s * ry, -s * rx + c * ry  # in_body(heading), its cos and sin once
         px, py = bx + ox, by + oy  # the measured point in the body frame
         d = max(math.hypot(px, py), 1.0e-6)
-        zd, zy = fix.measured.tolist()
+        zd, zy = fix.rho_y
         i0, i1 = zd - d, zy - py
         # H: d|p|/dr and dp_y/dr in body axes, rotated to world axes.
         ux, uy = px / d, py / d
         h00, h01 = c * ux - s * uy, s * ux + c * uy
         h10, h11 = -s, c
-        (m00, m01), (_, m11) = fix.measured_cov.tolist()
+        m00, m01, m11 = fix.rho_y_cov
         r00, r01, r11 = m00 + 1.0e-8, m01, m11 + 1.0e-8
         pxx, pxy, pyy = self._p
         # HP = H P, S = H P Hᵀ + R (symmetric).
@@ -276,7 +281,7 @@ class RelativeTrack:
             self._refused_in_row += 1
             if self._refused_in_row < 20:
                 return False
-            fx, fy = fix.position.tolist()
+            fx, fy = fix.xy
             self._r = (c * fx - s * fy, s * fx + c * fy)
             cov = rotate_cov(fix.cov, heading)
             self._p = (float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1]))

@@ -266,34 +266,56 @@ class FixWindow:
     Notes
     -----
     σ of the mean of the window's fixes, ``1 / sqrt(Σ info)``: the noise the formation
-    loop sees when it averages its feedback over the window.
+    loop sees when it averages its feedback over the window. A frame may be added unscored
+    (:meth:`add_unscored`): the supervisor reads the windows of two robots a frame out of
+    every one ranged, so :func:`fix_quality` runs only on the frames of a window that is
+    read, with the same result.
     """
 
     def __init__(self, frames: int) -> None:
-        self._d: deque[float] = deque(maxlen=max(frames, 1))
-        self._b: deque[float] = deque(maxlen=max(frames, 1))
+        #: per frame its FixQuality, or the arguments of fix_quality until it is read
+        self._q: deque[FixQuality | _Unscored] = deque(maxlen=max(frames, 1))
 
     def add(self, q: FixQuality) -> None:
         """Add one frame's fix quality (eqs. (1)-(7) information, §3)."""
-        self._d.append(q.distance_info)
-        self._b.append(q.bearing_info)
+        self._q.append(q)
+
+    def add_unscored(
+        self, fix: RelativeFix | None, ranges: list[RobotRange], peer: int, sigma: float
+    ) -> None:
+        """Add one frame's fix (eqs. (1)-(7)), scored by :func:`fix_quality` once the
+        window is read (§3)."""
+        self._q.append((fix, ranges, peer, sigma))
+
+    def _scored(self) -> list[FixQuality]:
+        """The window's qualities, oldest first, scoring the frames not scored yet."""
+        q, out = self._q, []
+        for k, item in enumerate(q):
+            if isinstance(item, tuple):
+                item = q[k] = fix_quality(*item)
+            out.append(item)
+        return out
 
     @property
     def full(self) -> bool:
         """The window holds ``frames`` frames: its σ are steady-state figures (§3)."""
-        return len(self._b) == self._b.maxlen
+        return len(self._q) == self._q.maxlen
 
     @property
     def distance_sigma(self) -> float:
         """σ of the distance over the window [m] (``inf`` without information; eq. (4))."""
-        total = sum(self._d)
+        total = sum(q.distance_info for q in self._scored())
         return 1.0 / math.sqrt(total) if total > 0.0 else math.inf
 
     @property
     def bearing_sigma(self) -> float:
         """σ of the bearing over the window [rad] (``inf`` without information; eq. (5))."""
-        total = sum(self._b)
+        total = sum(q.bearing_info for q in self._scored())
         return 1.0 / math.sqrt(total) if total > 0.0 else math.inf
+
+
+#: the arguments of :func:`fix_quality` for a frame not scored yet (:class:`FixWindow`)
+_Unscored = tuple[RelativeFix | None, list[RobotRange], int, float]
 
 
 def ll_sigma(

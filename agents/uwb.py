@@ -385,10 +385,20 @@ class RelativeFix(msgspec.Struct, frozen=True):
         ``σ² J Jᵀ`` of ``measured``, J its Jacobian in the ranges used.
     offset : ndarray (2,) [m, observer body frame]
         The measured point minus the neighbour's centre (zero for the centre).
+    xy, xy_cov, rho_y, rho_y_cov, offset_xy : tuples of float
+        ``position``, ``cov``, ``measured``, ``measured_cov`` and ``offset`` as floats
+        (covariances as their entries ``(xx, xy, yy)``), which they are built from on
+        access.
+
+    Notes
+    -----
+    Held as floats: one fix per ranged neighbour per frame, and its reader (the track,
+    :meth:`agents.relative.RelativeTrack.update`) takes floats; numpy's array
+    construction would cost more than the fix's arithmetic.
     """
 
-    position: FloatArray
-    cov: FloatArray
+    xy: tuple[float, float]
+    xy_cov: tuple[float, float, float]
     distance: float
     bearing: float
     distance_sigma: float
@@ -397,9 +407,40 @@ class RelativeFix(msgspec.Struct, frozen=True):
     mirror_ambiguous: bool = False
     clamped: bool = False
     inconsistency: float = 0.0
-    measured: FloatArray = msgspec.field(default_factory=lambda: np.zeros(2))
-    measured_cov: FloatArray = msgspec.field(default_factory=lambda: np.zeros((2, 2)))
-    offset: FloatArray = msgspec.field(default_factory=lambda: np.zeros(2))
+    rho_y: tuple[float, float] = (0.0, 0.0)
+    rho_y_cov: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset_xy: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def position(self) -> FloatArray:
+        """The neighbour's centre [m, body frame], (2,): eqs. (1)-(7)."""
+        return np.array(self.xy)
+
+    @property
+    def cov(self) -> FloatArray:
+        """Covariance of :attr:`position` [m²], (2, 2): eqs. (1)-(7) to first order."""
+        return _symmetric(self.xy_cov)
+
+    @property
+    def measured(self) -> FloatArray:
+        """(ρ, y) of the measured point [m], (2,): eqs. (3)-(4)."""
+        return np.array(self.rho_y)
+
+    @property
+    def measured_cov(self) -> FloatArray:
+        """Covariance of :attr:`measured` [m²], (2, 2): eqs. (3)-(4) to first order."""
+        return _symmetric(self.rho_y_cov)
+
+    @property
+    def offset(self) -> FloatArray:
+        """The measured point minus the neighbour's centre [m, body frame], (2,) (section 2)."""
+        return np.array(self.offset_xy)
+
+
+def _symmetric(entries: tuple[float, float, float]) -> FloatArray:
+    """The (2, 2) symmetric matrix of entries ``(xx, xy, yy)``."""
+    xx, xy, yy = entries
+    return np.array([[xx, xy], [xy, yy]])
 
 
 def _module_fix(a: float, b: float, l0: float) -> tuple[float, float, float]:
@@ -455,10 +496,14 @@ def _measure(
     its entries ``(ρρ, ρy, yy)``.
     """
     k = len(pairs)
-    (a, b), *more = pairs
+    a, b = pairs[0]
     sq, diff = a * a + b * b, b * b - a * a
-    for a, b in more:
+    if k == 2:  # the usual case, unrolled: the same sums in the same order
+        a, b = pairs[1]
         sq, diff = sq + (a * a + b * b), diff + (b * b - a * a)
+    else:
+        for a, b in pairs[1:]:
+            sq, diff = sq + (a * a + b * b), diff + (b * b - a * a)
     rho2 = sq / (2 * k) - 0.25 * l0 * l0 - sigma * sigma - (0.25 * lp * lp if k == 2 else 0.0)
     lat = diff / (2 * k * l0)
     rho = math.sqrt(0.0 if rho2 < 0.0 else rho2)  # max(., 0), as in _module_fix
@@ -591,7 +636,9 @@ def relative_fix_ranges(
     mods = []  # per ranged module n: (n, |x|, var(|x|) + σ², inconsistency)
     for n, (a, b) in zip(usable, pairs, strict=True):
         x, y, bad = _module_fix(a, b, l0)
-        mods.append((n, x, _module_var_x(a, b, y, x, l0, sigma) + s2, bad))
+        # var(|x|) scores the mirror against the heading only: not needed without one.
+        var = 0.0 if peer_heading is None else _module_var_x(a, b, y, x, l0, sigma) + s2
+        mods.append((n, x, var, bad))
     rho, lat, m00, m01, m11 = _measure(pairs, l0, lp, sigma)
     ax = ay = 0.0
     if peer_heading is not None:
@@ -606,19 +653,27 @@ def relative_fix_ranges(
     x_abs = math.sqrt(0.0 if x2 < 0.0 else x2)
     prior_var = prior_sigma * prior_sigma
     prior_var = 1.0e-12 if prior_var < 1.0e-12 else prior_var
-    scores = []
-    for sign in (1.0, -1.0):
-        cx, cy = sign * x_abs - ox, lat_c - oy
-        score = 0.0
-        if peer_heading is not None:
-            for n, x, var, _ in mods:
-                miss = abs(cx + (0.5 - n) * ax) - x
-                score += 0.5 * miss * miss / var
-        if prior is not None:
-            gap2 = (cx - prior[0]) ** 2 + (cy - prior[1]) ** 2
-            score += 0.5 * gap2 / prior_var
-        scores.append(score)
-    sign = 1.0 if scores[0] <= scores[1] else -1.0
+    heading = peer_heading is not None
+    # -log-likelihood of each mirror image, sign +1 (front) then -1, as floats: the
+    # modules' fit to the known heading, then the gap to the prior.
+    cy = lat_c - oy
+    cx = x_abs - ox
+    score_p = 0.0
+    if heading:
+        for n, x, var, _ in mods:
+            miss = abs(cx + (0.5 - n) * ax) - x
+            score_p += 0.5 * miss * miss / var
+    if prior is not None:
+        score_p += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
+    cx = -1.0 * x_abs - ox
+    score_m = 0.0
+    if heading:
+        for n, x, var, _ in mods:
+            miss = abs(cx + (0.5 - n) * ax) - x
+            score_m += 0.5 * miss * miss / var
+    if prior is not None:
+        score_m += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
+    sign = 1.0 if score_p <= score_m else -1.0
     px, py = sign * x_abs - ox, lat_c - oy
     # (x, y) of the measured point from (ρ, y): x = ±sqrt(ρ² - y²), floored near the line.
     v = rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11
@@ -636,19 +691,22 @@ def relative_fix_ranges(
     radial_var = m00 if len(usable) == 2 else _quadratic(ux, uy, c00, c01, c01, m11)
     across_var = _quadratic(-uy, ux, c00, c01, c01, m11)
     worst = mods[0][3] if len(mods) == 1 else max(mods[0][3], mods[1][3])
+    clamped = False
+    for _, x, _, bad in mods:
+        clamped = clamped or (x == 0.0 and bad > 0.0)
     return RelativeFix(
-        position=np.array([px, py]),
-        cov=np.array([[c00, c01], [c01, m11]]),
+        xy=(px, py),
+        xy_cov=(c00, c01, m11),
         distance=dist,
         bearing=bearing,
         distance_sigma=math.sqrt(0.0 if radial_var < 0.0 else radial_var),
         bearing_sigma=math.sqrt(0.0 if across_var < 0.0 else across_var)
         / (1.0e-9 if dist < 1.0e-9 else dist),
         ranges_used=2 * len(usable),
-        mirror_ambiguous=abs(scores[0] - scores[1]) < 1.0,
-        clamped=any(x == 0.0 and bad > 0.0 for _, x, _, bad in mods),
+        mirror_ambiguous=abs(score_p - score_m) < 1.0,
+        clamped=clamped,
         inconsistency=worst,
-        measured=np.array([rho, lat]),
-        measured_cov=np.array([[m00, m01], [m01, m11]]),
-        offset=np.array([ox, oy]),
+        rho_y=(rho, lat),
+        rho_y_cov=(m00, m01, m11),
+        offset_xy=(ox, oy),
     )

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from agents.brain import TRACK_MARGIN, Brain
 from agents.relative import RelativeTrack, held_velocity_sigma, range_matrices, rotate
 from agents.uwb import relative_fix
-from protocol.messages import RobotRange
+from protocol.messages import RobotRange, SensorFrame
 from protocol.robot import module_offsets
+from protocol.scenario import load_scenario, resize
 
 L0 = 0.3
 FloatArray = NDArray[np.float64]
@@ -264,3 +266,45 @@ def test_formation_holds_while_the_leaders_broadcasts_are_withheld(loop: Any, sc
     assert max(track_err) < 0.25
     assert float(np.sqrt(np.mean(np.square(shape)))) < 0.1
     assert all(b.tracks[0].rejected < 20 for b in lp.brains[1:])
+
+
+@pytest.mark.parametrize("k", [0, 2])
+def test_limited_neighbourhood_fixes_and_tracks_only_the_robots_read(
+    loop: Any, scen: Any, k: int
+) -> None:
+    """With N_i(t) limited to the k nearest, a follower fixes, tracks and scores the leader
+    and the TRACK_MARGIN k nearest candidates only (Brain._kept), every member of N_i(t)
+    among them with a track of many fixes; without a limit, every ranged robot."""
+    sc = scen(resize(load_scenario("circle"), 12), localisation={"followers": "relative"})
+    sc = sc.with_overrides(control={"max_neighbours": k})
+    seen: dict[int, set[int]] = {}
+
+    class Spy(Brain):
+        def _topology(self, frame: SensorFrame) -> Any:
+            topo = super()._topology(frame)
+            seen[self.robot] = {p.robot for p in topo.neighbours}
+            return topo
+
+    lp = loop(sc, seed=4)
+    lp.brains = [Spy(sc, i) for i in range(sc.robots)]
+    cap = 1 + TRACK_MARGIN * k if k else sc.robots - 1
+    sizes = []
+    for _ in range(80):
+        lp.step()
+        for b in lp.brains[1:]:
+            assert 0 in b.tracks and 0 in b._fix_windows
+            assert seen[b.robot] <= b.tracks.keys()  # N_i(t) is tracked ...
+            # ... and little more: the 2k nearest, and for TRACK_HOLD_S those that were
+            if k:
+                used = b.tracks.keys() | b.fixes.keys() | b._fix_windows.keys()
+                assert used <= b._kept_t.keys()
+            sizes.append(len(b.tracks))
+    # ties of the formation's distances (and noise) hold one or two more at times
+    assert np.mean(sizes) <= (cap + 1 if k else cap) and max(sizes) <= cap + (3 if k else 0)
+    for b in lp.brains[1:]:
+        assert len(seen[b.robot]) == (k or sc.robots - 2)
+        assert min(b.tracks[j].updates for j in seen[b.robot]) > 40  # long-kept tracks
+        if not k:
+            assert len(b.tracks) == sc.robots - 1
+    rmse = np.sqrt(np.mean(np.square(lp.shape_errors()[1:])))
+    assert rmse < 0.2
