@@ -78,7 +78,7 @@ from agents.supervisor import (
     ll_sigma,
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
-from agents.trigger import TriggerInput, delta_sigma, hold, make_trigger
+from agents.trigger import TriggerInput, delta_sigma, hold, make_trigger, resolve_deadband
 from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import PathSample, Reference, formation_reference, sample_path
@@ -191,7 +191,7 @@ class Brain:
         ctl = scenario.control
         self.scenario = scenario
         self.robot = robot
-        self.trigger = make_trigger(scenario.trigger)
+        self.trigger = make_trigger(resolve_deadband(scenario.trigger, scenario.robots))
         self.ekf = RangeEkf(
             range_sigma=max(scenario.uwb.sigma_m, 1e-3),
             odom_sigma=max(scenario.odometry.sigma_v, 1e-3),

@@ -39,12 +39,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final, Literal, Protocol, get_args, get_type_hints
 
+import msgspec
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from protocol.scenario import TriggerSpec
 
 __all__ = [
+    "AUTO_HOLD_MAX_ROBOTS",
     "RULES",
     "TIME_EPS_S",
     "DynamicTrigger",
@@ -59,6 +61,7 @@ __all__ = [
     "delta_sigma",
     "hold",
     "make_trigger",
+    "resolve_deadband",
 ]
 
 TIME_EPS_S: Final[float] = 1e-9
@@ -392,7 +395,8 @@ class _Guarded(_Base):
 
         Notes
         -----
-        ``deadband_sigma = "hold"``: σ is that of the hold error ``x̄_i(t) - x̄_i(t_k)``,
+        ``deadband_sigma = "hold"`` (and an unresolved ``"auto"``, :func:`resolve_deadband`):
+        σ is that of the hold error ``x̄_i(t) - x̄_i(t_k)``,
         the difference of two estimates, ``√(σ(t)² + σ(t_k)²)`` if their errors are
         independent (a labelled addition; docs/design.md, "What to broadcast").
         ``"estimate"``: σ(t) alone; a still robot's noise then crosses the dead-band on
@@ -881,6 +885,33 @@ class PeriodicTrigger(_Base):
         """
         self._step_time(inp)
         return self._fire(inp, "first" if self.last is None else "periodic")
+
+
+#: ``deadband_sigma = "auto"``: the dead-band counts in the hold error's σ in swarms of up
+#: to this many robots, in the estimate's σ in larger ones (docs/paper.md, "The dead-band":
+#: with 4 robots the former halves the messages at the same formation error; with 10-20 it
+#: costs 34-67 % of follower RMSE, and with 12 on the anchors it nearly doubles it)
+AUTO_HOLD_MAX_ROBOTS = 4
+
+
+def resolve_deadband(spec: TriggerSpec, robots: int) -> TriggerSpec:
+    """``spec`` with ``deadband_sigma = "auto"`` resolved for a swarm of ``robots``.
+
+    Parameters
+    ----------
+    spec : TriggerSpec
+    robots : int
+        The swarm's size (``Scenario.robots``).
+
+    Returns
+    -------
+    TriggerSpec
+        ``deadband_sigma`` is "hold" or "estimate" (:data:`AUTO_HOLD_MAX_ROBOTS`).
+    """
+    if spec.deadband_sigma != "auto":
+        return spec
+    kind = "hold" if robots <= AUTO_HOLD_MAX_ROBOTS else "estimate"
+    return msgspec.structs.replace(spec, deadband_sigma=kind)
 
 
 def make_trigger(spec: TriggerSpec) -> Trigger:

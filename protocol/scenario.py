@@ -399,14 +399,16 @@ class TriggerSpec(_Spec, frozen=True):
         3.0
     )
     deadband_sigma: Annotated[
-        Literal["hold", "estimate"],
+        Literal["auto", "hold", "estimate"],
         about(
             "guarded and dynamic rules: the σ the dead-band counts in. hold: the σ of the hold "
             "error, √(σ(t)² + σ(t_k)²), which is the difference of two noisy estimates (a still "
             "robot crosses 3 of it on ~1 % of frames); estimate: σ(t) of the current estimate "
-            'alone (~10 % of frames; the rule before, docs/design.md, "What to broadcast")'
+            "alone (~10 %); auto: hold in swarms of up to 4 robots, estimate in larger ones, "
+            "where many neighbours' held states add up (measured: docs/paper.md, \"The "
+            'dead-band")'
         ),
-    ] = "hold"
+    ] = "auto"
     heartbeat_s: Annotated[
         Pos, about("maximum silence [s] (finite; a longer one than the run means none)", "s")
     ] = 10.0

@@ -198,10 +198,11 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
     )
     run.add_argument(
         "--deadband",
-        choices=["hold", "estimate"],
+        choices=["auto", "hold", "estimate"],
         help="overrides the scenario's trigger.deadband_sigma, the σ the guarded and dynamic "
-        "rules' dead-band counts in: hold (default) = the hold error's, √(σ(t)² + σ(t_k)²); "
-        "estimate = the current estimate's σ(t) alone (noise alone then fires ~10x as often)",
+        "rules' dead-band counts in: hold = the hold error's, √(σ(t)² + σ(t_k)²); estimate = "
+        "the current estimate's σ(t) alone (noise alone then fires ~10x as often); auto "
+        "(default) = hold in swarms of up to 4 robots, estimate in larger ones",
     )
     run.add_argument(
         "--clock",

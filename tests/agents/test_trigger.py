@@ -28,6 +28,7 @@ from agents.trigger import (
     delta_sigma,
     hold,
     make_trigger,
+    resolve_deadband,
 )
 from protocol.scenario import ScenarioError, TriggerSpec, load_scenario
 
@@ -436,6 +437,15 @@ def test_guarded_hold_deadband_counts_in_the_hold_errors_sigma() -> None:
     )
     m = g.margins(inp(0.1, dx=(0.2, 0.0), sx=0.12, sv=0.02))  # the estimate got worse
     assert m == pytest.approx((-(0.1 + 2.0 * 0.13), -2.0 * math.hypot(0.01, 0.02)))
+
+
+def test_auto_deadband_is_hold_in_small_swarms_and_estimate_in_larger_ones() -> None:
+    spec = TriggerSpec()
+    assert spec.deadband_sigma == "auto"
+    assert resolve_deadband(spec, 4).deadband_sigma == "hold"
+    assert resolve_deadband(spec, 5).deadband_sigma == "estimate"
+    fixed = TriggerSpec(deadband_sigma="hold")
+    assert resolve_deadband(fixed, 30) is fixed
 
 
 @pytest.mark.parametrize(

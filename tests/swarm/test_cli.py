@@ -50,7 +50,7 @@ def test_hold_override() -> None:
 
 def test_deadband_override() -> None:
     """The dead-band in σ of the hold error by default, in σ of the estimate one flag away."""
-    assert _resolve("circle").trigger.deadband_sigma == "hold"
+    assert _resolve("circle").trigger.deadband_sigma == "auto"
     sc = _resolve("circle", "--deadband", "estimate", "--rule", "dynamic")
     assert (sc.trigger.deadband_sigma, sc.trigger.rule) == ("estimate", "dynamic")
     with pytest.raises(SystemExit):
