@@ -396,9 +396,9 @@ class _Guarded(_Base):
         Notes
         -----
         ``deadband_sigma = "hold"`` (and an unresolved ``"auto"``, :func:`resolve_deadband`):
-        σ is that of the hold error ``x̄_i(t) - x̄_i(t_k)``,
-        the difference of two estimates, ``√(σ(t)² + σ(t_k)²)`` if their errors are
-        independent (a labelled addition; docs/design.md, "What to broadcast").
+        σ is that of the hold error ``x̄_i(t) - x̄_i(t_k)``, the difference of two
+        estimates, ``√(σ(t)² + σ(t_k)²)`` if their errors are independent (a labelled
+        addition; docs/design.md, "What to broadcast").
         ``"estimate"``: σ(t) alone; a still robot's noise then crosses the dead-band on
         ``exp(-d²/4)`` of its frames, not ``exp(-d²/2)`` (:class:`GuardedTrigger`).
         """
