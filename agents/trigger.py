@@ -907,6 +907,11 @@ def resolve_deadband(spec: TriggerSpec, robots: int) -> TriggerSpec:
     -------
     TriggerSpec
         ``deadband_sigma`` is "hold" or "estimate" (:data:`AUTO_HOLD_MAX_ROBOTS`).
+
+    Notes
+    -----
+    Chooses the dead-band of the guarded form of eqs. (12)-(14) of the paper
+    (:class:`GuardedTrigger`), a labelled addition; the paper's rule has none.
     """
     if spec.deadband_sigma != "auto":
         return spec
