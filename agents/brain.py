@@ -242,6 +242,8 @@ class Brain:
         #: limited N_i(t): when each robot was last among those to track (:meth:`_kept`)
         self._kept_t: dict[int, float] = {}
         self._kept_now: set[int] | None = None
+        #: :meth:`_leader_shrunk` of this frame: (broadcast, frame time, its Peer)
+        self._lead_memo: tuple[StateBroadcast, float | None, Peer] | None = None
         #: :meth:`_fresh` of this frame, by robot
         self._fresh_frame: SensorFrame | None = None
         self._fresh_states: dict[int, StateBroadcast | None] = {}
@@ -803,8 +805,16 @@ class Brain:
         self.ekf.update_position(lead.position - track.r, cov)
 
     def _leader_shrunk(self, st: StateBroadcast) -> Peer:
-        """The leader's held broadcast ``st``, soft-thresholded (:meth:`_shrunk`)."""
-        return self._shrunk(self._peer(st, 0.0, math.inf, relative=False), st.sigma_x)
+        """The leader's held broadcast ``st``, soft-thresholded (:meth:`_shrunk`).
+
+        Once per frame and broadcast: the track's prediction and the own placement both
+        read it.
+        """
+        memo = self._lead_memo
+        if memo is None or memo[0] is not st or memo[1] != self._t:
+            peer = self._shrunk(self._peer(st, 0.0, math.inf, relative=False), st.sigma_x)
+            memo = self._lead_memo = (st, self._t, peer)
+        return memo[2]
 
     def _track_v_bar(self, st: StateBroadcast) -> tuple[float, float]:
         """v̄_j that neighbour j's track predicts with: held (:meth:`_held`), the leader's
