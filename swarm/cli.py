@@ -426,7 +426,12 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         help="trigger rules: guarded, dynamic, paper, periodic (default: all four)",
     )
     bench_bw.add_argument(
-        "--duration", type=_positive_float, default=20.0, metavar="S", help="run length [s]"
+        "--duration",
+        type=_positive_float,
+        metavar="S",
+        help="run length [s] (default: the scenario's, 60 s for circle: a shorter run counts "
+        "mostly the first broadcasts and the warm-up, and flatters the event trigger's "
+        "accuracy; --duration 20 for a quick look)",
     )
     _add_transport(bench_bw)
     bench_bw.add_argument(
@@ -802,7 +807,7 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
         scenario,
         args.robots,
         args.triggers,
-        args.duration,
+        args.duration if args.duration is not None else scenario.duration_s,
         args.out,
         transport=args.transport,
         hosts=args.hosts_per_process,

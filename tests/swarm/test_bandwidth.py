@@ -1,6 +1,8 @@
 import json
 from pathlib import Path
 
+import pytest
+
 from protocol.scenario import load_scenario
 from swarm.bandwidth import check_goals, format_table, plot, run_bandwidth
 from swarm.cli import build_parser
@@ -39,3 +41,32 @@ def test_bench_comm_is_an_alias_of_bench_bandwidth() -> None:
     args = build_parser().parse_args(["bench", "comm", "--robots", "4,10", "--triggers", "paper"])
     assert args.bench in ("comm", "bandwidth") and args.robots == [4, 10]
     assert args.triggers == ["paper"]
+
+
+def test_bench_bandwidth_runs_the_scenarios_length_unless_told(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A short run counts mostly the first broadcasts and the warm-up, and flatters the
+    # event trigger's accuracy: the default is the scenario's own length.
+    import swarm.bandwidth
+
+    seen: list[float] = []
+
+    def fake_run(
+        scenario: object,
+        sizes: object,
+        triggers: object,
+        duration_s: float,
+        *a: object,
+        **k: object,
+    ) -> list[dict[str, object]]:
+        seen.append(duration_s)
+        return []
+
+    monkeypatch.setattr(swarm.bandwidth, "run_bandwidth", fake_run)
+    monkeypatch.setattr(swarm.bandwidth, "plot", lambda rows, path: path)
+    base = ["bench", "bandwidth", "--robots", "4", "--triggers", "guarded", "--out", str(tmp_path)]
+    for extra in ([], ["--duration", "12"]):
+        args = build_parser().parse_args(base + extra)
+        assert args.func(args) == 0
+    assert seen == [load_scenario("circle").duration_s, 12.0]
