@@ -17,13 +17,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import msgspec
 
 from agents.brain import Brain
 from agents.lossy import LossyLink
+from agents.steptimes import StepTimes
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
 from protocol.handshake import Refused, deliver, digest_mismatch
@@ -47,8 +49,15 @@ SIM_GONE_GRACE_S = 20.0
 
 
 def _status(
-    brain: Brain, frame: int, t: float, dropped: int, final: bool, loss_dropped: int = 0
+    brain: Brain,
+    frame: int,
+    t: float,
+    dropped: int,
+    final: bool,
+    loss_dropped: int = 0,
+    steps: StepTimes | None = None,
 ) -> AgentStatus:
+    q = steps.quantiles_ms() if final and steps is not None else None
     return AgentStatus(
         robot=brain.robot,
         frame=frame,
@@ -63,6 +72,9 @@ def _status(
         rejected_ranges=brain.rejected_ranges,
         switch_log=brain.switch_log,
         loss_dropped=loss_dropped,
+        step_p50_ms=q[0] if q else None,
+        step_p99_ms=q[1] if q else None,
+        step_max_ms=q[2] if q else None,
     )
 
 
@@ -83,11 +95,13 @@ class _Hosted:
     rejected: int = 0
     #: a lockstep frame waiting for the broadcasts it names (SensorFrame.state_seqs)
     pending: SensorFrame | None = None
+    #: the wall time of each Brain.step, for the final status
+    steps: StepTimes = field(default_factory=StepTimes)
 
     def status(self, shared_dropped: int, final: bool, frame: int, t: float) -> AgentStatus:
         dropped = shared_dropped + self.rejected + self.brain.dropped
         lost = self.link.dropped if self.link is not None else 0
-        return _status(self.brain, frame, t, dropped, final, lost)
+        return _status(self.brain, frame, t, dropped, final, lost, self.steps)
 
 
 async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:
@@ -212,9 +226,11 @@ async def run_agents(
                 return
 
     def on_frame(h: _Hosted, msg: SensorFrame) -> None:
+        start = time.perf_counter()
         step = h.brain.step(msg)
         if step is None:
             return  # duplicate or older frame: dropped (counted)
+        h.steps.add(time.perf_counter() - start)
         if step.switch is not None:
             log.info("robot %d: mode %s", h.brain.robot, step.switch)
         command = step.command

@@ -40,6 +40,7 @@ Time = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
 Range_m = Annotated[float, msgspec.Meta(ge=0.0, le=1e5)]
 Sigma = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]
 Count = Annotated[int, msgspec.Meta(ge=0)]
+Duration_ms = Annotated[float, msgspec.Meta(ge=0.0, le=1e9)]
 RobotId = Annotated[int, msgspec.Meta(ge=0, lt=1_000_000)]
 Module = Annotated[int, msgspec.Meta(ge=0, lt=16)]
 Vec2 = tuple[Real, Real]
@@ -190,6 +191,11 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     switch_log: list[str] = []  #: latest supervisor switches, "t from->to: reason" (bounded)
     #: state broadcasts lost on purpose before the bus (``--loss``, fault injection)
     loss_dropped: Count = 0
+    #: wall time of the robot's Brain.step per frame [ms]: median, 99th percentile and
+    #: maximum over the run (final status only; ``agents.steptimes``)
+    step_p50_ms: Duration_ms | None = None
+    step_p99_ms: Duration_ms | None = None
+    step_max_ms: Duration_ms | None = None
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

@@ -82,6 +82,9 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 braked_frames=int(report.braked_frames[i])
                 if report and report.braked_frames
                 else None,
+                step_p50_ms=st.step_p50_ms if st else None,
+                step_p99_ms=st.step_p99_ms if st else None,
+                step_max_ms=st.step_max_ms if st else None,
             )
         )
     total_msgs = int(tap.state_messages.sum())

@@ -143,6 +143,24 @@ class RobotResult(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
+    step_p50_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms, wall] median time of the robot's Brain.step per frame, by "
+                "its agent's clock (depends on the machine and its load; null without a final "
+                "status)",
+            ),
+        ]
+        | None
+    ) = None
+    step_p99_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, wall] 99th percentile of the same")] | None
+    ) = None
+    step_max_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, wall] the longest step of the run")] | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):

@@ -179,6 +179,11 @@ async def test_a_late_joiner_reports_status_once_a_period(rig: Rig, loop: Any) -
     await rig.end(325, 32.5)
     periodic = [s for s in rig.statuses if not s.final]
     assert [round(s.t, 1) for s in periodic] == [30.0, 31.0, 32.0]
+    # What a frame cost is in the final status only (sorting the steps is not per period).
+    assert all(s.step_p50_ms is None for s in periodic)
+    final = [s for s in rig.statuses if s.final][-1]
+    assert final.step_p50_ms is not None and final.step_p99_ms is not None
+    assert 0.0 < final.step_p50_ms <= final.step_p99_ms <= final.step_max_ms
 
 
 @pytest.mark.asyncio

@@ -27,3 +27,5 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
     # tests/swarm/test_latency.py's.
     assert 3 <= row["samples"] <= 3 * 21
     assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
+    # The robots' own steps, from their final statuses (all three reported one).
+    assert 0 < row["step_p50_ms"] <= row["step_p99_ms"]

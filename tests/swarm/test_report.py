@@ -55,6 +55,9 @@ ROBOT_KEYS = [
     "rejoined_at_s",  # appended (issue 11, rejoin)
     "rmse_after_rejoin_m",
     "braked_frames",  # appended (issue 11, partition)
+    "step_p50_ms",  # appended (issue 9, what a frame costs)
+    "step_p99_ms",
+    "step_max_ms",
 ]
 TOTALS_KEYS = [
     "state_messages",
