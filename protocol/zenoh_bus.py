@@ -49,6 +49,19 @@ _ZENOH_DEFAULT_LEASE_MS = 10000
 #: 4 s). Measured on a restarted router: its token back 2.2 s after the router listened
 #: again with the default, 0.65 s with this.
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+#: zenoh's implicit shared memory: payloads over 3 KiB (a lidar carrier's sensor frame, a
+#: frame with many ranges) copied into a 16 MiB pool of the publisher's, which every process
+#: that receives one maps. Off, unless a ``--zenoh-config`` file sets it other than zenoh's
+#: defaults (below): each frame goes to one agent through the router, and the mapped pool
+#: showed as +16-19 MB in the RSS of the agents that received such frames (at 30 robots the
+#: leader's process 77 MB, the others 58 MB; with it off all 58-59 MB, the same results).
+_SHM_OPTIMISATION = "transport/shared_memory/transport_optimization"
+_ZENOH_DEFAULT_SHM_OPTIMISATION = {
+    "enabled": True,
+    "pool_size": 16777216,
+    "message_size_threshold": 3072,
+    "messages": ["put", "query", "reply"],
+}
 #: config entries that name files; relative ones are resolved against the config's folder
 _PATH_KEYS = (
     "transport/auth/usrpwd/dictionary_file",
@@ -94,6 +107,8 @@ def make_config(
     settings: list[tuple[str, Any]] = [("mode", mode), ("scouting/multicast/enabled", False)]
     if json.loads(conf.get_json("transport/link/tx/lease")) == _ZENOH_DEFAULT_LEASE_MS:
         settings.append(("transport/link/tx/lease", LEASE_MS))
+    if json.loads(conf.get_json(_SHM_OPTIMISATION)) == _ZENOH_DEFAULT_SHM_OPTIMISATION:
+        settings.append((_SHM_OPTIMISATION + "/enabled", False))
     if connect:
         # Wait for the router rather than fail at once if it is a moment late.
         settings += [("connect/endpoints", list(connect)), ("connect/timeout_ms", 10000)]

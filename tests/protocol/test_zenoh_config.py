@@ -60,3 +60,15 @@ def test_a_setting_zenoh_refuses_is_a_bus_error() -> None:
     """Translated at the boundary: the caller sees BusError, never zenoh's own error."""
     with pytest.raises(BusError, match="connect/endpoints"):
         make_config("client", connect=["tcp-but-not-really"])
+
+
+def test_implicit_shared_memory_is_off_unless_a_config_file_sets_it(tmp_path: Path) -> None:
+    # Its 16 MiB pool showed in the RSS of every process that received a large frame.
+    key = "transport/shared_memory/transport_optimization/enabled"
+    assert _get(make_config("client"), key) is False
+    path = tmp_path / "shm.json5"
+    path.write_text(
+        "{transport: {shared_memory: {transport_optimization: {enabled: true, "
+        "pool_size: 33554432}}}}"
+    )
+    assert _get(make_config("client", config_file=path), key) is True
