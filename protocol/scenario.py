@@ -477,7 +477,7 @@ class EstimatorSpec(_Spec, frozen=True):
                 "fuse a neighbour's ranges only while its held state is at most this old: a held "
                 "state is the neighbour's position when it last broadcast, and ranging against it "
                 "as if it were current drags every estimate toward the swarm's stale states, the "
-                'more the more neighbours (README, "Performance"); a long value (e.g. 25) fuses '
+                "more the more neighbours (docs/performance.md); a long value (e.g. 25) fuses "
                 "every held state, as before"
             ),
             "s",
