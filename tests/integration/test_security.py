@@ -18,6 +18,7 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pytest
 import pytest_asyncio
 from harness import SWARM, new_swarm_id, processes_with, run_swarm, start_run, stop, wait_until
@@ -271,7 +272,11 @@ def test_secure_run_gives_the_same_per_robot_results(tmp_path: Path) -> None:
     args = ["circle", "--duration", "10", "--seed", "7", "--clock", "lockstep"]
     plain = run_swarm(tmp_path / "plain", *args)
     secure = run_swarm(tmp_path / "secure", *args, "--secure")
-    assert secure.robots == plain.robots
+    # Everything but what the agents' own clocks measured (step_*_ms).
+    wall = {"step_p50_ms": None, "step_p99_ms": None, "step_max_ms": None}
+    assert [msgspec.structs.replace(r, **wall) for r in secure.robots] == [
+        msgspec.structs.replace(r, **wall) for r in plain.robots
+    ]
     assert secure.totals.state_messages == plain.totals.state_messages > 0
     assert all(r.final_status for r in secure.robots)
     # Fresh per-run credentials, private to the user who ran it.
