@@ -472,7 +472,8 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
         description="Run the scenario on the realtime clock for each size, as real processes "
         "joined to a router in this process that timestamps every sensor frame and command "
         "passing it; prints p50/p99/max of sensor frame -> its command per robot and frame "
-        "(and the sim's own maximum) and writes DIR/latency.json.",
+        "(and the sim's own maximum), the robots' Brain.step times (median robot's median, "
+        "slowest robot's p99) and writes DIR/latency.json.",
     )
     bench_lat.add_argument("--scenario", default="circle", help="scenario (default: circle)")
     bench_lat.add_argument(

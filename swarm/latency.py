@@ -8,11 +8,9 @@ k: the agent's receive, estimation, control and send, plus the hops router → a
 router. The sim → router hop of the frame and the router → sim hop of the command (one
 loopback hop each, ~0.1 ms) are outside it; the sim's own measure,
 from just before it publishes the frames of all robots to each command's arrival
-(``command_delay_max_s`` in summary.json), is reported beside it, and so is what the
-robots' own computation took (``step_p50_ms``: the median robot's median ``Brain.step``;
-``step_p99_ms``: the slowest robot's 99th percentile; from summary.json, by the agents'
-clocks): the part of the latency spent in the robots' own steps (a step preempted by another
-process counts the wait).
+(``command_delay_max_s`` in summary.json), is reported beside it, and so are the robots'
+own steps (``step_p50_ms``: the median robot's median ``Brain.step``; ``step_p99_ms``: the
+slowest robot's 99th percentile; wall time by the agents' clocks, from summary.json).
 """
 
 from __future__ import annotations
@@ -146,8 +144,6 @@ def _measure(
         "deadline_misses": t.deadline_misses if t else None,
         "sim_command_delay_max_ms": ms(t.command_delay_max_s if t else None),
         "sim_behind_max_ms": ms(t.sim_behind_max_s if t else None),
-        # The robots' own computation (Brain.step, by their agents' clocks): the median
-        # robot's median step, and the slowest robot's 99th percentile.
         "step_p50_ms": round(float(np.median(p50s)), 3) if p50s else None,
         "step_p99_ms": max(p99s) if p99s else None,
         "run_error": error,
