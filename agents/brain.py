@@ -1034,13 +1034,66 @@ class Brain:
         return Peer(
             robot=st.robot,
             x_bar=x_bar,
-            v_bar=v_bar,
+            v_bar=self._law_v_bar(st, v_bar),
             ref=ref,
             weight=weight,
             distance=d,
             mode=st.mode,
             u_bar=None if st.u_bar is None else np.array(st.u_bar, dtype=np.float64),
         )
+
+    def _law_v_bar(self, st: StateBroadcast, v_held: FloatArray) -> FloatArray:
+        """v̄_j the formation laws take of broadcast ``st``, held as ``v_held``.
+
+        Parameters
+        ----------
+        st : StateBroadcast
+            Neighbour j's held broadcast.
+        v_held : (2,) [m/s, world]
+            Its v̄_j as :meth:`_held` holds it now.
+
+        Returns
+        -------
+        (2,) [m/s, world]
+            With ``control.neighbour_velocity = "reference"`` (the default) and j a
+            follower that announced no manoeuvre (``st.u_bar`` None): 0, the neighbour at
+            its reference velocity; otherwise ``v_held``. The leader's v̄_0 is left to
+            :meth:`_shrunk`.
+
+        Notes
+        -----
+        A labelled engineering addition to eq. (11) of the paper, whose δ_iv =
+        Σ_j a_ij (v̄_i - v̄_j) + c_i0 (v̄_i - v̄_0) (and l-l's damping v̄_i - mean v̄_j, §3)
+        reads the neighbours' velocities. With event-triggered broadcasts (eqs.
+        (12)-(14)) v̄_j is one sample of j's velocity estimate, held until j's trigger
+        fires, which the guarded rule lets drift by β‖δ_jv(t_k)‖ + d σ_v (≈ 0.04 m/s at
+        σ_v ≈ 0.013 m/s) for up to the heartbeat. In the law a held velocity error e_v
+        acts through k2 like a position error of (k2 / k1) e_v (≈ 0.07 m with the default
+        gains), larger than the position dead-band, and in relative mode it is the only
+        held input of a follower neighbour (its position comes from the own track,
+        :meth:`_tracked_x_bar`). While j tracks its slot, the reference velocity (v̄_j = 0)
+        is the noise-free estimate of its velocity, as x̄_0 = 0 is of the leader's
+        position (:meth:`_shrunk`). The damping then acts on the own velocity error:
+        δ_iv = (Σ_j a_ij + c_i0) v̄_i - c_i0 v̄_0, a positive diagonal damping beside the
+        position coupling of (16), which keeps the closed loop damped. A neighbour that
+        announced ū_j manoeuvres on purpose (§4, :func:`agents.trigger.hold`) and keeps
+        its held v̄_j. The tracks of section 2 still predict with the held v̄_j
+        (:meth:`_track_v_bar`): there it carries information (0 in the tracks as well:
+        0.0687 m below). Measured (`circle`, 60 s, memory, seed 1, guarded; follower
+        RMSE held → reference): 10 robots 0.0628 → 0.0515 m at 321 → 272 messages
+        (periodic 0.0454 → 0.0439 m); 20 robots 0.0996 → 0.0764 m at 839 → 579
+        (periodic 0.0717 → 0.0653 m); 4 robots 0.0428 → 0.0426 m at 50 messages. An
+        in-process oracle that gave the laws the neighbours' current velocity estimates
+        instead of the held ones brought 10 robots to 0.0578 m, the tracks alone 0.0594
+        m, both 0.0493 m: the law's use of the held v̄_j was the larger cost.
+        """
+        if (
+            st.robot == 0
+            or st.u_bar is not None
+            or self.scenario.control.neighbour_velocity == "held"
+        ):
+            return v_held
+        return np.zeros(2)
 
     def _tracked_x_bar(self, j: int) -> FloatArray:
         """Neighbour j's x̄_j placed by the own track: ``x̂_i + r̂_ij - (x_0 + x_dj)``."""

@@ -330,6 +330,16 @@ class ControlSpec(_Spec, frozen=True):
             "never outweigh the pinning term (see `agents/topology.py: cap_total_weight`)"
         ),
     ] = 0.75
+    neighbour_velocity: Annotated[
+        Literal["reference", "held"],
+        about(
+            "the followers' v̄_j in the laws' velocity terms (eq. (11)'s δ_iv, l-l's damping): "
+            "reference: 0, the neighbour at its reference velocity, unless it announced a "
+            "manoeuvre ū_j; held: its last broadcast v̄_j (the paper's zero-order hold). The "
+            "tracks still predict with the held v̄_j, the leader's v̄_0 is soft-thresholded "
+            "either way (`agents/brain.py: Brain._law_v_bar`)"
+        ),
+    ] = "reference"
     comm_range_m: Annotated[
         Pos, about("neighbours N_i(t): robots within this distance [m]", "m")
     ] = 30.0

@@ -5,12 +5,14 @@ avoidance of §4 with a synthetic lidar."""
 from __future__ import annotations
 
 import ast
+import copy
 import importlib
 import inspect
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -280,3 +282,39 @@ def test_every_public_function_cites_the_paper(modname: str) -> None:
         n for n, f in _public_callables(modname) if not any(c in (f.__doc__ or "") for c in CITES)
     ]
     assert not missing, missing
+
+
+@pytest.mark.parametrize("setting", ["reference", "held"])
+def test_neighbour_velocity_in_the_law_eq_11(loop: Any, scen: Any, setting: str) -> None:
+    """Eq. (11)'s δ_iv with event-triggered v̄_j (``control.neighbour_velocity``).
+
+    ``reference``: a follower neighbour's held v̄_j does not enter the law (it is taken
+    at its reference velocity), so a stale or noisy one cannot bias the damping term; the
+    track still predicts with it. ``held``: the paper's zero-order hold enters δ_iv.
+    """
+    sc = scen(
+        control={"follower_law": "consensus", "neighbour_velocity": setting},
+        supervisor={"composite": False},
+        localisation={"followers": "relative"},
+    )
+    lp = loop(sc, seed=1)
+    lp.run(5.0)
+    frame = lp.frame(1)
+    st = lp.brains[1].held_state(2, frame.frame)
+    assert st is not None and st.u_bar is None
+    bogus = msgspec.structs.replace(st, seq=st.seq + 1, v_bar=(st.v_bar[0] + 0.3, st.v_bar[1]))
+    held, stale = copy.deepcopy(lp.brains[1]), copy.deepcopy(lp.brains[1])
+    stale.receive(bogus)
+    a, b = held.step(frame), stale.step(frame)
+    assert a is not None and b is not None
+    du = np.subtract(b.command.u, a.command.u)
+    peer = next(p for p in stale._topology(frame).neighbours if p.robot == 2)
+    if setting == "reference":
+        np.testing.assert_array_equal(peer.v_bar, [0.0, 0.0])
+        # Only the track of robot 2 sees it (it predicts with v̄_2, 0.03 m over the frame):
+        # about k1 a_12 0.03 m through δ_ix, not k2 a_12 0.3 m/s through δ_iv.
+        assert 0.0 < float(np.hypot(*du)) < 0.02
+    else:
+        np.testing.assert_allclose(peer.v_bar, bogus.v_bar)
+        # -k2 a_12 Δv̄_2 through δ_iv: a_12 = 0.25, k2 = 1.8, Δv̄ = 0.3 m/s.
+        assert float(np.hypot(*du)) > 0.1
