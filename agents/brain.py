@@ -191,7 +191,12 @@ class Brain:
         ctl = scenario.control
         self.scenario = scenario
         self.robot = robot
-        self.trigger = make_trigger(resolve_deadband(scenario.trigger, scenario.robots))
+        trig = resolve_deadband(scenario.trigger, scenario.robots)
+        self.trigger = make_trigger(trig)
+        #: a neighbour's trigger dead-band per unit of its σ_x (:meth:`_law_v_bar`)
+        self._band = trig.deadband_sigmas * (
+            1.0 if trig.deadband_sigma == "estimate" else math.sqrt(2.0)
+        )
         self.ekf = RangeEkf(
             range_sigma=max(scenario.uwb.sigma_m, 1e-3),
             odom_sigma=max(scenario.odometry.sigma_v, 1e-3),
@@ -1043,7 +1048,7 @@ class Brain:
         )
 
     def _law_v_bar(self, st: StateBroadcast, v_held: FloatArray) -> FloatArray:
-        """v̄_j the formation laws take of broadcast ``st``, held as ``v_held``.
+        """v̄_j the formation laws take of neighbour j's held broadcast ``st``.
 
         Parameters
         ----------
@@ -1055,45 +1060,58 @@ class Brain:
         Returns
         -------
         (2,) [m/s, world]
-            With ``control.neighbour_velocity = "reference"`` (the default) and j a
-            follower that announced no manoeuvre (``st.u_bar`` None): 0, the neighbour at
-            its reference velocity; otherwise ``v_held``. The leader's v̄_0 is left to
-            :meth:`_shrunk`.
+            ``v_held`` for the leader (its v̄_0 is :meth:`_shrunk`'s), for a broadcast that
+            announced a manoeuvre ū_j, while the leader's held broadcast announces one, and
+            with ``control.neighbour_velocity = "held"``. Otherwise, ``"bounded"`` (the
+            default): ``v_held`` scaled down to a norm of at most ``b / τ``, τ the age of
+            the broadcast and ``b = d σ_j`` the dead-band of j's trigger (d =
+            ``trigger.deadband_sigmas``, σ_j its broadcast σ_x, times √2 with the
+            ``"hold"`` dead-band); ``"reference"``: 0, the neighbour at its reference
+            velocity.
 
         Notes
         -----
         A labelled engineering addition to eq. (11) of the paper, whose δ_iv =
         Σ_j a_ij (v̄_i - v̄_j) + c_i0 (v̄_i - v̄_0) (and l-l's damping v̄_i - mean v̄_j, §3)
-        reads the neighbours' velocities. With event-triggered broadcasts (eqs.
-        (12)-(14)) v̄_j is one sample of j's velocity estimate, held until j's trigger
-        fires, which the guarded rule lets drift by β‖δ_jv(t_k)‖ + d σ_v (≈ 0.04 m/s at
-        σ_v ≈ 0.013 m/s) for up to the heartbeat. In the law a held velocity error e_v
-        acts through k2 like a position error of (k2 / k1) e_v (≈ 0.07 m with the default
-        gains), larger than the position dead-band, and in relative mode it is the only
-        held input of a follower neighbour (its position comes from the own track,
-        :meth:`_tracked_x_bar`). While j tracks its slot, the reference velocity (v̄_j = 0)
-        is the noise-free estimate of its velocity, as x̄_0 = 0 is of the leader's
-        position (:meth:`_shrunk`). The damping then acts on the own velocity error:
-        δ_iv = (Σ_j a_ij + c_i0) v̄_i - c_i0 v̄_0, a positive diagonal damping beside the
-        position coupling of (16), which keeps the closed loop damped. A neighbour that
-        announced ū_j manoeuvres on purpose (§4, :func:`agents.trigger.hold`) and keeps
-        its held v̄_j. The tracks of section 2 still predict with the held v̄_j
-        (:meth:`_track_v_bar`): there it carries information (0 in the tracks as well:
-        0.0687 m below). Measured (`circle`, 60 s, memory, seed 1, guarded; follower
-        RMSE held → reference): 10 robots 0.0628 → 0.0515 m at 321 → 272 messages
-        (periodic 0.0454 → 0.0439 m); 20 robots 0.0996 → 0.0764 m at 839 → 579
-        (periodic 0.0717 → 0.0653 m); 4 robots 0.0428 → 0.0426 m at 50 messages. An
-        in-process oracle that gave the laws the neighbours' current velocity estimates
-        instead of the held ones brought 10 robots to 0.0578 m, the tracks alone 0.0594
-        m, both 0.0493 m: the law's use of the held v̄_j was the larger cost.
+        reads the neighbours' velocities. Between j's trigger instants (eqs. (12)-(14))
+        the held v̄_j is one sample of j's velocity estimate, which the guarded rule lets
+        drift by β‖δ_jv(t_k)‖ + d σ_v (≈ 0.04 m/s at σ_v ≈ 0.013 m/s) for up to the
+        heartbeat; through k2 a held velocity error e_v acts like a position error of
+        (k2 / k1) e_v (≈ 0.07 m with the default gains), and in relative mode v̄_j is
+        the only held input of a follower neighbour to the law (its position comes from
+        the own track, :meth:`_tracked_x_bar`). j's silence itself bounds its motion: its
+        x̄_j has stayed within its threshold α‖δ_jx(t_k)‖ + b of x̄_j(t_k), so its mean v̄_j
+        over the τ since is at most about b / τ while it tracks (α‖δ‖ is then ≈ 0.003 m,
+        docs/paper.md); a held v̄_j beyond that is no longer j's velocity. Fresh (τ = h,
+        periodic) it is left as it is (b / h ≈ 0.3 m/s), so periodic runs are unchanged.
+        While the leader manoeuvres (§4) δ_j is large, b no longer bounds the threshold,
+        and the held v̄_j is kept. The tracks of section 2 still predict with the held
+        v̄_j (:meth:`_track_v_bar`): 0 there cost accuracy.
+
+        Measured (`circle`, 10 robots, 60 s, memory, guarded; follower RMSE held →
+        bounded, messages alike): seed 1 0.0628 → 0.0577 m, seed 2 0.0516 → 0.0526 m,
+        seed 3 0.1035 → 0.0509 m (periodic 0.0454, 0.0458, 0.0489 m either way). An
+        in-process oracle giving the laws the neighbours' current velocity estimates
+        instead of the held ones brought seed 1 to 0.0578 m, the tracks alone 0.0594 m,
+        both 0.0493 m. ``"reference"`` sends fewer messages (seed 1: 272 for 321) but
+        costs periodic accuracy (seeds 2, 3: 0.0530, 0.0599 m).
         """
-        if (
-            st.robot == 0
-            or st.u_bar is not None
-            or self.scenario.control.neighbour_velocity == "held"
-        ):
+        how = self.scenario.control.neighbour_velocity
+        if st.robot == 0 or st.u_bar is not None or how == "held":
             return v_held
-        return np.zeros(2)
+        if how == "reference":
+            return np.zeros(2)
+        lead = self.held_state(0, self._frame if self._frame is not None else st.frame + 1)
+        if lead is not None and lead.u_bar is not None:
+            return v_held
+        tau = (st.t if self._t is None else self._t) - st.t
+        vx, vy = v_held.tolist()
+        n = math.hypot(vx, vy)
+        band = self._band * st.sigma_x
+        if n * tau <= band:
+            return v_held
+        k = band / (n * tau)
+        return np.array([vx * k, vy * k])
 
     def _tracked_x_bar(self, j: int) -> FloatArray:
         """Neighbour j's x̄_j placed by the own track: ``x̂_i + r̂_ij - (x_0 + x_dj)``."""

@@ -284,13 +284,14 @@ def test_every_public_function_cites_the_paper(modname: str) -> None:
     assert not missing, missing
 
 
-@pytest.mark.parametrize("setting", ["reference", "held"])
+@pytest.mark.parametrize("setting", ["bounded", "reference", "held"])
 def test_neighbour_velocity_in_the_law_eq_11(loop: Any, scen: Any, setting: str) -> None:
     """Eq. (11)'s δ_iv with event-triggered v̄_j (``control.neighbour_velocity``).
 
-    ``reference``: a follower neighbour's held v̄_j does not enter the law (it is taken
-    at its reference velocity), so a stale or noisy one cannot bias the damping term; the
-    track still predicts with it. ``held``: the paper's zero-order hold enters δ_iv.
+    A follower neighbour's held v̄_j that its silence contradicts (0.3 m/s off, 2 s old,
+    while its x̄_j stayed within its dead-band) must not bias the damping term:
+    ``bounded`` cuts it to dead-band / age, ``reference`` takes 0, ``held`` (the paper's
+    zero-order hold) passes it on. The track still predicts with it in every case.
     """
     sc = scen(
         control={"follower_law": "consensus", "neighbour_velocity": setting},
@@ -302,19 +303,25 @@ def test_neighbour_velocity_in_the_law_eq_11(loop: Any, scen: Any, setting: str)
     frame = lp.frame(1)
     st = lp.brains[1].held_state(2, frame.frame)
     assert st is not None and st.u_bar is None
-    bogus = msgspec.structs.replace(st, seq=st.seq + 1, v_bar=(st.v_bar[0] + 0.3, st.v_bar[1]))
+    age = 2.0
+    bogus = msgspec.structs.replace(
+        st, seq=st.seq + 1, t=frame.t - age, v_bar=(st.v_bar[0] + 0.3, st.v_bar[1])
+    )
     held, stale = copy.deepcopy(lp.brains[1]), copy.deepcopy(lp.brains[1])
     stale.receive(bogus)
     a, b = held.step(frame), stale.step(frame)
     assert a is not None and b is not None
-    du = np.subtract(b.command.u, a.command.u)
+    du = float(np.hypot(*np.subtract(b.command.u, a.command.u)))
     peer = next(p for p in stale._topology(frame).neighbours if p.robot == 2)
-    if setting == "reference":
-        np.testing.assert_array_equal(peer.v_bar, [0.0, 0.0])
-        # Only the track of robot 2 sees it (it predicts with v̄_2, 0.03 m over the frame):
-        # about k1 a_12 0.03 m through δ_ix, not k2 a_12 0.3 m/s through δ_iv.
-        assert 0.0 < float(np.hypot(*du)) < 0.02
-    else:
+    v = float(np.hypot(*peer.v_bar))
+    # 4 robots: the "hold" dead-band, 3 √2 σ_x, over the 2 s since the broadcast.
+    bound = sc.trigger.deadband_sigmas * np.sqrt(2.0) * st.sigma_x / age
+    if setting == "held":
         np.testing.assert_allclose(peer.v_bar, bogus.v_bar)
-        # -k2 a_12 Δv̄_2 through δ_iv: a_12 = 0.25, k2 = 1.8, Δv̄ = 0.3 m/s.
-        assert float(np.hypot(*du)) > 0.1
+        assert du > 0.1  # k2 a_12 Δv̄_2 through δ_iv: 1.8 x 0.25 x 0.3 m/s²
+    else:
+        assert v == (pytest.approx(bound) if setting == "bounded" else 0.0)
+        assert v < 0.2 * float(np.hypot(*bogus.v_bar))
+        # Left: k2 a_12 times the bound, and the track's prediction with v̄_2 (0.03 m over
+        # the frame) through δ_ix.
+        assert du < 0.05
