@@ -1062,8 +1062,8 @@ class Brain:
         (2,) [m/s, world]
             ``v_held`` for the leader (its v̄_0 is :meth:`_shrunk`'s), for a broadcast that
             announced a manoeuvre ū_j, while the leader's held broadcast announces one, and
-            with ``control.neighbour_velocity = "held"``. Otherwise, ``"bounded"`` (the
-            default): ``v_held`` scaled down to a norm of at most ``b / τ``, τ the age of
+            with ``control.neighbour_velocity = "held"`` (the default). Otherwise,
+            ``"bounded"``: ``v_held`` scaled down to a norm of at most ``b / τ``, τ the age of
             the broadcast and ``b = d σ_j`` the dead-band of j's trigger (d =
             ``trigger.deadband_sigmas``, σ_j its broadcast σ_x, times √2 with the
             ``"hold"`` dead-band); ``"reference"``: 0, the neighbour at its reference

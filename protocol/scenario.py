@@ -331,17 +331,18 @@ class ControlSpec(_Spec, frozen=True):
         ),
     ] = 0.75
     neighbour_velocity: Annotated[
-        Literal["bounded", "reference", "held"],
+        Literal["held", "bounded", "reference"],
         about(
             "the followers' v̄_j in the laws' velocity terms (eq. (11)'s δ_iv, l-l's damping), "
-            "unless j announced a manoeuvre ū_j or the leader does: held: the last broadcast "
-            "v̄_j (the paper's zero-order hold); bounded: that v̄_j cut to at most j's "
-            "dead-band / its age, the most a silent neighbour can have moved (fresh ones, and "
-            "periodic runs, unchanged); reference: 0, the neighbour at its reference "
+            "unless j announced a manoeuvre ū_j or the leader does: held (the default): the "
+            "last broadcast v̄_j (the paper's zero-order hold); bounded: that v̄_j cut to at "
+            "most j's dead-band / its age, the most a silent neighbour can have moved (fresh "
+            "ones, and periodic runs, unchanged; with 10 and 20 robots closer to periodic "
+            "accuracy, docs/performance.md); reference: 0, the neighbour at its reference "
             "velocity. The tracks predict with the held v̄_j either way "
             "(`agents/brain.py: Brain._law_v_bar`)"
         ),
-    ] = "bounded"
+    ] = "held"
     comm_range_m: Annotated[
         Pos, about("neighbours N_i(t): robots within this distance [m]", "m")
     ] = 30.0

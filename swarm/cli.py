@@ -205,6 +205,14 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "(default) = hold in swarms of up to 4 robots, estimate in larger ones",
     )
     run.add_argument(
+        "--neighbour-velocity",
+        choices=["held", "bounded", "reference"],
+        help="overrides the scenario's control.neighbour_velocity, the followers' v̄_j in the "
+        "laws' velocity terms: held (default) = the last broadcast; bounded = cut to the "
+        "neighbour's dead-band / the broadcast's age, the most a silent neighbour can have "
+        "moved; reference = 0",
+    )
+    run.add_argument(
         "--clock",
         choices=["lockstep", "realtime"],
         help="lockstep: deterministic, faster than real time; realtime: wall clock "
@@ -705,6 +713,8 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
         changes["clock"] = {"mode": args.clock}
     if args.localisation is not None:
         changes["localisation"] = {"followers": args.localisation}
+    if args.neighbour_velocity is not None:
+        changes["control"] = {"neighbour_velocity": args.neighbour_velocity}
     rule = sc.trigger.rule
     if args.trigger == "periodic":
         rule = "periodic"

@@ -57,6 +57,15 @@ def test_deadband_override() -> None:
         build_parser().parse_args(["run", "--deadband", "wide"])
 
 
+def test_neighbour_velocity_override() -> None:
+    """The laws take the held v̄_j by default; bounded or reference one flag away."""
+    assert _resolve("circle").control.neighbour_velocity == "held"
+    sc = _resolve("circle", "--neighbour-velocity", "bounded", "--paper-literal")
+    assert (sc.control.neighbour_velocity, sc.control.sample) == ("bounded", "trigger")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--neighbour-velocity", "fresh"])
+
+
 def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "no-such-scenario"]) == ExitCode.SCENARIO
     assert "unknown scenario" in capsys.readouterr().err
