@@ -78,7 +78,14 @@ from agents.supervisor import (
     ll_sigma,
 )
 from agents.topology import cap_total_weight, edge_weights, nearest_neighbours
-from agents.trigger import TriggerInput, delta_sigma, hold, make_trigger, resolve_deadband
+from agents.trigger import (
+    TriggerInput,
+    deadband_per_sigma,
+    delta_sigma,
+    hold,
+    make_trigger,
+    resolve_deadband,
+)
 from agents.uwb import RelativeFix, relative_fix_ranges
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
 from protocol.paths import PathSample, Reference, formation_reference, sample_path
@@ -194,9 +201,7 @@ class Brain:
         trig = resolve_deadband(scenario.trigger, scenario.robots)
         self.trigger = make_trigger(trig)
         #: a neighbour's trigger dead-band per unit of its σ_x (:meth:`_law_v_bar`)
-        self._band = trig.deadband_sigmas * (
-            1.0 if trig.deadband_sigma == "estimate" else math.sqrt(2.0)
-        )
+        self._band = deadband_per_sigma(trig)
         self.ekf = RangeEkf(
             range_sigma=max(scenario.uwb.sigma_m, 1e-3),
             odom_sigma=max(scenario.odometry.sigma_v, 1e-3),
@@ -568,11 +573,14 @@ class Brain:
         """
         if self.mode != "behaviour" or self.scenario.trigger.hold == "zero":
             return None
-        if self.robot != 0:
-            lead = self.held_state(0, self._frame or 0)
-            if lead is None or lead.u_bar is None:
-                return None
+        if self.robot != 0 and not self._leader_manoeuvres():
+            return None
         return out.u - self._ref(self.robot).acceleration
+
+    def _leader_manoeuvres(self) -> bool:
+        """Whether the leader's held broadcast announces a manoeuvre ū_0 (§4)."""
+        lead = self.held_state(0, self._frame or 0)
+        return lead is not None and lead.u_bar is not None
 
     def _broadcast(
         self,
@@ -1101,8 +1109,7 @@ class Brain:
             return v_held
         if how == "reference":
             return np.zeros(2)
-        lead = self.held_state(0, self._frame if self._frame is not None else st.frame + 1)
-        if lead is not None and lead.u_bar is not None:
+        if self._leader_manoeuvres():
             return v_held
         tau = (st.t if self._t is None else self._t) - st.t
         vx, vy = v_held.tolist()

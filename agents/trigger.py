@@ -58,6 +58,7 @@ __all__ = [
     "PeriodicTrigger",
     "Trigger",
     "TriggerInput",
+    "deadband_per_sigma",
     "delta_sigma",
     "hold",
     "make_trigger",
@@ -917,6 +918,31 @@ def resolve_deadband(spec: TriggerSpec, robots: int) -> TriggerSpec:
         return spec
     kind = "hold" if robots <= AUTO_HOLD_MAX_ROBOTS else "estimate"
     return msgspec.structs.replace(spec, deadband_sigma=kind)
+
+
+def deadband_per_sigma(spec: TriggerSpec) -> float:
+    """The guarded rules' dead-band per unit of a steady σ: ``d``, or ``d √2`` for "hold".
+
+    Parameters
+    ----------
+    spec : TriggerSpec
+        Resolved (:func:`resolve_deadband`); an unresolved "auto" counts as "hold", as in
+        :meth:`_Guarded._deadbands`.
+
+    Returns
+    -------
+    float
+        ``b / σ`` for a robot whose σ is the same at ``t`` and ``t_k``: what its hold error
+        may reach without its trigger firing, apart from the relative term.
+
+    Notes
+    -----
+    The dead-band of the guarded form of eqs. (12)-(14) of the paper (a labelled
+    addition), :meth:`_Guarded._deadbands` with ``σ(t) = σ(t_k)``: ``d √(σ² + σ²) = d √2 σ``.
+    For a neighbour's dead-band, whose σ at its last trigger instant is the one it broadcast.
+    """
+    d = spec.deadband_sigmas
+    return d if spec.deadband_sigma == "estimate" else d * math.sqrt(2.0)
 
 
 def make_trigger(spec: TriggerSpec) -> Trigger:

@@ -11,14 +11,22 @@ import sys
 import textwrap
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import TypeAlias
+from typing import TypeAlias, get_args, get_type_hints
 
 import msgspec
 
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode, exit_code_table
 from protocol.runtime import endpoint, loss_percent, run_participant, single_thread_blas
-from protocol.scenario import Scenario, ScenarioError, builtin_names, load_scenario, resize
+from protocol.scenario import (
+    ControlSpec,
+    Scenario,
+    ScenarioError,
+    TriggerSpec,
+    builtin_names,
+    load_scenario,
+    resize,
+)
 from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
@@ -143,6 +151,21 @@ def _add_run(sub: _Commands) -> None:
     run.set_defaults(func=cmd_run)
 
 
+def _add_setting_flag(
+    parser: argparse.ArgumentParser, flag: str, spec: type, field: str, section: str
+) -> None:
+    """A flag that overrides the scenario's choice ``section.field``: its choices and help
+    from the schema itself (protocol/scenario.py), so the two never say different things."""
+    hint = get_type_hints(spec, include_extras=True)[field]
+    literal, meta = hint.__origin__, hint.__metadata__[0]
+    text = meta.description.replace("%", "%%")  # argparse %-formats help strings
+    parser.add_argument(
+        flag,
+        choices=list(get_args(literal)),
+        help=f"overrides the scenario's {section}.{field}: {text}",
+    )
+
+
 def _add_run_scenario(run: argparse.ArgumentParser) -> None:
     """The scenario and the overrides of its settings."""
     run.add_argument(
@@ -196,22 +219,8 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "acceleration, neighbours hold their state to second order and followers feed the "
         "leader's forward; zero = every broadcast held zero-order, as the paper does",
     )
-    run.add_argument(
-        "--deadband",
-        choices=["auto", "hold", "estimate"],
-        help="overrides the scenario's trigger.deadband_sigma, the σ the guarded and dynamic "
-        "rules' dead-band counts in: hold = the hold error's, √(σ(t)² + σ(t_k)²); estimate = "
-        "the current estimate's σ(t) alone (noise alone then fires ~10x as often); auto "
-        "(default) = hold in swarms of up to 4 robots, estimate in larger ones",
-    )
-    run.add_argument(
-        "--neighbour-velocity",
-        choices=["held", "bounded", "reference"],
-        help="overrides the scenario's control.neighbour_velocity, the followers' v̄_j in the "
-        "laws' velocity terms: held (default) = the last broadcast; bounded = cut to the "
-        "neighbour's dead-band / the broadcast's age, the most a silent neighbour can have "
-        "moved; reference = 0",
-    )
+    _add_setting_flag(run, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
+    _add_setting_flag(run, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control")
     run.add_argument(
         "--clock",
         choices=["lockstep", "realtime"],
