@@ -15,6 +15,7 @@ from protocol.runtime import (
     loss_percent,
     run_participant,
     single_thread_blas,
+    yield_cpu,
 )
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
@@ -86,6 +87,7 @@ def _window(text: str) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # before numpy loads (agents.shell imports it)
+    yield_cpu()  # before zenoh starts its threads
     from agents.shell import run_agents
 
     args = build_parser().parse_args(argv)

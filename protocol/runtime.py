@@ -32,6 +32,7 @@ from protocol.exitcode import ExitCode
 __all__ = [
     "BLAS_THREAD_VARIABLES",
     "CONFIG_ENV",
+    "NICE_ENV",
     "PARENT_ENV",
     "add_bus_arguments",
     "endpoint",
@@ -39,12 +40,15 @@ __all__ = [
     "run_participant",
     "single_thread_blas",
     "watched_parent",
+    "yield_cpu",
 ]
 
 #: environment variable: the pid of the launcher a process must not outlive
 PARENT_ENV = "SWARM_PARENT_PID"
 #: environment variable: default of --zenoh-config (credentials, TLS)
 CONFIG_ENV = "SWARM_ZENOH_CONFIG"
+#: environment variable: how much a launcher's child lowers its CPU priority (``nice``)
+NICE_ENV = "SWARM_NICE"
 
 #: environment variables read by the BLAS / OpenMP libraries numpy and scipy may load
 BLAS_THREAD_VARIABLES = (
@@ -69,6 +73,17 @@ def single_thread_blas() -> None:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
+
+
+def yield_cpu() -> None:
+    """Lower this process's CPU priority by ``$SWARM_NICE`` (set by the launcher), once,
+    before any thread starts: on Linux the nice value is per thread and threads inherit
+    it, so zenoh's threads, started later, run at the same priority.
+    """
+    value = os.environ.get(NICE_ENV, "")
+    if value.isdigit() and int(value) > 0:
+        with contextlib.suppress(OSError):
+            os.nice(int(value))
 
 
 #: zenoh's link protocols (an endpoint is ``<protocol>/<address>[?<metadata>][#<config>]``)

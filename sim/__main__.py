@@ -10,7 +10,7 @@ import textwrap
 from protocol.bus import Bus
 from protocol.exitcode import ExitCode
 from protocol.keys import Keys
-from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas
+from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas, yield_cpu
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
 from sim.params import format_params
@@ -49,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     single_thread_blas()  # before numpy loads (sim.shell imports it)
+    yield_cpu()  # before zenoh starts its threads
     from sim.shell import SimError, run_sim
 
     args = build_parser().parse_args(argv)

@@ -36,7 +36,7 @@ from protocol.bus import Bus
 from protocol.handshake import digest_mismatch
 from protocol.keys import Keys
 from protocol.memory_bus import MemoryHub
-from protocol.runtime import CONFIG_ENV, PARENT_ENV
+from protocol.runtime import CONFIG_ENV, NICE_ENV, PARENT_ENV
 from protocol.scenario import Scenario, encode_scenario, limit_neighbourhood
 from protocol.zenoh_bus import ZenohBus, free_endpoint
 from sim.shell import run_sim
@@ -67,6 +67,11 @@ FINALS_WAIT_S = 15.0
 EXIT_GRACE_S = 15.0
 #: written to the output directory once an external tap listens (compose healthcheck)
 READY_FILE = "tap.ready"
+#: how far the sim and agent processes lower their CPU priority (nice) below this one's,
+#: which hosts the router and the tap. With the cores saturated (1,000 robots on 2 cores)
+#: the router's receiving threads, at the priority of 17 busy processes, went unscheduled
+#: past the 1.5 s transport lease and zenoh dropped links whose data sat unread.
+CHILD_NICE = 5
 
 
 class RunError(RuntimeError):
@@ -298,7 +303,7 @@ class _Child:
 
 async def _spawn(name: str, *args: str, config: Path | None = None) -> _Child:
     # The child ends with this process (and only a child of a launcher does so).
-    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    env = {**os.environ, PARENT_ENV: str(os.getpid()), NICE_ENV: str(CHILD_NICE)}
     env.pop(CONFIG_ENV, None)
     if config is not None:
         env[CONFIG_ENV] = str(config)

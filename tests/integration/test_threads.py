@@ -1,8 +1,10 @@
-"""Every process we start runs numpy with one BLAS thread (issue 9).
+"""Every process we start runs numpy with one BLAS thread (issue 9), and a launcher's
+children run below the launcher's CPU priority (the router and the tap live there).
 
 The check runs inside real child processes started through their entry points: the child
 runs ``python -m agents`` / ``python -m sim`` (a missing scenario file makes it exit after
-numpy has loaded) and reports ``threadpoolctl.threadpool_info()`` at exit.
+numpy has loaded) and reports ``threadpoolctl.threadpool_info()`` and its nice value at
+exit.
 """
 
 import json
@@ -12,13 +14,14 @@ import sys
 
 import pytest
 
-from protocol.runtime import BLAS_THREAD_VARIABLES
+from protocol.runtime import BLAS_THREAD_VARIABLES, NICE_ENV
 
 REPORT = """
 import atexit, json, runpy, sys
 def report():
-    import threadpoolctl
+    import os, threadpoolctl
     print("POOLS=" + json.dumps(threadpoolctl.threadpool_info()), file=sys.stderr)
+    print(f"NICE={os.nice(0)}", file=sys.stderr)
 atexit.register(report)
 module = sys.argv[1]
 sys.argv = [module, *sys.argv[2:]]
@@ -26,8 +29,11 @@ runpy.run_module(module, run_name="__main__", alter_sys=True)
 """
 
 
-def _pools(*args: str) -> list[dict]:  # type: ignore[type-arg]
+def _report(*args: str, nice: int | None = None) -> tuple[list[dict], int]:  # type: ignore[type-arg]
     env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+    env.pop(NICE_ENV, None)
+    if nice is not None:
+        env[NICE_ENV] = str(nice)
     proc = subprocess.run(
         [sys.executable, "-c", REPORT, *args],
         env=env,
@@ -38,7 +44,8 @@ def _pools(*args: str) -> list[dict]:  # type: ignore[type-arg]
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("POOLS=")]
     assert lines, proc.stderr
     pools: list[dict] = json.loads(lines[-1][len("POOLS=") :])  # type: ignore[type-arg]
-    return pools
+    niced = [ln for ln in proc.stderr.splitlines() if ln.startswith("NICE=")]
+    return pools, int(niced[-1][len("NICE=") :])
 
 
 BUS = ["--scenario", "/nonexistent/scenario.toml", "--connect", "tcp/127.0.0.1:9"]
@@ -50,7 +57,7 @@ BUS = ["--scenario", "/nonexistent/scenario.toml", "--connect", "tcp/127.0.0.1:9
     ids=["agent", "hosting agent", "sim"],
 )
 def test_child_processes_have_one_blas_thread(entry: list[str]) -> None:
-    pools = _pools(*entry)
+    pools, _ = _report(*entry)
     blas = [p for p in pools if p["user_api"] == "blas"]
     assert blas, f"numpy's BLAS was not loaded in the child: {pools}"
     assert all(p["num_threads"] == 1 for p in pools), pools
@@ -65,3 +72,14 @@ def test_the_check_can_fail_a_plain_numpy_child_has_a_pool_per_core() -> None:
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
     assert max(p["num_threads"] for p in json.loads(out.stdout)) > 1
+
+
+@pytest.mark.parametrize(
+    "entry", [["agents", "--ids", "0-3", *BUS], ["sim", *BUS]], ids=["agents", "sim"]
+)
+def test_a_launchers_child_lowers_its_priority_by_swarm_nice(entry: list[str]) -> None:
+    ours = os.nice(0)
+    _, plain = _report(*entry)
+    _, niced = _report(*entry, nice=3)
+    assert plain == ours
+    assert niced == min(ours + 3, 19)

@@ -1,5 +1,9 @@
 """Large swarms: hosting groups and the neighbour-limited topology `swarm run` applies."""
 
+import os
+
+import pytest
+
 from protocol.scenario import load_scenario, resize
 from swarm.launcher import LARGE_NEIGHBOURS, agent_groups, fit_to_size, hosts_per_process
 
@@ -31,3 +35,14 @@ def test_large_swarms_get_k_nearest_a_short_range_and_anchors_in_reach() -> None
         assert third.max() <= big.uwb.max_range_m - big.uwb.baseline_m / 2
     kept = fit_to_size(big)
     assert kept is big  # a scenario that sets max_neighbours is left alone
+
+
+@pytest.mark.asyncio
+async def test_the_launcher_starts_its_children_below_its_own_cpu_priority() -> None:
+    # The router and the tap run in the launcher: with every core busy they must still be
+    # scheduled within the transport lease (1,000 robots on 2 cores lost links otherwise).
+    from swarm.launcher import CHILD_NICE, _spawn
+
+    probe = "import os; from protocol.runtime import yield_cpu; yield_cpu(); exit(os.nice(0))"
+    child = await _spawn("probe", "-c", probe)
+    assert await child.proc.wait() == min(os.nice(0) + CHILD_NICE, 19)
