@@ -450,6 +450,9 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         "mostly the first broadcasts and the warm-up, and flatters the event trigger's "
         "accuracy; --duration 20 for a quick look)",
     )
+    _add_setting_flag(
+        bench_bw, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control"
+    )
     _add_transport(bench_bw)
     bench_bw.add_argument(
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
@@ -823,6 +826,8 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     from swarm.bandwidth import check_goals, plot, run_bandwidth
 
     scenario = load_scenario(args.scenario_arg or args.scenario)
+    if args.neighbour_velocity is not None:
+        scenario = scenario.with_overrides(control={"neighbour_velocity": args.neighbour_velocity})
     rows = run_bandwidth(
         scenario,
         args.robots,

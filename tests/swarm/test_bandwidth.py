@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.scenario import load_scenario
+from protocol.scenario import Scenario, load_scenario
 from swarm.bandwidth import check_goals, format_table, plot, run_bandwidth
 from swarm.cli import build_parser
 
@@ -70,3 +70,25 @@ def test_bench_bandwidth_runs_the_scenarios_length_unless_told(
         args = build_parser().parse_args(base + extra)
         assert args.func(args) == 0
     assert seen == [load_scenario("circle").duration_s, 12.0]
+
+
+def test_bench_bandwidth_takes_the_neighbours_velocity_setting_to_every_size(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import swarm.bandwidth
+    from swarm.bandwidth import variant
+
+    seen: list[str] = []
+
+    def fake_run(scenario: Scenario, sizes: list[int], *a: object, **k: object) -> list[object]:
+        seen.extend(variant(scenario, n, 10.0, "guarded").control.neighbour_velocity for n in sizes)
+        return []
+
+    monkeypatch.setattr(swarm.bandwidth, "run_bandwidth", fake_run)
+    monkeypatch.setattr(swarm.bandwidth, "plot", lambda rows, path: path)
+    base = ["bench", "bandwidth", "--robots", "4,40", "--out", str(tmp_path)]
+    for extra in ([], ["--neighbour-velocity", "bounded"]):
+        args = build_parser().parse_args(base + extra)
+        assert args.func(args) == 0
+    default = load_scenario("circle").control.neighbour_velocity
+    assert seen == [default, default, "bounded", "bounded"]
