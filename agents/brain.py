@@ -83,6 +83,7 @@ from agents.trigger import (
     deadband_per_sigma,
     delta_sigma,
     hold,
+    hold_decay,
     make_trigger,
     resolve_deadband,
 )
@@ -199,7 +200,10 @@ class Brain:
         self.scenario = scenario
         self.robot = robot
         trig = resolve_deadband(scenario.trigger, scenario.robots)
-        self.trigger = make_trigger(trig)
+        self.trigger = make_trigger(trig, scenario.period_s, hold_decay(trig, robot))
+        #: T [s] of the decaying hold a follower's broadcasts are held with (0: zero-order;
+        #: the leader's are always zero-order, hold_decay)
+        self._decay_s = hold_decay(trig, robot=1)
         #: a neighbour's trigger dead-band per unit of its σ_x (:meth:`_law_v_bar`)
         self._band = deadband_per_sigma(trig)
         self.ekf = RangeEkf(
@@ -830,8 +834,9 @@ class Brain:
         return memo[2]
 
     def _track_v_bar(self, st: StateBroadcast) -> tuple[float, float]:
-        """v̄_j that neighbour j's track predicts with: held (:meth:`_held`), the leader's
-        soft-thresholded as the pinning term takes it (:meth:`_shrunk`).
+        """v̄_j that neighbour j's track predicts with: held (:meth:`_held`: zero-order,
+        decaying or second-order), the leader's soft-thresholded as the pinning term takes
+        it (:meth:`_shrunk`).
 
         Notes
         -----
@@ -846,7 +851,7 @@ class Brain:
         if st.robot == 0:
             vx, vy = self._leader_shrunk(st).v_bar.tolist()
             return vx, vy
-        if st.u_bar is None:
+        if st.u_bar is None and not self._decay_s:
             return st.v_bar
         vx, vy = self._held(st)[1].tolist()
         return vx, vy
@@ -1129,10 +1134,20 @@ class Brain:
         return np.array([ex + rx - fx, ey + ry - fy])
 
     def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:
-        """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, or second-order if it
-        announced a manoeuvre acceleration ū_j (:func:`agents.trigger.hold`)."""
+        """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, decaying (``trigger.hold =
+        "decay"``), or second-order if it announced a manoeuvre acceleration ū_j
+        (:func:`agents.trigger.hold`)."""
         t = st.t if self._t is None else self._t
-        return hold(st.x_bar, st.v_bar, st.u_bar, t - st.t, self.scenario.trigger.hold_horizon_s)
+        sc = self.scenario
+        return hold(
+            st.x_bar,
+            st.v_bar,
+            st.u_bar,
+            t - st.t,
+            sc.trigger.hold_horizon_s,
+            self._decay_s if st.robot != 0 else 0.0,
+            sc.period_s,
+        )
 
     def _situation(self, frame: SensorFrame, x_bar: FloatArray, topo: _Topology) -> Situation:
         """Composite information for the supervisor (§3).

@@ -61,6 +61,7 @@ __all__ = [
     "deadband_per_sigma",
     "delta_sigma",
     "hold",
+    "hold_decay",
     "make_trigger",
     "resolve_deadband",
 ]
@@ -335,7 +336,13 @@ def _norm(v: NDArray[np.float64]) -> float:
 
 
 def hold(
-    x: ArrayLike, v: ArrayLike, u: ArrayLike | None, tau: float, horizon: float
+    x: ArrayLike,
+    v: ArrayLike,
+    u: ArrayLike | None,
+    tau: float,
+    horizon: float,
+    decay_s: float = 0.0,
+    fresh_s: float = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """What a neighbour holds of a broadcast ``(x̄_k, v̄_k, ū_k)`` ``tau`` seconds after it.
 
@@ -351,13 +358,21 @@ def hold(
         ``trigger.hold_horizon_s``: τ is capped at it, so that a lost broadcast leaves
         the neighbours holding the state where the extrapolation ended, not one that
         runs away quadratically.
+    decay_s : float [s]
+        ``trigger.hold_decay_s`` with ``trigger.hold = "decay"``, else 0: the time constant
+        T of the decaying hold of a broadcast without ``ū``.
+    fresh_s : float [s]
+        The decay starts this long after the broadcast (the frame period h): a state
+        heard at the next frame is taken as sent, so periodic broadcasting is unchanged.
 
     Returns
     -------
     (x̄, v̄) : (2,), (2,)
-        ``(x̄_k, v̄_k)`` without ``ū`` (the paper's zero-order hold); with it the
-        double integrator of eq. (8) run forward, ``(x̄_k + v̄_k τ + ½ ū_k τ², v̄_k + ū_k τ)``
-        with τ at most ``horizon``.
+        Without ``ū``: ``(x̄_k, v̄_k)`` (the paper's zero-order hold), or with
+        ``decay_s = T > 0`` the robot's return to its reference, ``(x̄_k + v̄_k T (1 -
+        e^(-s/T)), v̄_k e^(-s/T))`` with ``s = τ - fresh_s`` (nothing before ``s > 0``).
+        With ``ū``: the double integrator of eq. (8) run forward, ``(x̄_k + v̄_k τ + ½ ū_k
+        τ², v̄_k + ū_k τ)`` with τ at most ``horizon``.
 
     Notes
     -----
@@ -368,11 +383,24 @@ def hold(
     state-feedback approach to event-based control", Automatica 46(1):211-215, 2010, with
     the sender's trigger measuring its hold error against the same model
     (docs/design.md, "Manoeuvres").
+
+    The decaying hold is a second labelled addition, a model-based hold of the same kind
+    for a robot that tracks its reference: its velocity deviation v̄ is the formation
+    loop's transient, which the loop of eq. (11) returns to 0 (``s² + g k2 s + g k1``,
+    g = Σ_j a_ij + c_i0 = 1.5-1.75: time constants 0.4-0.5 s and 1.3-1.4 s with the
+    default gains), so ``v̄_k e^(-s/T)``, and the position its integral, predict it better
+    than ``v̄_k`` held for seconds. The sender's
+    guarded trigger measures its hold error against the same hold (docs/design.md,
+    "The decaying hold").
     """
     xk = np.asarray(x, dtype=np.float64)
     vk = np.asarray(v, dtype=np.float64)
     if u is None:
-        return xk, vk
+        age = float(tau) - fresh_s
+        if decay_s <= 0.0 or age <= TIME_EPS_S:
+            return xk, vk
+        e = math.exp(-age / decay_s)
+        return xk + vk * (decay_s * (1.0 - e)), vk * e
     tau = min(max(float(tau), 0.0), horizon)
     uk = np.asarray(u, dtype=np.float64)
     return xk + vk * tau + 0.5 * uk * tau * tau, vk + uk * tau
@@ -381,7 +409,7 @@ def hold(
 class _Guarded(_Base):
     """Shared by GuardedTrigger and DynamicTrigger: parameters, thresholds, hold errors."""
 
-    def __init__(self, spec: TriggerSpec) -> None:
+    def __init__(self, spec: TriggerSpec, period_s: float, decay_s: float) -> None:
         super().__init__()
         self.alpha = spec.alpha
         self.beta = spec.beta
@@ -390,6 +418,8 @@ class _Guarded(_Base):
         self.heartbeat_s = spec.heartbeat_s
         self.min_interval_s = spec.min_interval_s
         self.hold_horizon_s = spec.hold_horizon_s
+        self.hold_decay_s = _nonneg(decay_s, "decay_s", "s")
+        self.period_s = _nonneg(period_s, "period_s", "s")
 
     def _deadbands(self, inp: TriggerInput, last: TriggerInput) -> tuple[float, float]:
         """The dead-bands ``(d σ_x, d σ_v)`` [m, m/s] of this frame, ``t_k`` = ``last``.
@@ -426,9 +456,18 @@ class _Guarded(_Base):
         """``(‖x̄_i(t) - x̂_i(t)‖, ‖v̄_i(t) - v̂_i(t)‖)``, (x̂, v̂) what the neighbours hold.
 
         The held state is :func:`hold` of the last broadcast: ``x̄_i(t_k)``, ``v̄_i(t_k)``
-        (zero-order), or their second-order hold when ``ū`` was announced with them.
+        (zero-order), their decaying hold (``trigger.hold = "decay"``), or their
+        second-order hold when ``ū`` was announced with them.
         """
-        x, v = hold(last.state_x, last.state_v, last.state_u, inp.t - last.t, self.hold_horizon_s)
+        x, v = hold(
+            last.state_x,
+            last.state_v,
+            last.state_u,
+            inp.t - last.t,
+            self.hold_horizon_s,
+            self.hold_decay_s,
+            self.period_s,
+        )
         return _norm(inp.state_x - x), _norm(inp.state_v - v)
 
 
@@ -680,7 +719,8 @@ class GuardedTrigger(_Guarded):
     * otherwise ``"heartbeat"`` if ``s >= heartbeat_s``.
 
     A broadcast that announced a manoeuvre acceleration (``TriggerInput.state_u``) is
-    held to second order (:func:`hold`): ``x̄_i(t_k)``, ``v̄_i(t_k)`` above then stand
+    held to second order, and with ``trigger.hold = "decay"`` any other one decays
+    towards the reference (:func:`hold`): ``x̄_i(t_k)``, ``v̄_i(t_k)`` above then stand
     for what the neighbours hold at t, not for the values sent.
 
     Time comparisons allow :data:`TIME_EPS_S` of slack. Called once per frame, so two
@@ -701,6 +741,11 @@ class GuardedTrigger(_Guarded):
         ``heartbeat_s``: maximum silence, which lets neighbours tell a quiet robot from a
         dead one and bounds the age of what they hold; ``min_interval_s``: minimum time
         between two broadcasts.
+    period_s : float [s]
+        The frame period h, after which the decaying hold starts (:func:`hold`).
+    decay_s : float [s]
+        T of the decaying hold this robot's broadcasts are held with (:func:`hold_decay`;
+        0: zero-order).
 
     Notes
     -----
@@ -784,6 +829,8 @@ class DynamicTrigger(_Guarded):
         ``1/λ`` seconds); ``dynamic_theta``: the weight ``θ`` of the instantaneous
         condition [s]. ``θ → ∞`` gives back the static (guarded) rule; small θ lets η
         absorb longer or larger threshold violations.
+    period_s, decay_s : float [s]
+        As for :class:`GuardedTrigger`: the frame period and the decaying hold's T.
     eta0 : float
         Initial ``η_x = η_v >= 0`` [m², m²/s²] (a state, not a setting: 0 at the start).
 
@@ -803,8 +850,10 @@ class DynamicTrigger(_Guarded):
 
     _reasons = ("first", "threshold", "heartbeat")
 
-    def __init__(self, spec: TriggerSpec, eta0: float = 0.0) -> None:
-        super().__init__(spec)
+    def __init__(
+        self, spec: TriggerSpec, period_s: float, decay_s: float, eta0: float = 0.0
+    ) -> None:
+        super().__init__(spec, period_s, decay_s)
         self.dynamic_lambda = spec.dynamic_lambda
         self.dynamic_theta = spec.dynamic_theta
         e0 = _nonneg(eta0, "eta0", "m²")
@@ -945,7 +994,27 @@ def deadband_per_sigma(spec: TriggerSpec) -> float:
     return d if spec.deadband_sigma == "estimate" else d * math.sqrt(2.0)
 
 
-def make_trigger(spec: TriggerSpec) -> Trigger:
+def hold_decay(spec: TriggerSpec, robot: int) -> float:
+    """The time constant T [s] robot ``robot``'s broadcasts are held with (:func:`hold`).
+
+    Returns
+    -------
+    float
+        ``spec.hold_decay_s`` for a follower with ``spec.hold = "decay"``; 0 (zero-order
+        without ū) otherwise and for the leader, robot 0.
+
+    Notes
+    -----
+    The decaying hold models a follower's velocity deviation as the formation loop of
+    eq. (11) of the paper returning it to its slot. The leader is not in that loop: it
+    tracks its path, and its deviation is mostly estimation noise, which the followers
+    soft-threshold (``Brain._shrunk``); decaying its hold as well cost accuracy (`circle`,
+    10 robots, seeds 1-8: mean follower RMSE 0.0628 m against 0.0545 m).
+    """
+    return spec.hold_decay_s if spec.hold == "decay" and robot != 0 else 0.0
+
+
+def make_trigger(spec: TriggerSpec, period_s: float, decay_s: float) -> Trigger:
     """Build the trigger of ``spec.rule``.
 
     Parameters
@@ -954,6 +1023,13 @@ def make_trigger(spec: TriggerSpec) -> Trigger:
         The rule and its parameters, validated at load (``protocol.scenario``: bounds,
         ``min_interval_s <= heartbeat_s``, α, β > 0 for "paper"); parameters the rule does
         not use are ignored, so one record can build any rule.
+    period_s : float [s]
+        The frame period h: the decaying hold starts one frame after a broadcast
+        (:func:`hold`'s ``fresh_s``).
+    decay_s : float [s]
+        The decaying hold's T for this robot's broadcasts (:func:`hold_decay`; 0: none).
+        The guarded and dynamic rules measure their hold errors against that hold; the
+        others do not use it.
 
     Returns
     -------
@@ -969,8 +1045,8 @@ def make_trigger(spec: TriggerSpec) -> Trigger:
     rules: dict[str, Callable[[TriggerSpec], Trigger]] = {
         "paper": PaperTrigger,
         "eq14": Eq14Trigger,
-        "guarded": GuardedTrigger,
-        "dynamic": DynamicTrigger,
+        "guarded": lambda s: GuardedTrigger(s, period_s, decay_s),
+        "dynamic": lambda s: DynamicTrigger(s, period_s, decay_s),
         "periodic": lambda _spec: PeriodicTrigger(),
     }
     return rules[spec.rule](spec)

@@ -334,11 +334,13 @@ class ControlSpec(_Spec, frozen=True):
         Literal["held", "bounded", "reference"],
         about(
             "the followers' v̄_j in the laws' velocity terms (eq. (11)'s δ_iv, l-l's damping), "
-            "unless j announced a manoeuvre ū_j or the leader does: held (the default): the "
-            "last broadcast v̄_j (the paper's zero-order hold); bounded: that v̄_j cut to at "
+            "unless j announced a manoeuvre ū_j or the leader does: held (the default): v̄_j as "
+            "`trigger.hold` holds it (decaying by default; the paper's zero-order hold with "
+            "zero or manoeuvre); bounded: that v̄_j cut to at "
             "most j's dead-band / its age, the most a silent neighbour can have moved (fresh "
-            "ones, and periodic runs, unchanged; with 10 and 20 robots closer to periodic "
-            "accuracy, docs/performance.md); reference: 0, the neighbour at its reference "
+            "ones, and periodic runs, unchanged; with a zero-order hold and 10 or 20 robots "
+            "closer to periodic accuracy, docs/performance.md); reference: 0, the neighbour at "
+            "its reference "
             "velocity. The tracks predict with the held v̄_j either way "
             "(`agents/brain.py: Brain._law_v_bar`)"
         ),
@@ -414,14 +416,14 @@ class TriggerSpec(_Spec, frozen=True):
     deadband_sigma: Annotated[
         Literal["auto", "hold", "estimate"],
         about(
-            "guarded and dynamic rules: the σ the dead-band counts in. hold: the σ of the hold "
-            "error, √(σ(t)² + σ(t_k)²), which is the difference of two noisy estimates (a still "
-            "robot crosses 3 of it on ~1 % of frames); estimate: σ(t) of the current estimate "
-            "alone (~10 %); auto: hold in swarms of up to 4 robots, estimate in larger ones, "
-            "where many neighbours' held states add up (measured: docs/paper.md, \"The "
-            'dead-band")'
+            "guarded and dynamic rules: the σ the dead-band counts in. hold (the default): the σ "
+            "of the hold error, √(σ(t)² + σ(t_k)²), which is the difference of two noisy "
+            "estimates (a still robot crosses 3 of it on ~1 % of frames); estimate: σ(t) of the "
+            "current estimate alone (~10 %); auto: hold in swarms of up to 4 robots, estimate in "
+            "larger ones, where with zero-order held velocities (`hold` other than decay) many "
+            'neighbours\' held states added up (measured: docs/paper.md, "The dead-band")'
         ),
-    ] = "auto"
+    ] = "hold"
     heartbeat_s: Annotated[
         Pos, about("maximum silence [s] (finite; a longer one than the run means none)", "s")
     ] = 10.0
@@ -440,15 +442,20 @@ class TriggerSpec(_Spec, frozen=True):
         about("eq14 rule: noise term ε = noise_sigmas × σ of δ (propagated from the estimates' σ)"),
     ] = 3.0
     hold: Annotated[
-        Literal["zero", "manoeuvre"],
+        Literal["zero", "manoeuvre", "decay"],
         about(
             "zero: every broadcast is held zero-order (the paper's); manoeuvre: the leader in "
             "behaviour-based avoidance, and followers in behaviour-based mode while it is, "
             "also send their acceleration ū, neighbours hold their state to second order, "
             "followers feed the leader's ū forward, and the sender's trigger measures its hold "
-            'error against that hold with the dead-band alone (docs/design.md, "Manoeuvres")'
+            'error against that hold with the dead-band alone (docs/design.md, "Manoeuvres"); '
+            "decay (the default): manoeuvre, and every other broadcast of a follower is held as "
+            "its return to its slot, v̄_k e^(-s/T) and x̄_k + v̄_k T (1 - e^(-s/T)), T = "
+            "`hold_decay_s`, s the time since the broadcast less one frame (periodic runs "
+            "unchanged), the tracks and the sender's trigger on the same hold (docs/design.md, "
+            '"The decaying hold")'
         ),
-    ] = "manoeuvre"
+    ] = "decay"
     hold_horizon_s: Annotated[
         Pos,
         about(
@@ -459,6 +466,15 @@ class TriggerSpec(_Spec, frozen=True):
             "s",
         ),
     ] = 3.0
+    hold_decay_s: Annotated[
+        Pos,
+        about(
+            "decay hold: the time constant T [s] of a held velocity's return to the reference, "
+            "between the formation loop's closed-loop time constants (0.4-0.5 s and 1.3-1.4 s "
+            "with the default gains; docs/performance.md measures 0.5-2 s)",
+            "s",
+        ),
+    ] = 1.0
 
     def __post_init__(self) -> None:
         _check_finite(self)

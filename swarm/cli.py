@@ -213,11 +213,13 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
     )
     run.add_argument(
         "--hold",
-        choices=["manoeuvre", "zero"],
-        help="overrides the scenario's trigger.hold: manoeuvre (default) = while the "
-        "leader avoids an obstacle, it and the followers going with it also broadcast their "
-        "acceleration, neighbours hold their state to second order and followers feed the "
-        "leader's forward; zero = every broadcast held zero-order, as the paper does",
+        choices=["manoeuvre", "decay", "zero"],
+        help="overrides the scenario's trigger.hold: decay (default) = manoeuvre, and every "
+        "other broadcast of a follower held as its return to its slot (its velocity decaying "
+        "with trigger.hold_decay_s, 1 s); manoeuvre = while the leader avoids an obstacle, it "
+        "and the followers going with it also broadcast their acceleration, neighbours hold "
+        "their state to second order and followers feed the leader's forward, every other "
+        "broadcast held zero-order; zero = every broadcast held zero-order, as the paper does",
     )
     _add_setting_flag(run, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
     _add_setting_flag(run, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control")

@@ -8,6 +8,7 @@ import ast
 import copy
 import importlib
 import inspect
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -297,6 +298,7 @@ def test_neighbour_velocity_in_the_law_eq_11(loop: Any, scen: Any, setting: str)
         control={"follower_law": "consensus", "neighbour_velocity": setting},
         supervisor={"composite": False},
         localisation={"followers": "relative"},
+        trigger={"hold": "manoeuvre"},  # zero-order without ū (the decaying hold: below)
     )
     lp = loop(sc, seed=1)
     lp.run(5.0)
@@ -325,3 +327,45 @@ def test_neighbour_velocity_in_the_law_eq_11(loop: Any, scen: Any, setting: str)
         # Left: k2 a_12 times the bound, and the track's prediction with v̄_2 (0.03 m over
         # the frame) through δ_ix.
         assert du < 0.05
+
+
+def test_the_decaying_hold_drives_the_law_and_the_track_alike(loop: Any, scen: Any) -> None:
+    """``trigger.hold = "decay"``: a follower neighbour's 2 s old v̄_j reaches eq. (11)'s
+    δ_iv and its track's prediction as ``v̄_j e^(-(2 - h)/T)``, x̄_j as its integral;
+    "manoeuvre", and the leader's broadcast either way, pass v̄_j on as sent."""
+    sc = scen(
+        supervisor={"composite": False},
+        localisation={"followers": "relative"},
+        trigger={"hold": "decay", "hold_decay_s": 0.8},
+    )
+    lp = loop(sc, seed=1)
+    lp.run(5.0)
+    frame = lp.frame(1)
+    st = lp.brains[1].held_state(2, frame.frame)
+    assert st is not None and st.u_bar is None
+    age, t_c = 2.0, sc.trigger.hold_decay_s
+    old = msgspec.structs.replace(
+        st, seq=st.seq + 1, t=frame.t - age, v_bar=(st.v_bar[0] + 0.3, st.v_bar[1])
+    )
+    brain = copy.deepcopy(lp.brains[1])
+    brain.receive(old)
+    assert brain.step(frame) is not None
+    e = math.exp(-(age - sc.period_s) / t_c)
+    want_v = np.multiply(old.v_bar, e)
+    np.testing.assert_allclose(brain._held(old)[1], want_v, rtol=1e-12)
+    np.testing.assert_allclose(brain._track_v_bar(old), want_v, rtol=1e-12)
+    np.testing.assert_allclose(
+        brain._held(old)[0], np.add(old.x_bar, np.multiply(old.v_bar, t_c * (1 - e))), rtol=1e-12
+    )
+    peer = next(p for p in brain._topology(frame).neighbours if p.robot == 2)
+    np.testing.assert_allclose(peer.v_bar, want_v, rtol=1e-12)
+    zoh = Brain(sc.with_overrides(trigger={"hold": "manoeuvre"}), 1)
+    zoh._t = brain._t
+    np.testing.assert_array_equal(zoh._held(old)[1], old.v_bar)
+    assert zoh._track_v_bar(old) == old.v_bar
+    # The leader's broadcasts stay zero-order (it tracks its path, outside the loop).
+    lead = lp.brains[1].held_state(0, frame.frame)
+    assert lead is not None and lead.u_bar is None
+    lead = msgspec.structs.replace(lead, seq=lead.seq + 1, t=frame.t - age)
+    np.testing.assert_array_equal(brain._held(lead)[1], lead.v_bar)
+    assert brain.trigger.hold_decay_s == t_c and lp.brains[0].trigger.hold_decay_s == 0.0

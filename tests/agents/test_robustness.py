@@ -248,7 +248,7 @@ def test_every_valid_trigger_spec_builds_its_rule(rule: str, cls: type) -> None:
     sc = load_scenario("circle").with_overrides(
         trigger={"rule": rule, "heartbeat_s": 2.0, "min_interval_s": 2.0}
     )
-    assert type(make_trigger(sc.trigger)) is cls
+    assert type(make_trigger(sc.trigger, 0.1, 0.0)) is cls
     assert type(Brain(sc, 1).trigger) is cls
 
 
@@ -260,7 +260,7 @@ def test_make_trigger_builds_only_the_rule_asked_for(monkeypatch: pytest.MonkeyP
 
     for cls in (GuardedTrigger, DynamicTrigger, PaperTrigger):
         monkeypatch.setattr(cls, "__init__", boom)
-    make_trigger(TriggerSpec(rule="periodic"))
+    make_trigger(TriggerSpec(rule="periodic"), 0.1, 0.0)
 
 
 def test_mode_switches_skip_the_minimum_interval_documented() -> None:

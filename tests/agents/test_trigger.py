@@ -27,6 +27,7 @@ from agents.trigger import (
     TriggerInput,
     delta_sigma,
     hold,
+    hold_decay,
     make_trigger,
     resolve_deadband,
 )
@@ -119,7 +120,7 @@ def test_guarded_on_noise_is_sparse_bounded_and_heartbeats(seed: int) -> None:
     signal = noisy_signal(seed)
     paper = PaperTrigger(TriggerSpec(alpha=0.2, beta=0.2))
     guarded = GuardedTrigger(
-        TriggerSpec(alpha=0.2, beta=0.2, deadband_sigmas=3.0, heartbeat_s=10.0)
+        TriggerSpec(alpha=0.2, beta=0.2, deadband_sigmas=3.0, heartbeat_s=10.0), H, 0.0
     )
     fired_p = run(paper, signal)
     fired_g = run(guarded, signal)
@@ -144,7 +145,7 @@ def test_guarded_with_strong_deadband_only_heartbeats_on_exact_frames() -> None:
     # Time accumulated by repeated addition drifts (100 * 0.1 != 10.0): the epsilon in the
     # comparison must still catch the heartbeat on the 100th frame, not the 101st.
     rng = np.random.default_rng(5)
-    g = GuardedTrigger(TriggerSpec(deadband_sigmas=50.0, heartbeat_s=10.0))
+    g = GuardedTrigger(TriggerSpec(deadband_sigmas=50.0, heartbeat_s=10.0), H, 0.0)
     t = 0.0
     fired: list[tuple[float, str]] = []
     for k in range(3001):
@@ -163,7 +164,7 @@ def test_guarded_with_strong_deadband_only_heartbeats_on_exact_frames() -> None:
 def test_guarded_min_interval(min_interval: float) -> None:
     signal = noisy_signal(9, n=2000)
     g = GuardedTrigger(
-        TriggerSpec(deadband_sigmas=0.0, alpha=0.0, beta=0.0, min_interval_s=min_interval)
+        TriggerSpec(deadband_sigmas=0.0, alpha=0.0, beta=0.0, min_interval_s=min_interval), H, 0.0
     )
     fired = run(g, signal)
     assert gaps(fired).min() >= min_interval - 1e-9
@@ -172,7 +173,7 @@ def test_guarded_min_interval(min_interval: float) -> None:
 
 
 def test_guarded_without_heartbeat_can_stay_silent() -> None:
-    g = GuardedTrigger(TriggerSpec(heartbeat_s=NEVER))
+    g = GuardedTrigger(TriggerSpec(heartbeat_s=NEVER), H, 0.0)
     fired = run(g, [inp(k * H) for k in range(1000)])
     assert fired == [(0.0, "first")]
 
@@ -189,7 +190,7 @@ def test_step_change_fires_guarded_at_that_frame(seed: int) -> None:
         direction /= np.linalg.norm(direction)
         for min_interval in (0.0, H):
             signal = noisy_signal(seed, n=k_jump + 5, step_at=k_jump, step=10 * SIGMA_X * direction)
-            g = GuardedTrigger(TriggerSpec(min_interval_s=min_interval))
+            g = GuardedTrigger(TriggerSpec(min_interval_s=min_interval), H, 0.0)
             for i in signal[:k_jump]:
                 g.decide(i)
             f = g.decide(signal[k_jump])
@@ -200,7 +201,7 @@ def test_step_change_fires_guarded_at_that_frame(seed: int) -> None:
 def test_velocity_step_fires_guarded_and_dynamic() -> None:
     k = 700
     signal = noisy_signal(4, n=k + 1, step_at=k, step_v=(10 * SIGMA_V, 0.0))
-    for trig in (GuardedTrigger(TriggerSpec()), DynamicTrigger(TriggerSpec())):
+    for trig in (GuardedTrigger(TriggerSpec(), H, 0.0), DynamicTrigger(TriggerSpec(), H, 0.0)):
         fired = run(trig, signal)
         assert fired[-1] == (signal[k].t, "threshold")
 
@@ -209,7 +210,7 @@ def test_velocity_step_fires_guarded_and_dynamic() -> None:
 def test_step_change_fires_dynamic_at_that_frame(seed: int) -> None:
     k_jump = 1234 + 17 * seed
     signal = noisy_signal(seed, n=k_jump + 1, step_at=k_jump, step=(0.0, -10 * SIGMA_X))
-    d = DynamicTrigger(TriggerSpec())
+    d = DynamicTrigger(TriggerSpec(), H, 0.0)
     fired = run(d, signal)
     assert fired[-1] == (signal[k_jump].t, "threshold")
 
@@ -360,7 +361,7 @@ def test_eq14_fires_when_a_neighbour_broadcast_moves_delta() -> None:
     """As in the paper, e_ix moves with a neighbour's broadcast; the guarded rule does not."""
     e, g = (
         Eq14Trigger(TriggerSpec(noise_sigmas=3.0)),
-        GuardedTrigger(TriggerSpec(deadband_sigmas=3.0)),
+        GuardedTrigger(TriggerSpec(deadband_sigmas=3.0), H, 0.0),
     )
     first = inp(0.0, dx=(0.05, 0.0), sx=0.01, sdx=0.015)
     moved = inp(0.1, dx=(0.15, 0.0), sx=0.01, sdx=0.015)  # own x̄ unchanged, δ by 0.1
@@ -422,14 +423,16 @@ def test_make_trigger_builds_eq14_with_its_own_noise_factor() -> None:
     spec = TriggerSpec(
         rule="eq14", alpha=0.3, noise_sigmas=2.5, deadband_sigmas=9.0, heartbeat_s=4.0
     )
-    e = make_trigger(spec)
+    e = make_trigger(spec, H, 0.0)
     assert isinstance(e, Eq14Trigger)
     assert (e.alpha, e.noise_sigmas, e.heartbeat_s) == (0.3, 2.5, 4.0)
 
 
 def test_guarded_hold_deadband_counts_in_the_hold_errors_sigma() -> None:
     """deadband_sigma = "hold": d √(σ(t)² + σ(t_k)²), σ(t_k) from the broadcast frame."""
-    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    g = GuardedTrigger(
+        TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0), H, 0.0
+    )
     assert g.decide(inp(0.0, dx=(0.2, 0.0), sx=0.05, sv=0.01)) == Firing("first")
     m = g.margins(inp(0.1, dx=(0.2, 0.0), sx=0.05, sv=0.01))
     assert m == pytest.approx(
@@ -440,8 +443,8 @@ def test_guarded_hold_deadband_counts_in_the_hold_errors_sigma() -> None:
 
 
 def test_auto_deadband_is_hold_in_small_swarms_and_estimate_in_larger_ones() -> None:
-    spec = TriggerSpec()
-    assert spec.deadband_sigma == "auto"
+    assert TriggerSpec().deadband_sigma == "hold"  # the default: with the decaying hold
+    spec = TriggerSpec(deadband_sigma="auto")
     assert resolve_deadband(spec, 4).deadband_sigma == "hold"
     assert resolve_deadband(spec, 5).deadband_sigma == "estimate"
     fixed = TriggerSpec(deadband_sigma="hold")
@@ -459,7 +462,9 @@ def test_guarded_false_alarm_rate_on_independent_noise(band: str, exponent: floa
     n, s, d = 30_000, 0.02, 2.0
     x = rng.normal(0.0, s, (n, 2))
     g = GuardedTrigger(
-        TriggerSpec(alpha=0.0, beta=0.0, deadband_sigmas=d, deadband_sigma=band, heartbeat_s=NEVER)
+        TriggerSpec(alpha=0.0, beta=0.0, deadband_sigmas=d, deadband_sigma=band, heartbeat_s=NEVER),
+        H,
+        0.0,
     )
     fired = run(g, (inp(k * H, x=x[k], sx=s, sv=1.0) for k in range(n)))
     rate = (len(fired) - 1) / (n - 1)
@@ -473,7 +478,9 @@ def test_guarded_threshold_exact_values() -> None:
     g = GuardedTrigger(
         TriggerSpec(
             alpha=0.5, beta=0.5, deadband_sigmas=2.0, deadband_sigma="estimate", heartbeat_s=10.0
-        )
+        ),
+        H,
+        0.0,
     )
     assert g.decide(inp(0.0, dx=(0.2, 0.0), x=(1.0, 1.0), sx=0.05, sv=0.01)) == Firing("first")
     # threshold_x = 0.5 * 0.2 + 2 * 0.05 = 0.2; threshold_v = 0 + 2 * 0.01 = 0.02
@@ -493,7 +500,9 @@ def test_guarded_threshold_exact_values() -> None:
 
 
 def test_guarded_threshold_takes_precedence_over_heartbeat_and_min_interval_blocks_both() -> None:
-    g = GuardedTrigger(TriggerSpec(deadband_sigmas=1.0, heartbeat_s=1.0, min_interval_s=0.5))
+    g = GuardedTrigger(
+        TriggerSpec(deadband_sigmas=1.0, heartbeat_s=1.0, min_interval_s=0.5), H, 0.0
+    )
     g.decide(inp(0.0, sx=0.1))
     assert g.decide(inp(0.3, x=(5.0, 0.0), sx=0.1)) is None  # too soon
     assert g.decide(inp(0.5, x=(5.0, 0.0), sx=0.1)) == Firing("threshold")
@@ -534,27 +543,75 @@ def test_a_manoeuvre_followed_as_announced_stays_silent_and_a_change_fires(rule:
             t, vec(0.3, 0), vec(0.2, 0), 0.5 * accel * t * t, accel * t, 0.01, 0.01, state_u=u
         )
 
-    trig = make_trigger(spec)
+    trig = make_trigger(spec, H, 0.0)
     fired = run(trig, [state(k * H, u) for k in range(50)])
     assert fired == [(0.0, "first")]
-    plain = make_trigger(spec)
+    plain = make_trigger(spec, H, 0.0)
     zoh = [
         TriggerInput(k * H, vec(0.3, 0), vec(0.2, 0), 0.5 * u * (k * H) ** 2, u * k * H, 0.01, 0.01)
         for k in range(50)
     ]
     assert len(run(plain, zoh)) > 5
-    trig2 = make_trigger(spec)
+    trig2 = make_trigger(spec, H, 0.0)
     swerve = [state(k * H, u if k < 20 else vec(0.2, 0.3)) for k in range(50)]
     assert any(t > 2.0 and r == "threshold" for t, r in run(trig2, swerve))
-    short = make_trigger(TriggerSpec(rule=rule, deadband_sigmas=3.0, hold_horizon_s=2.0))
+    short = make_trigger(TriggerSpec(rule=rule, deadband_sigmas=3.0, hold_horizon_s=2.0), H, 0.0)
     fired = run(short, [state(k * H, u) for k in range(50)])
     assert fired[0] == (0.0, "first") and 2.0 < fired[1][0] < 3.0  # the hold ended at 2 s
+
+
+# --------------------------------------------------------------------------- decaying hold
+
+
+def test_the_decaying_hold_returns_the_velocity_to_the_reference_one_frame_after_sending() -> None:
+    """hold = "decay": v̄_k e^(-s/T), x̄_k + v̄_k T (1 - e^(-s/T)), s = τ - h; as sent at
+    the next frame (s <= 0), and the position it settles at is x̄_k + v̄_k T."""
+    x, v = hold((1.0, 2.0), (0.5, -0.5), None, H, 5.0, decay_s=1.0, fresh_s=H)
+    np.testing.assert_array_equal(x, [1.0, 2.0])
+    np.testing.assert_array_equal(v, [0.5, -0.5])
+    x, v = hold((1.0, 2.0), (0.5, -0.5), None, 1.0 + H, 5.0, decay_s=1.0, fresh_s=H)
+    e = math.exp(-1.0)
+    np.testing.assert_allclose(v, [0.5 * e, -0.5 * e], rtol=1e-12)
+    np.testing.assert_allclose(x, [1.0 + 0.5 * (1 - e), 2.0 - 0.5 * (1 - e)], rtol=1e-12)
+    # No horizon: the decaying hold is bounded by itself (x̄_k + v̄_k T), unlike ū's.
+    x, v = hold((1.0, 2.0), (0.5, -0.5), None, 600.0, 2.0, decay_s=1.0, fresh_s=H)
+    np.testing.assert_allclose(x, [1.5, 1.5], rtol=1e-12)
+    np.testing.assert_allclose(v, [0.0, 0.0], atol=1e-200)
+    # An announced ū keeps the second-order hold whatever the decay.
+    assert hold((1.0, 2.0), (0.5, 0.0), (0.2, 0.0), 2.0, 5.0, decay_s=1.0)[0].tolist() == [
+        pytest.approx(2.4),
+        2.0,
+    ]
+    # Followers only: the leader tracks its path, outside the formation loop.
+    assert hold_decay(TriggerSpec(hold="decay", hold_decay_s=0.7), robot=2) == 0.7
+    assert hold_decay(TriggerSpec(hold="decay", hold_decay_s=0.7), robot=0) == 0.0
+    assert hold_decay(TriggerSpec(hold="manoeuvre", hold_decay_s=0.7), robot=2) == 0.0
+
+
+@pytest.mark.parametrize("rule", ["guarded", "dynamic"])
+def test_a_transient_that_decays_as_held_stays_silent_and_zero_order_fires(rule: str) -> None:
+    """A robot whose velocity deviation dies out with the hold's T, after one broadcast:
+    its neighbours' decaying hold is exact, so its trigger stays silent; held zero-order
+    the same motion fires."""
+    v0, t_c = vec(0.3, -0.2), 1.0
+
+    def state(t: float) -> TriggerInput:
+        s = max(t - H, 0.0)  # the motion as the hold models it, from one frame on
+        e = math.exp(-s / t_c)
+        return TriggerInput(t, vec(0.0, 0), vec(0.0, 0), v0 * t_c * (1 - e), v0 * e, 0.01, 0.01)
+
+    frames = [state(k * H) for k in range(100)]
+    spec = TriggerSpec(rule=rule, deadband_sigmas=3.0, heartbeat_s=NEVER)
+    assert run(make_trigger(spec, period_s=H, decay_s=t_c), frames) == [(0.0, "first")]
+    assert len(run(make_trigger(spec, period_s=H, decay_s=0.0), frames)) > 3
 
 
 def test_while_announcing_a_manoeuvre_the_threshold_is_the_deadband_alone() -> None:
     """The relative terms α‖δ(t_k)‖, β‖δ(t_k)‖ measure the robot's own error; while it
     manoeuvres on purpose (ū announced) its neighbours need its state to the dead-band."""
-    g = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    g = GuardedTrigger(
+        TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0), H, 0.0
+    )
     first = TriggerInput(
         0.0, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01, state_u=vec(0.0, 0.0)
     )
@@ -562,7 +619,9 @@ def test_while_announcing_a_manoeuvre_the_threshold_is_the_deadband_alone() -> N
     still = TriggerInput(0.1, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01)
     band = 2.0 * math.sqrt(2.0)  # 2 σ of the hold error: σ(t) = σ(t_k)
     assert g.margins(still) == pytest.approx((-0.05 * band, -0.01 * band))  # no 0.5 + 0.2
-    g2 = GuardedTrigger(TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0))
+    g2 = GuardedTrigger(
+        TriggerSpec(alpha=0.5, beta=0.5, deadband_sigmas=2.0, heartbeat_s=10.0), H, 0.0
+    )
     g2.decide(TriggerInput(0.0, vec(1.0, 0), vec(0.4, 0), vec(0, 0), vec(0, 0), 0.05, 0.01))
     assert g2.margins(still) == pytest.approx((-0.5 - 0.05 * band, -0.2 - 0.01 * band))
 
@@ -581,8 +640,8 @@ def test_trigger_input_checks_state_u() -> None:
 def test_dynamic_on_noise(seed: int) -> None:
     signal = noisy_signal(seed)
     paper = PaperTrigger(TriggerSpec(alpha=0.2, beta=0.2))
-    guarded = GuardedTrigger(TriggerSpec(alpha=0.2, beta=0.2))
-    dynamic = DynamicTrigger(TriggerSpec(alpha=0.2, beta=0.2))
+    guarded = GuardedTrigger(TriggerSpec(alpha=0.2, beta=0.2), H, 0.0)
+    dynamic = DynamicTrigger(TriggerSpec(alpha=0.2, beta=0.2), H, 0.0)
     fired_p = run(paper, signal)
     fired_g = run(guarded, signal)
 
@@ -617,8 +676,8 @@ def test_dynamic_on_noise(seed: int) -> None:
 
 def test_dynamic_with_huge_theta_is_the_guarded_rule() -> None:
     signal = noisy_signal(8, n=3000)
-    fired_g = run(GuardedTrigger(TriggerSpec()), signal)
-    fired_d = run(DynamicTrigger(TriggerSpec(dynamic_theta=1e12)), signal)
+    fired_g = run(GuardedTrigger(TriggerSpec(), H, 0.0), signal)
+    fired_d = run(DynamicTrigger(TriggerSpec(dynamic_theta=1e12), H, 0.0), signal)
     assert fired_d == fired_g
 
 
@@ -626,7 +685,10 @@ def test_dynamic_eta_stays_nonnegative_with_coarse_steps() -> None:
     # h (λ + 1/θ) = 0.5 * (10 + 10) = 10 > 1: the Euler step overshoots and is projected.
     rng = np.random.default_rng(1)
     d = DynamicTrigger(
-        TriggerSpec(dynamic_lambda=10.0, dynamic_theta=0.1, deadband_sigmas=1.0), eta0=1.0
+        TriggerSpec(dynamic_lambda=10.0, dynamic_theta=0.1, deadband_sigmas=1.0),
+        eta0=1.0,
+        period_s=H,
+        decay_s=0.0,
     )
     for k in range(2000):
         x = rng.normal(0.0, SIGMA_X, 2)
@@ -644,8 +706,8 @@ def test_dynamic_budget_absorbs_a_marginal_crossing() -> None:
         "deadband_sigma": "estimate",
         "heartbeat_s": NEVER,
     }
-    d = DynamicTrigger(TriggerSpec(**kw, dynamic_lambda=0.1, dynamic_theta=1.0))
-    g = GuardedTrigger(TriggerSpec(**kw))
+    d = DynamicTrigger(TriggerSpec(**kw, dynamic_lambda=0.1, dynamic_theta=1.0), H, 0.0)
+    g = GuardedTrigger(TriggerSpec(**kw), H, 0.0)
     seq = [inp(k * H, sx=0.1, sv=0.1) for k in range(100)]
     seq.append(inp(100 * H, x=(0.11, 0.0), sx=0.1, sv=0.1))
     fired_d = run(d, seq)
@@ -677,7 +739,7 @@ def test_periodic_fires_every_frame() -> None:
 
 @pytest.mark.parametrize("rule", RULES)
 def test_make_trigger_builds_every_rule(rule: str) -> None:
-    trig = make_trigger(TriggerSpec(rule=rule))
+    trig = make_trigger(TriggerSpec(rule=rule), H, 0.0)
     assert trig.decide(inp(0.0)) == Firing("first")
     assert trig.counts["first"] == 1
     expected = {
@@ -694,16 +756,18 @@ def test_make_trigger_passes_parameters() -> None:
     g = make_trigger(
         TriggerSpec(
             rule="guarded", alpha=0.3, heartbeat_s=4.0, deadband_sigmas=1.5, min_interval_s=1
-        )
+        ),
+        H,
+        0.0,
     )
     assert isinstance(g, GuardedTrigger)
     assert (g.alpha, g.heartbeat_s, g.deadband_sigmas, g.min_interval_s) == (0.3, 4.0, 1.5, 1.0)
-    d = make_trigger(TriggerSpec(rule="dynamic", dynamic_lambda=2.0, dynamic_theta=0.5))
+    d = make_trigger(TriggerSpec(rule="dynamic", dynamic_lambda=2.0, dynamic_theta=0.5), H, 0.0)
     assert isinstance(d, DynamicTrigger)
     assert (d.dynamic_lambda, d.dynamic_theta, d.eta) == (2.0, 0.5, (0.0, 0.0))
-    assert DynamicTrigger(TriggerSpec(), eta0=0.1).eta == (0.1, 0.1)
+    assert DynamicTrigger(TriggerSpec(), eta0=0.1, period_s=H, decay_s=0.0).eta == (0.1, 0.1)
     with pytest.raises(ValueError, match="eta0"):
-        DynamicTrigger(TriggerSpec(), eta0=-1.0)
+        DynamicTrigger(TriggerSpec(), eta0=-1.0, period_s=H, decay_s=0.0)
 
 
 @pytest.mark.parametrize(
@@ -743,7 +807,7 @@ def test_trigger_schema_refuses(rule: str, kwargs: dict[str, float], match: str)
     "trig",
     [
         PaperTrigger(TriggerSpec(alpha=0.1, beta=0.1)),
-        GuardedTrigger(TriggerSpec()),
+        GuardedTrigger(TriggerSpec(), H, 0.0),
         PeriodicTrigger(),
     ],
 )
@@ -756,7 +820,7 @@ def test_time_must_increase(trig: Trigger) -> None:
 
 
 def test_state_dimension_must_not_change() -> None:
-    g = GuardedTrigger(TriggerSpec())
+    g = GuardedTrigger(TriggerSpec(), H, 0.0)
     g.decide(inp(0.0))
     three = vec(0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="dimension"):
@@ -796,7 +860,7 @@ def test_trigger_input_copies_and_freezes_arrays() -> None:
     assert i.state_x[0] == 1.0
     with pytest.raises(ValueError):
         i.state_x[0] = 5.0
-    g = GuardedTrigger(TriggerSpec())
+    g = GuardedTrigger(TriggerSpec(), H, 0.0)
     g.decide(i)
     assert g.last is not None and g.last.state_x.tolist() == [1.0, 2.0]
 
@@ -813,7 +877,7 @@ def test_time_eps_is_small() -> None:
 @pytest.mark.parametrize("rule", RULES)
 def test_forced_mode_broadcast_is_a_trigger_instant(rule: str) -> None:
     """eq. (14) + §3: a supervisor switch broadcasts; the hold error restarts from it."""
-    trig = make_trigger(TriggerSpec(rule=rule))
+    trig = make_trigger(TriggerSpec(rule=rule), H, 0.0)
     trig.decide(inp(0.0, x=(0.0, 0.0)))
     moved = inp(0.1, x=(0.001, 0.0), sx=0.01, sv=0.01)
     if trig.decide(moved) is None:

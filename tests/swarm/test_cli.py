@@ -38,9 +38,11 @@ def test_localisation_override() -> None:
 
 
 def test_hold_override() -> None:
-    """docs/design.md, "Manoeuvres": the second-order hold by default, the paper's
-    zero-order hold one flag away; the rule is kept."""
-    assert _resolve("obstacle").trigger.hold == "manoeuvre"
+    """docs/design.md, "Manoeuvres" and "The decaying hold": the decaying and second-order
+    holds by default, the second-order alone and the paper's zero-order hold one flag
+    away; the rule is kept."""
+    assert _resolve("obstacle").trigger.hold == "decay"
+    assert _resolve("obstacle", "--hold", "manoeuvre").trigger.hold == "manoeuvre"
     sc = _resolve("obstacle", "--hold", "zero", "--rule", "eq14")
     assert (sc.trigger.hold, sc.trigger.rule) == ("zero", "eq14")
     assert _resolve("--paper-literal").trigger.hold == "zero"
@@ -50,7 +52,7 @@ def test_hold_override() -> None:
 
 def test_deadband_override() -> None:
     """The dead-band in σ of the hold error by default, in σ of the estimate one flag away."""
-    assert _resolve("circle").trigger.deadband_sigma == "auto"
+    assert _resolve("circle").trigger.deadband_sigma == "hold"
     sc = _resolve("circle", "--deadband", "estimate", "--rule", "dynamic")
     assert (sc.trigger.deadband_sigma, sc.trigger.rule) == ("estimate", "dynamic")
     with pytest.raises(SystemExit):
