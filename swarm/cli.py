@@ -455,6 +455,8 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     _add_setting_flag(
         bench_bw, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control"
     )
+    _add_setting_flag(bench_bw, "--hold", TriggerSpec, "hold", "trigger")
+    _add_setting_flag(bench_bw, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
     _add_transport(bench_bw)
     bench_bw.add_argument(
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
@@ -830,6 +832,11 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario_arg or args.scenario)
     if args.neighbour_velocity is not None:
         scenario = scenario.with_overrides(control={"neighbour_velocity": args.neighbour_velocity})
+    trigger = {
+        k: v for k, v in (("hold", args.hold), ("deadband_sigma", args.deadband)) if v is not None
+    }
+    if trigger:
+        scenario = scenario.with_overrides(trigger=trigger)
     rows = run_bandwidth(
         scenario,
         args.robots,

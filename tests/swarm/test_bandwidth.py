@@ -92,3 +92,27 @@ def test_bench_bandwidth_takes_the_neighbours_velocity_setting_to_every_size(
         assert args.func(args) == 0
     default = load_scenario("circle").control.neighbour_velocity
     assert seen == [default, default, "bounded", "bounded"]
+
+
+def test_bench_bandwidth_takes_the_hold_and_deadband_settings_to_every_size(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`--hold manoeuvre --deadband auto` gives back the zero-order hold's table."""
+    import swarm.bandwidth
+    from swarm.bandwidth import variant
+
+    seen: list[tuple[str, str]] = []
+
+    def fake_run(scenario: Scenario, sizes: list[int], *a: object, **k: object) -> list[object]:
+        for n in sizes:
+            trig = variant(scenario, n, 10.0, "guarded").trigger
+            seen.append((trig.hold, trig.deadband_sigma))
+        return []
+
+    monkeypatch.setattr(swarm.bandwidth, "run_bandwidth", fake_run)
+    monkeypatch.setattr(swarm.bandwidth, "plot", lambda rows, path: path)
+    base = ["bench", "bandwidth", "--robots", "4,40", "--out", str(tmp_path)]
+    for extra in ([], ["--hold", "manoeuvre", "--deadband", "auto"]):
+        args = build_parser().parse_args(base + extra)
+        assert args.func(args) == 0
+    assert seen == [("decay", "hold")] * 2 + [("manoeuvre", "auto")] * 2
