@@ -760,7 +760,7 @@ class Brain:
                 rvx, rvy = self._ref(j).velocity.tolist()
                 svx, svy = self._track_v_bar(st)
                 v_rel = (svx + rvx - vox, svy + rvy - voy)
-                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, frame.t - st.t))
+                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))
         self.fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
         for j in sorted(k for k in ranged if k < sc.robots):
@@ -787,6 +787,23 @@ class Brain:
             self.fixes[j] = fix
             if track.update(fix, frame.heading) and self.relative:
                 self._used.add("robots")
+
+    def _age(self, st: StateBroadcast) -> float:
+        """How stale the velocity a track predicts neighbour ``st.robot`` with is [s].
+
+        Notes
+        -----
+        A follower's: the age of its broadcast (:func:`agents.relative.held_velocity_sigma`
+        grows its σ with it). The leader's track predicts with the reference's velocity,
+        known at every instant, plus the leader's broadcast deviation soft-thresholded
+        (:meth:`_track_v_bar`), which its own trigger keeps within its dead-band of what it
+        sent: that does not go stale with silence, so it counts as one frame old. Grown
+        with the age instead, the leader's track took in its noisy fixes up to six times
+        faster after 10 s of silence, and followers lost a fifth of their accuracy against
+        periodic broadcasting (docs/performance.md, "The leader's track").
+        """
+        age = (st.t if self._t is None else self._t) - st.t
+        return min(age, self.scenario.period_s) if st.robot == 0 else age
 
     def _forget(self, kept: set[int]) -> None:
         """Drop the tracks and fix windows of the robots that left :meth:`_kept`.

@@ -58,7 +58,9 @@ def held_velocity_sigma(sigma: float, age: float) -> float:
     Notes
     -----
     Between trigger instants (eq. (14)) the held v̄_j is a zero-order hold; its error grows
-    with the robot's unannounced acceleration, ``σ + HELD_ACCEL_SIGMA · age``.
+    with the robot's unannounced acceleration, ``σ + HELD_ACCEL_SIGMA · age``. The brain
+    passes the leader's broadcast as one frame old (``Brain._age``): its track predicts it
+    with the reference's velocity.
     """
     return sigma + HELD_ACCEL_SIGMA * max(age, 0.0)
 

@@ -1009,7 +1009,8 @@ def hold_decay(spec: TriggerSpec, robot: int) -> float:
     eq. (11) of the paper returning it to its slot. The leader is not in that loop: it
     tracks its path, and its deviation is mostly estimation noise, which the followers
     soft-threshold (``Brain._shrunk``); decaying its hold as well cost accuracy (`circle`,
-    10 robots, seeds 1-8: mean follower RMSE 0.0628 m against 0.0545 m).
+    10 robots, seeds 1-8, dead-band in the estimate's σ: mean follower RMSE 0.0628 m
+    against 0.0545 m).
     """
     return spec.hold_decay_s if spec.hold == "decay" and robot != 0 else 0.0
 

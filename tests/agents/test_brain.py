@@ -369,3 +369,31 @@ def test_the_decaying_hold_drives_the_law_and_the_track_alike(loop: Any, scen: A
     lead = msgspec.structs.replace(lead, seq=lead.seq + 1, t=frame.t - age)
     np.testing.assert_array_equal(brain._held(lead)[1], lead.v_bar)
     assert brain.trigger.hold_decay_s == t_c and lp.brains[0].trigger.hold_decay_s == 0.0
+
+
+def test_the_leaders_track_does_not_go_stale_with_its_silence(loop: Any, scen: Any) -> None:
+    """Section 2's tracks: a follower neighbour's held velocity goes stale with its
+    broadcast's age, the leader's does not (the track predicts it with the reference's
+    velocity plus its soft-thresholded deviation), so its σ is one frame's."""
+    sc = scen(supervisor={"composite": False}, localisation={"followers": "relative"})
+    lp = loop(sc, seed=1)
+    lp.run(5.0)
+    frame = lp.frame(1)
+    brain = lp.brains[1]
+    lead, peer = brain.held_state(0, frame.frame), brain.held_state(2, frame.frame)
+    assert lead is not None and peer is not None
+    old = 4.0
+    stale_lead = msgspec.structs.replace(lead, t=brain._t - old)
+    stale_peer = msgspec.structs.replace(peer, t=brain._t - old)
+    assert brain._age(stale_lead) == sc.period_s
+    assert brain._age(stale_peer) == pytest.approx(old)
+    # Through the tracks' prediction: the leader's track grows its P as for a fresh
+    # broadcast however old the held one is.
+    fresh_brain, stale_brain = copy.deepcopy(brain), copy.deepcopy(brain)
+    stale_brain.receive(msgspec.structs.replace(stale_lead, seq=lead.seq + 1))
+    nxt = lp.frame(1)
+    fresh_brain._advance(nxt)
+    stale_brain._advance(nxt)
+    fresh_brain._fix_neighbours(nxt)
+    stale_brain._fix_neighbours(nxt)
+    np.testing.assert_allclose(stale_brain.tracks[0].P, fresh_brain.tracks[0].P, rtol=1e-12)
