@@ -798,9 +798,10 @@ class Brain:
         known at every instant, plus the leader's broadcast deviation soft-thresholded
         (:meth:`_track_v_bar`), which its own trigger keeps within its dead-band of what it
         sent: that does not go stale with silence, so it counts as one frame old. Grown
-        with the age instead, the leader's track took in its noisy fixes up to six times
-        faster after 10 s of silence, and followers lost a fifth of their accuracy against
-        periodic broadcasting (docs/performance.md, "The leader's track").
+        with the age instead, its σ reached six times a fresh one's after 10 s of silence,
+        the leader's track followed its noisy fixes instead of its prediction, and the
+        followers lost a fifth of their accuracy against periodic broadcasting
+        (docs/performance.md, "The decaying hold and the leader's track").
         """
         age = (st.t if self._t is None else self._t) - st.t
         return min(age, self.scenario.period_s) if st.robot == 0 else age

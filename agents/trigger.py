@@ -389,9 +389,8 @@ def hold(
     loop's transient, which the loop of eq. (11) returns to 0 (``s² + g k2 s + g k1``,
     g = Σ_j a_ij + c_i0 = 1.5-1.75: time constants 0.4-0.5 s and 1.3-1.4 s with the
     default gains), so ``v̄_k e^(-s/T)``, and the position its integral, predict it better
-    than ``v̄_k`` held for seconds. The sender's
-    guarded trigger measures its hold error against the same hold (docs/design.md,
-    "The decaying hold").
+    than ``v̄_k`` held for seconds. The sender's guarded trigger measures its hold error
+    against the same hold (docs/design.md, "The decaying hold").
     """
     xk = np.asarray(x, dtype=np.float64)
     vk = np.asarray(v, dtype=np.float64)
