@@ -201,9 +201,8 @@ class Brain:
         self.robot = robot
         trig = resolve_deadband(scenario.trigger, scenario.robots)
         self.trigger = make_trigger(trig, scenario.period_s, hold_decay(trig, robot))
-        #: T [s] of the decaying hold a follower's broadcasts are held with (0: zero-order;
-        #: the leader's are always zero-order, hold_decay)
-        self._decay_s = hold_decay(trig, robot=1)
+        #: the resolved trigger settings, whose hold_decay says how a neighbour is held
+        self._trig = trig
         #: a neighbour's trigger dead-band per unit of its σ_x (:meth:`_law_v_bar`)
         self._band = deadband_per_sigma(trig)
         self.ekf = RangeEkf(
@@ -869,7 +868,7 @@ class Brain:
         if st.robot == 0:
             vx, vy = self._leader_shrunk(st).v_bar.tolist()
             return vx, vy
-        if st.u_bar is None and not self._decay_s:
+        if st.u_bar is None and not hold_decay(self._trig, st.robot):
             return st.v_bar
         vx, vy = self._held(st)[1].tolist()
         return vx, vy
@@ -1163,7 +1162,7 @@ class Brain:
             st.u_bar,
             t - st.t,
             sc.trigger.hold_horizon_s,
-            self._decay_s if st.robot != 0 else 0.0,
+            hold_decay(self._trig, st.robot),
             sc.period_s,
         )
 

@@ -336,13 +336,11 @@ class ControlSpec(_Spec, frozen=True):
             "the followers' v̄_j in the laws' velocity terms (eq. (11)'s δ_iv, l-l's damping), "
             "unless j announced a manoeuvre ū_j or the leader does: held (the default): v̄_j as "
             "`trigger.hold` holds it (decaying by default; the paper's zero-order hold with "
-            "zero or manoeuvre); bounded: that v̄_j cut to at "
-            "most j's dead-band / its age, the most a silent neighbour can have moved (fresh "
-            "ones, and periodic runs, unchanged; with a zero-order hold and 10 or 20 robots "
-            "closer to periodic accuracy, docs/performance.md); reference: 0, the neighbour at "
-            "its reference "
-            "velocity. The tracks predict with the held v̄_j either way "
-            "(`agents/brain.py: Brain._law_v_bar`)"
+            "zero or manoeuvre); bounded: that v̄_j cut to at most j's dead-band / its age, the "
+            "most a silent neighbour can have moved (fresh ones, and periodic runs, unchanged; "
+            "with a zero-order hold and 10 or 20 robots closer to periodic accuracy, "
+            "docs/performance.md); reference: 0, the neighbour at its reference velocity. The "
+            "tracks predict with the held v̄_j either way (`agents/brain.py: Brain._law_v_bar`)"
         ),
     ] = "held"
     comm_range_m: Annotated[
