@@ -201,8 +201,6 @@ class Brain:
         self.robot = robot
         trig = resolve_deadband(scenario.trigger, scenario.robots)
         self.trigger = make_trigger(trig, scenario.period_s, hold_decay(trig, robot))
-        #: the resolved trigger settings, whose hold_decay says how a neighbour is held
-        self._trig = trig
         #: a neighbour's trigger dead-band per unit of its σ_x (:meth:`_law_v_bar`)
         self._band = deadband_per_sigma(trig)
         self.ekf = RangeEkf(
@@ -802,8 +800,12 @@ class Brain:
         followers lost a fifth of their accuracy against periodic broadcasting
         (docs/performance.md, "The decaying hold and the leader's track").
         """
-        age = (st.t if self._t is None else self._t) - st.t
+        age = self._since(st)
         return min(age, self.scenario.period_s) if st.robot == 0 else age
+
+    def _since(self, st: StateBroadcast) -> float:
+        """Time from broadcast ``st`` to this frame [s] (0 before the first frame)."""
+        return (st.t if self._t is None else self._t) - st.t
 
     def _forget(self, kept: set[int]) -> None:
         """Drop the tracks and fix windows of the robots that left :meth:`_kept`.
@@ -868,8 +870,6 @@ class Brain:
         if st.robot == 0:
             vx, vy = self._leader_shrunk(st).v_bar.tolist()
             return vx, vy
-        if st.u_bar is None and not hold_decay(self._trig, st.robot):
-            return st.v_bar
         vx, vy = self._held(st)[1].tolist()
         return vx, vy
 
@@ -1133,7 +1133,7 @@ class Brain:
             return np.zeros(2)
         if self._leader_manoeuvres():
             return v_held
-        tau = (st.t if self._t is None else self._t) - st.t
+        tau = self._since(st)
         vx, vy = v_held.tolist()
         n = math.hypot(vx, vy)
         band = self._band * st.sigma_x
@@ -1154,15 +1154,14 @@ class Brain:
         """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, decaying (``trigger.hold =
         "decay"``), or second-order if it announced a manoeuvre acceleration ū_j
         (:func:`agents.trigger.hold`)."""
-        t = st.t if self._t is None else self._t
         sc = self.scenario
         return hold(
             st.x_bar,
             st.v_bar,
             st.u_bar,
-            t - st.t,
+            self._since(st),
             sc.trigger.hold_horizon_s,
-            hold_decay(self._trig, st.robot),
+            hold_decay(sc.trigger, st.robot),
             sc.period_s,
         )
 

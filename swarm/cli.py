@@ -729,8 +729,9 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
         changes["clock"] = {"mode": args.clock}
     if args.localisation is not None:
         changes["localisation"] = {"followers": args.localisation}
-    if args.neighbour_velocity is not None:
-        changes["control"] = {"neighbour_velocity": args.neighbour_velocity}
+    control, trigger = _setting_overrides(args)
+    if control:
+        changes["control"] = control
     rule = sc.trigger.rule
     if args.trigger == "periodic":
         rule = "periodic"
@@ -738,12 +739,23 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
         rule = args.rule
     elif rule == "periodic":
         rule = "guarded"
-    trigger: dict[str, object] = {"rule": rule}
-    if args.hold is not None:
-        trigger["hold"] = args.hold
-    if args.deadband is not None:
-        trigger["deadband_sigma"] = args.deadband
-    return sc.with_overrides(**changes, trigger=trigger)
+    return sc.with_overrides(**changes, trigger={"rule": rule, **trigger})
+
+
+def _setting_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
+    """The ``control`` and ``trigger`` overrides of the setting flags given (`swarm run`,
+    `swarm bench bandwidth`): --neighbour-velocity, --hold, --deadband."""
+    flags = (
+        ("control", "neighbour_velocity", "neighbour_velocity"),
+        ("trigger", "hold", "hold"),
+        ("trigger", "deadband", "deadband_sigma"),
+    )
+    out: dict[str, dict[str, object]] = {"control": {}, "trigger": {}}
+    for section, flag, field in flags:
+        value = getattr(args, flag, None)
+        if value is not None:
+            out[section][field] = value
+    return out["control"], out["trigger"]
 
 
 def _run_conflict(args: argparse.Namespace) -> str | None:
@@ -829,14 +841,10 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     from swarm.bandwidth import check_goals, plot, run_bandwidth
 
-    scenario = load_scenario(args.scenario_arg or args.scenario)
-    if args.neighbour_velocity is not None:
-        scenario = scenario.with_overrides(control={"neighbour_velocity": args.neighbour_velocity})
-    trigger = {
-        k: v for k, v in (("hold", args.hold), ("deadband_sigma", args.deadband)) if v is not None
-    }
-    if trigger:
-        scenario = scenario.with_overrides(trigger=trigger)
+    control, trigger = _setting_overrides(args)
+    scenario = load_scenario(args.scenario_arg or args.scenario).with_overrides(
+        control=control, trigger=trigger
+    )
     rows = run_bandwidth(
         scenario,
         args.robots,
