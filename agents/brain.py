@@ -82,14 +82,14 @@ from agents.trigger import (
     TriggerInput,
     deadband_per_sigma,
     delta_sigma,
-    hold,
+    held_floats,
     hold_decay,
     make_trigger,
     resolve_deadband,
 )
-from agents.uwb import RelativeFix, relative_fix_ranges
+from agents.uwb import PendingFix, RelativeFix, measure_fix
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
-from protocol.paths import PathSample, Reference, formation_reference, sample_path
+from protocol.paths import Reference, formation_references
 from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
@@ -174,8 +174,9 @@ class Brain:
     relative : bool
         A follower on its own two-module fixes (``localisation.followers = "relative"``).
     fixes : dict[int, RelativeFix]
-        This frame's fix of each ranged neighbour (eqs. (1)-(7)), filled in estimation;
-        with ``control.max_neighbours`` set, of those :meth:`_kept` names only.
+        This frame's fix of each ranged neighbour (eqs. (1)-(7)), made in estimation
+        (resolved on reading: :class:`agents.uwb.PendingFix`); with
+        ``control.max_neighbours`` set, of those :meth:`_kept` names only.
     tracks : dict[int, RelativeTrack]
         The tracking filter of each neighbour's relative position (world axes); with
         ``control.max_neighbours`` set, of those :meth:`_kept` names only.
@@ -216,7 +217,7 @@ class Brain:
         anchors = scenario.arena.anchors if use_anchors else []
         self.anchors = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
         #: this frame's two-module fix of each ranged neighbour (eqs. (1)-(7)), by robot
-        self.fixes: dict[int, RelativeFix] = {}
+        self._fixes: dict[int, PendingFix] = {}
         #: the tracking filter of each neighbour's relative position, by robot
         self.tracks: dict[int, RelativeTrack] = {}
         self._t_fix: float | None = None
@@ -244,7 +245,8 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
-        self._path: PathSample | None = None
+        #: every robot's reference of this frame, (N, 2) rows (:func:`formation_references`)
+        self._all_refs: Reference | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -255,6 +257,11 @@ class Brain:
         self._kept_now: set[int] | None = None
         #: :meth:`_leader_shrunk` of this frame: (broadcast, frame time, its Peer)
         self._lead_memo: tuple[StateBroadcast, float | None, Peer] | None = None
+        #: :meth:`_slot_gap` by robot pair, :meth:`_ll_reference` by robot (both static)
+        self._slot_gaps: dict[tuple[int, int], float] = {}
+        self._ll_refs: dict[int, int | None] = {}
+        #: :meth:`_hold` of this frame, by robot: (the broadcast held, its held floats)
+        self._holds: dict[int, tuple[StateBroadcast, tuple[float, float, float, float]]] = {}
         #: :meth:`_fresh` of this frame, by robot
         self._fresh_frame: SensorFrame | None = None
         self._fresh_states: dict[int, StateBroadcast | None] = {}
@@ -306,6 +313,11 @@ class Brain:
     def sources(self) -> list[str]:
         """Sensing sources used so far, in a fixed order (Fig. 2 of the paper)."""
         return [s for s in ("anchors", "robots", "odometry", "lidar") if s in self._used]
+
+    @property
+    def fixes(self) -> dict[int, RelativeFix]:
+        """This frame's fix of each ranged neighbour (eqs. (1)-(7)), by robot."""
+        return {j: pending.fix for j, pending in self._fixes.items()}
 
     def receive(self, msg: StateBroadcast) -> None:
         """Hold a neighbour's broadcast if it is newer than the one held.
@@ -434,10 +446,10 @@ class Brain:
         ref = self._refs.get(robot)
         if ref is None:
             assert self._t is not None
-            if self._path is None:  # the path once per frame, for every robot's reference
-                self._path = sample_path(self.scenario, self._t)
-            ref = formation_reference(self.scenario, robot, self._t, self._path)
-            self._refs[robot] = ref
+            if self._all_refs is None:  # every robot's reference in one pass, once per frame
+                self._all_refs = formation_references(self.scenario, self._t)
+            pos, vel, acc, psi = self._all_refs
+            ref = self._refs[robot] = Reference(pos[robot], vel[robot], acc[robot], psi)
         return ref
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
@@ -499,7 +511,8 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
-        self._path = None
+        self._holds = {}
+        self._all_refs = None
         self._groups = None
         self._dist = None
         self._cands = None
@@ -536,7 +549,28 @@ class Brain:
     def _trigger_input(
         self, frame: SensorFrame, est: _Estimate, topo: _Topology, out: Output
     ) -> TriggerInput:
-        """5a. The trigger's signals, with σ of δ (eq. (11)) for the eq14 rule's ε.
+        """5a. The trigger's signals, with σ of δ (eq. (11)) if the rule reads it (the eq14
+        rule's ε; 0 otherwise)."""
+        sdx, sdv = (
+            self._delta_sigmas(frame, est, topo) if self.trigger.reads_delta_sigma else (0.0, 0.0)
+        )
+        return TriggerInput(
+            t=frame.t,
+            delta_x=out.delta_x,
+            delta_v=out.delta_v,
+            state_x=est.x_bar,
+            state_v=est.v_bar,
+            sigma_x=est.sigma_x,
+            sigma_v=est.sigma_v,
+            sigma_delta_x=sdx,
+            sigma_delta_v=sdv,
+            state_u=self._manoeuvre(out),
+        )
+
+    def _delta_sigmas(
+        self, frame: SensorFrame, est: _Estimate, topo: _Topology
+    ) -> tuple[float, float]:
+        """σ of δ_ix and δ_iv (eq. (11), :func:`agents.trigger.delta_sigma`) this frame.
 
         The broadcasts carry σ_x only: the neighbours' σ_v is taken as the own one.
         """
@@ -548,17 +582,9 @@ class Brain:
         pin_sx = getattr(self._fresh(0, frame), "sigma_x", 0.0) if pinned else 0.0
         pin = self.scenario.control.pinning
         sv = est.sigma_v
-        return TriggerInput(
-            t=frame.t,
-            delta_x=out.delta_x,
-            delta_v=out.delta_v,
-            state_x=est.x_bar,
-            state_v=est.v_bar,
-            sigma_x=est.sigma_x,
-            sigma_v=sv,
-            sigma_delta_x=delta_sigma(est.sigma_x, weights, held_sx, pin, pin_sx),
-            sigma_delta_v=delta_sigma(sv, weights, [sv] * len(weights), pin, sv if pinned else 0.0),
-            state_u=self._manoeuvre(out),
+        return (
+            delta_sigma(est.sigma_x, weights, held_sx, pin, pin_sx),
+            delta_sigma(sv, weights, [sv] * len(weights), pin, sv if pinned else 0.0),
         )
 
     def _manoeuvre(self, out: Output) -> FloatArray | None:
@@ -758,7 +784,7 @@ class Brain:
                 svx, svy = self._track_v_bar(st)
                 v_rel = (svx + rvx - vox, svy + rvy - voy)
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))
-        self.fixes = {}
+        self._fixes = {}
         spread = 2.0 * sc.formation.initial_error_m + 0.1
         for j in sorted(k for k in ranged if k < sc.robots):
             ranges = range_row(groups[j])
@@ -771,7 +797,7 @@ class Brain:
                     slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas
                 )
             st = held.get(j)
-            fix = relative_fix_ranges(
+            fix = measure_fix(
                 ranges,
                 sc.uwb.baseline_m,
                 max(sc.uwb.sigma_m, 1e-3),
@@ -781,7 +807,7 @@ class Brain:
             )
             if fix is None:
                 continue
-            self.fixes[j] = fix
+            self._fixes[j] = fix
             if track.update(fix, frame.heading) and self.relative:
                 self._used.add("robots")
 
@@ -870,7 +896,7 @@ class Brain:
         if st.robot == 0:
             vx, vy = self._leader_shrunk(st).v_bar.tolist()
             return vx, vy
-        vx, vy = self._held(st)[1].tolist()
+        _, _, vx, vy = self._hold(st)
         return vx, vy
 
     def _nearest(self, frame: SensorFrame) -> set[int] | None:
@@ -1154,8 +1180,17 @@ class Brain:
         """(x̄_j, v̄_j) held now of broadcast ``st``: zero-order, decaying (``trigger.hold =
         "decay"``), or second-order if it announced a manoeuvre acceleration ū_j
         (:func:`agents.trigger.hold`)."""
+        xx, xy, vx, vy = self._hold(st)
+        return np.array([xx, xy]), np.array([vx, vy])
+
+    def _hold(self, st: StateBroadcast) -> tuple[float, float, float, float]:
+        """:meth:`_held` as floats (:func:`agents.trigger.held_floats`), once per frame and
+        broadcast: a neighbour's track and the laws both read it."""
+        memo = self._holds.get(st.robot)
+        if memo is not None and memo[0] is st:
+            return memo[1]
         sc = self.scenario
-        return hold(
+        held = held_floats(
             st.x_bar,
             st.v_bar,
             st.u_bar,
@@ -1164,6 +1199,8 @@ class Brain:
             hold_decay(sc.trigger, st.robot),
             sc.period_s,
         )
+        self._holds[st.robot] = (st, held)
+        return held
 
     def _situation(self, frame: SensorFrame, x_bar: FloatArray, topo: _Topology) -> Situation:
         """Composite information for the supervisor (§3).
@@ -1227,10 +1264,13 @@ class Brain:
             if window is None:
                 window = self._fix_windows[j] = FixWindow(self._fix_frames)
             if j == 0:
-                q0 = fix_quality(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+                fix = self._fixes.get(j)
+                q0 = fix_quality(
+                    None if fix is None else fix.fix, groups.get(j, []), j, sc.uwb.sigma_m
+                )
                 window.add(q0)
             else:  # scored only if read: the window of the l-l reference below
-                window.add_unscored(self.fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+                window.add_unscored(self._fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
         if q0 is not None and q0.ranges > 0:
             self._leader_seen_t = t
         seen = self._leader_seen_t if self._leader_seen_t is not None else self._t0
@@ -1240,7 +1280,7 @@ class Brain:
         e_ll = math.inf
         blocked = ""
         own = self._ref(self.robot).position
-        ref = self._ll_peer(neighbours, own) if w0 is not None else None
+        ref = self._ll_peer(neighbours) if w0 is not None else None
         if w0 is not None and ref is not None:
             j = ref.robot
             if ref.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
@@ -1272,40 +1312,50 @@ class Brain:
             "ll_blocked": blocked,
         }
 
-    def _ll_peer(self, neighbours: list[Peer], own: FloatArray) -> Peer | None:
-        """The neighbour of N_i(t) with the slot nearest the own slot ``own`` (l-l's).
+    def _ll_peer(self, neighbours: list[Peer]) -> Peer | None:
+        """The neighbour of N_i(t) with the slot nearest the own slot (l-l's).
 
         Notes
         -----
-        Slot distances rounded to the micrometre, ties to the lower id, as in
-        :meth:`_ll_reference`; only robots with a fix window (ranged at some frame).
+        By :meth:`_slot_gap`, ties to the lower id, as in :meth:`_ll_reference`; only
+        robots with a fix window (ranged at some frame).
         """
-        ox, oy = own.tolist()
         best: tuple[float, int] | None = None
         found: Peer | None = None
         for p in neighbours:
             if p.robot not in self._fix_windows:
                 continue
-            rx, ry = p.ref.tolist()
-            # np.hypot of floats: the same C hypot as of the 2-vector's entries.
-            key = (round(float(np.hypot(rx - ox, ry - oy)), 6), p.robot)
+            key = (self._slot_gap(self.robot, p.robot), p.robot)
             if best is None or key < best:
                 best, found = key, p
         return found
 
     def _ll_reference(self, robot: int) -> int | None:
-        """The follower ``robot``'s l-l reference besides the leader: the nearest slot.
+        """The follower ``robot``'s l-l reference besides the leader: the nearest slot
+        (:meth:`_slot_gap`, ties to the lower id)."""
+        if robot not in self._ll_refs:
+            ids = [j for j in range(1, self.scenario.robots) if j != robot]
+            self._ll_refs[robot] = min(
+                ids, key=lambda j: (self._slot_gap(robot, j), j), default=None
+            )
+        return self._ll_refs[robot]
 
-        Distances are rounded to the micrometre so that equal slot distances tie by id
-        (not by float rounding of the path reference).
+    def _slot_gap(self, i: int, j: int) -> float:
+        """Distance between robots i's and j's formation slots [m], to the micrometre.
+
+        Notes
+        -----
+        ``|x_dj - x_di|``: the same at every instant (a formation turning with the path
+        turns every offset alike), so kept once computed, by pair. Rounded so that equal
+        slot distances tie by id, not by the float rounding of the offsets.
         """
-        own = self._ref(robot).position
-        ids = [j for j in range(1, self.scenario.robots) if j != robot]
-        return min(
-            ids,
-            key=lambda j: (round(float(np.hypot(*(self._ref(j).position - own))), 6), j),
-            default=None,
-        )
+        key = (i, j) if i < j else (j, i)
+        gap = self._slot_gaps.get(key)
+        if gap is None:
+            offsets = self.scenario.formation.offsets
+            (xi, yi), (xj, yj) = offsets[i], offsets[j]
+            gap = self._slot_gaps[key] = round(float(np.hypot(xj - xi, yj - yi)), 6)
+        return gap
 
     def _control(self, ref: Reference, est: _Estimate, topo: _Topology) -> Output:
         """Run the formation algorithm(s) of the current mode (§3).

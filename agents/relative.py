@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.uwb import RelativeFix
+from agents.uwb import PendingFix, RelativeFix
 from protocol.messages import RobotRange
 
 __all__ = [
@@ -230,13 +230,14 @@ class RelativeTrack:
         self._p = (pxx + q, pxy, pyy + q)
         self.since_update += h
 
-    def update(self, fix: RelativeFix, heading: float) -> bool:
+    def update(self, fix: RelativeFix | PendingFix, heading: float) -> bool:
         """Fuse one frame's fix: the distance and baseline coordinate it measured.
 
         Parameters
         ----------
-        fix : RelativeFix
-            From :func:`agents.uwb.relative_fix`.
+        fix : RelativeFix or PendingFix
+            From :func:`agents.uwb.relative_fix` or :func:`agents.uwb.measure_fix` (its
+            mirror is resolved only if the track restarts from it).
         heading : float [rad, world]
             The own heading this frame (rotates the body frame into world axes).
 

@@ -56,7 +56,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Final
 
-from agents.uwb import RelativeFix
+from agents.uwb import PendingFix, RelativeFix
 from protocol.messages import RobotRange
 from protocol.scenario import AvoidanceSpec, SupervisorSpec
 
@@ -281,10 +281,10 @@ class FixWindow:
         self._q.append(q)
 
     def add_unscored(
-        self, fix: RelativeFix | None, ranges: list[RobotRange], peer: int, sigma: float
+        self, fix: PendingFix | None, ranges: list[RobotRange], peer: int, sigma: float
     ) -> None:
-        """Add one frame's fix (eqs. (1)-(7)), scored by :func:`fix_quality` once the
-        window is read (§3)."""
+        """Add one frame's fix (eqs. (1)-(7)), resolved and scored by :func:`fix_quality`
+        once the window is read (§3)."""
         self._q.append((fix, ranges, peer, sigma))
 
     def _scored(self) -> list[FixQuality]:
@@ -292,7 +292,8 @@ class FixWindow:
         q, out = self._q, []
         for k, item in enumerate(q):
             if isinstance(item, tuple):
-                item = q[k] = fix_quality(*item)
+                fix, ranges, peer, sigma = item
+                item = q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
             out.append(item)
         return out
 
@@ -315,7 +316,7 @@ class FixWindow:
 
 
 #: the arguments of :func:`fix_quality` for a frame not scored yet (:class:`FixWindow`)
-_Unscored = tuple[RelativeFix | None, list[RobotRange], int, float]
+_Unscored = tuple[PendingFix | None, list[RobotRange], int, float]
 
 
 def ll_sigma(

@@ -35,7 +35,7 @@ Everything here is pure: time, parameters and signals are arguments.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final, Literal, Protocol, get_args, get_type_hints
 
@@ -60,6 +60,7 @@ __all__ = [
     "TriggerInput",
     "deadband_per_sigma",
     "delta_sigma",
+    "held_floats",
     "hold",
     "hold_decay",
     "make_trigger",
@@ -210,6 +211,9 @@ class Trigger(Protocol):
         Number of :meth:`decide` calls (frames evaluated).
     last : TriggerInput or None
         The last broadcast ``(t_k, δ(t_k), x̄(t_k), v̄(t_k))``, None before the first.
+    reads_delta_sigma : bool
+        The rule reads ``TriggerInput.sigma_delta_x``/``_v`` (:class:`Eq14Trigger`'s noise
+        term); where False the caller may leave them 0 rather than compute them.
 
     Notes
     -----
@@ -220,6 +224,7 @@ class Trigger(Protocol):
     counts: dict[str, int]
     frames: int
     last: TriggerInput | None
+    reads_delta_sigma: bool
 
     def decide(self, inp: TriggerInput) -> Firing | None:
         """Evaluate the rule at this frame.
@@ -262,6 +267,7 @@ class _Base:
     """Shared bookkeeping: counts, the last broadcast, time checks."""
 
     _reasons: tuple[FiringReason, ...] = ("first", "threshold")
+    reads_delta_sigma: bool = False
 
     def __init__(self) -> None:
         self.counts: dict[str, int] = dict.fromkeys(self._reasons, 0)
@@ -331,14 +337,18 @@ class _Base:
         return Firing(reason)
 
 
+#: a (2,) vector as held in a message (tuple, list) or computed (array)
+Vector = Sequence[float] | NDArray[np.float64]
+
+
 def _norm(v: NDArray[np.float64]) -> float:
     return float(np.linalg.norm(v))
 
 
 def hold(
-    x: ArrayLike,
-    v: ArrayLike,
-    u: ArrayLike | None,
+    x: Vector,
+    v: Vector,
+    u: Vector | None,
     tau: float,
     horizon: float,
     decay_s: float = 0.0,
@@ -392,17 +402,50 @@ def hold(
     than ``v̄_k`` held for seconds. The sender's guarded trigger measures its hold error
     against the same hold (docs/design.md, "The decaying hold").
     """
-    xk = np.asarray(x, dtype=np.float64)
-    vk = np.asarray(v, dtype=np.float64)
+    xx, xy, vx, vy = held_floats(x, v, u, tau, horizon, decay_s, fresh_s)
+    return np.array([xx, xy]), np.array([vx, vy])
+
+
+def held_floats(
+    x: Vector,
+    v: Vector,
+    u: Vector | None,
+    tau: float,
+    horizon: float,
+    decay_s: float = 0.0,
+    fresh_s: float = 0.0,
+) -> tuple[float, float, float, float]:
+    """:func:`hold` as the floats ``(x̄_x, x̄_y, v̄_x, v̄_y)``: the per-neighbour path.
+
+    The held broadcast of eq. (15) between trigger instants (eq. (14)), as :func:`hold`.
+
+    Written out in floats, in the order numpy evaluates :func:`hold`'s array expressions
+    elementwise, so the same bits: it runs for every held neighbour every frame, where
+    numpy's call overhead would cost more than the arithmetic.
+    """
+    xx, xy = _pair(x)
+    vx, vy = _pair(v)
     if u is None:
         age = float(tau) - fresh_s
         if decay_s <= 0.0 or age <= TIME_EPS_S:
-            return xk, vk
+            return xx, xy, vx, vy
         e = math.exp(-age / decay_s)
-        return xk + vk * (decay_s * (1.0 - e)), vk * e
+        c = decay_s * (1.0 - e)
+        return xx + vx * c, xy + vy * c, vx * e, vy * e
     tau = min(max(float(tau), 0.0), horizon)
-    uk = np.asarray(u, dtype=np.float64)
-    return xk + vk * tau + 0.5 * uk * tau * tau, vk + uk * tau
+    ux, uy = _pair(u)
+    return (
+        xx + vx * tau + 0.5 * ux * tau * tau,
+        xy + vy * tau + 0.5 * uy * tau * tau,
+        vx + ux * tau,
+        vy + uy * tau,
+    )
+
+
+def _pair(a: Vector) -> tuple[float, float]:
+    """A (2,) vector (array, tuple or list) as two Python floats."""
+    ax, ay = a.tolist() if isinstance(a, np.ndarray) else a
+    return float(ax), float(ay)
 
 
 class _Guarded(_Base):
@@ -647,6 +690,8 @@ class Eq14Trigger(_Base):
     """
 
     _reasons = ("first", "threshold", "heartbeat")
+
+    reads_delta_sigma = True
 
     def __init__(self, spec: TriggerSpec) -> None:
         super().__init__()

@@ -77,8 +77,10 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "BAD_FIX_VARIANCE",
+    "PendingFix",
     "PositionFix",
     "RelativeFix",
+    "measure_fix",
     "multilaterate",
     "relative_fix",
     "relative_fix_ranges",
@@ -619,6 +621,187 @@ def relative_fix_ranges(
     written out in floats: one fix per ranged neighbour per frame, where numpy's call
     overhead would cost more than the arithmetic.
     """
+    pending = measure_fix(ranges, l0, sigma, prior, prior_sigma, peer_heading, peer_l0)
+    return None if pending is None else pending.fix
+
+
+#: :class:`PendingFix`'s arguments of :func:`measure_fix`: (l0, σ, prior, prior σ, ψ_j - ψ_i,
+#: l0', ranged modules, their range pairs)
+_FixArgs = tuple[
+    float,
+    float,
+    tuple[float, float] | None,
+    float,
+    float | None,
+    float,
+    tuple[int, ...],
+    list[tuple[float, float]],
+]
+
+
+class PendingFix:
+    """A fix's measured part now, its mirror and bearing when first read.
+
+    :func:`measure_fix` makes it from one neighbour's module ranges; :attr:`fix`
+    finishes it into the :class:`RelativeFix` that :func:`relative_fix_ranges` returns,
+    to the bit.
+
+    Attributes
+    ----------
+    rho_y, rho_y_cov, offset_xy : tuples of float
+        As in :class:`RelativeFix`: the distance and baseline coordinate of the measured
+        point, their covariance entries, its offset from the neighbour's centre: all a
+        track's update reads (:meth:`agents.relative.RelativeTrack.update`).
+
+    Notes
+    -----
+    A follower fixes every ranged neighbour every frame, and its tracks fuse only what
+    the ranges determine without the mirror (eqs. (3)-(4)); the mirror, the bearing and
+    the fix's σ are read for the leader and the l-l reference only (§3's fix quality).
+    Resolving those for the other neighbours was a third of an agent's step at 30 robots.
+    """
+
+    __slots__ = ("_args", "_fix", "offset_xy", "rho_y", "rho_y_cov")
+
+    def __init__(
+        self,
+        args: _FixArgs,
+        rho_y: tuple[float, float],
+        rho_y_cov: tuple[float, float, float],
+        offset_xy: tuple[float, float],
+    ) -> None:
+        self._args = args
+        self.rho_y, self.rho_y_cov, self.offset_xy = rho_y, rho_y_cov, offset_xy
+        self._fix: RelativeFix | None = None
+
+    @property
+    def fix(self) -> RelativeFix:
+        """The fix (eqs. (1)-(7)): its mirror, position, bearing and σ resolved on first
+        read, then kept."""
+        if self._fix is None:
+            self._fix = self._resolve()
+        return self._fix
+
+    @property
+    def xy(self) -> tuple[float, float]:
+        """:attr:`RelativeFix.xy` of :attr:`fix`: the centre, eqs. (1)-(7)."""
+        return self.fix.xy
+
+    @property
+    def cov(self) -> FloatArray:
+        """:attr:`RelativeFix.cov` of :attr:`fix`: eqs. (1)-(7) to first order."""
+        return self.fix.cov
+
+    def _resolve(self) -> RelativeFix:
+        """The mirror image more likely given the heading and the prior, and its covariance.
+
+        Notes
+        -----
+        Section 2 of the paper, eqs. (1)-(7): see :func:`relative_fix`.
+        """
+        l0, sigma, prior, prior_sigma, peer_heading, lp, usable, pairs = self._args
+        rho, lat = self.rho_y
+        m00, m01, m11 = self.rho_y_cov
+        ox, oy = self.offset_xy
+        s2 = sigma * sigma
+        mods = []  # per ranged module n: (n, |x|, var(|x|) + σ², inconsistency)
+        for n, (a, b) in zip(usable, pairs, strict=True):
+            x, y, bad = _module_fix(a, b, l0)
+            # var(|x|) scores the mirror against the heading only: not needed without one.
+            var = 0.0 if peer_heading is None else _module_var_x(a, b, y, x, l0, sigma) + s2
+            mods.append((n, x, var, bad))
+        ax = 0.0 if peer_heading is None else -math.sin(peer_heading) * lp
+        # Python's min/max written out (see _module_fix): lat_c = min(max(lat, -ρ), ρ), since
+        # noise may put |y| beyond ρ: the point on the line.
+        lat_c = -rho if -rho > lat else lat
+        lat_c = rho if rho < lat_c else lat_c
+        x2 = rho * rho - lat_c * lat_c
+        x_abs = math.sqrt(0.0 if x2 < 0.0 else x2)
+        prior_var = prior_sigma * prior_sigma
+        prior_var = 1.0e-12 if prior_var < 1.0e-12 else prior_var
+        heading = peer_heading is not None
+        # -log-likelihood of each mirror image, sign +1 (front) then -1, as floats: the
+        # modules' fit to the known heading, then the gap to the prior.
+        cy = lat_c - oy
+        cx = x_abs - ox
+        score_p = 0.0
+        if heading:
+            for n, x, var, _ in mods:
+                miss = abs(cx + (0.5 - n) * ax) - x
+                score_p += 0.5 * miss * miss / var
+        if prior is not None:
+            score_p += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
+        cx = -1.0 * x_abs - ox
+        score_m = 0.0
+        if heading:
+            for n, x, var, _ in mods:
+                miss = abs(cx + (0.5 - n) * ax) - x
+                score_m += 0.5 * miss * miss / var
+        if prior is not None:
+            score_m += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
+        sign = 1.0 if score_p <= score_m else -1.0
+        px, py = sign * x_abs - ox, lat_c - oy
+        # (x, y) of the measured point from (ρ, y): x = ±sqrt(ρ² - y²), floored near the line.
+        v = rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11
+        spread = 2.0 * math.sqrt(0.0 if v < 0.0 else v)
+        floor = math.sqrt(0.5 * spread)
+        xe = floor if floor > x_abs else x_abs
+        xe = 1.0e-9 if xe < 1.0e-9 else xe
+        # cov = T M Tᵀ with T = [[t0, t1], [0, 1]] the Jacobian of (x, y) in (ρ, y).
+        t0, t1 = sign * rho / xe, -sign * lat_c / xe
+        c00 = (t0 * m00 + t1 * m01) * t0 + (t0 * m01 + t1 * m11) * t1
+        c01 = t0 * m01 + t1 * m11
+        dist = math.hypot(px, py)
+        bearing = math.atan2(py, px)
+        ux, uy = math.cos(bearing), math.sin(bearing)
+        radial_var = m00 if len(usable) == 2 else _quadratic(ux, uy, c00, c01, c01, m11)
+        across_var = _quadratic(-uy, ux, c00, c01, c01, m11)
+        worst = mods[0][3] if len(mods) == 1 else max(mods[0][3], mods[1][3])
+        clamped = False
+        for _, x, _, bad in mods:
+            clamped = clamped or (x == 0.0 and bad > 0.0)
+        return RelativeFix(
+            xy=(px, py),
+            xy_cov=(c00, c01, m11),
+            distance=dist,
+            bearing=bearing,
+            distance_sigma=math.sqrt(0.0 if radial_var < 0.0 else radial_var),
+            bearing_sigma=math.sqrt(0.0 if across_var < 0.0 else across_var)
+            / (1.0e-9 if dist < 1.0e-9 else dist),
+            ranges_used=2 * len(usable),
+            mirror_ambiguous=abs(score_p - score_m) < 1.0,
+            clamped=clamped,
+            inconsistency=worst,
+            rho_y=(rho, lat),
+            rho_y_cov=(m00, m01, m11),
+            offset_xy=(ox, oy),
+        )
+
+
+def measure_fix(
+    ranges: Sequence[float],
+    l0: float,
+    sigma: float,
+    prior: tuple[float, float] | None = None,
+    prior_sigma: float = 1.0,
+    peer_heading: float | None = None,
+    peer_l0: float | None = None,
+) -> PendingFix | None:
+    """:func:`relative_fix_ranges` in two stages: the mirror-free part now (what a track
+    fuses), the rest when read.
+
+    Parameters
+    ----------
+    ranges, l0, sigma, prior, prior_sigma, peer_heading, peer_l0
+        As for :func:`relative_fix_ranges`.
+
+    Returns
+    -------
+    PendingFix or None
+        None where :func:`relative_fix_ranges` returns None; else the measured point's
+        distance, baseline coordinate and their covariance (eqs. (3)-(4), from all ranges
+        used: :func:`_measure`) and its offset, with :attr:`PendingFix.fix` the whole fix.
+    """
     lp = l0 if peer_l0 is None else peer_l0
     aa, ab, ba, bb = ranges
     isfinite = math.isfinite
@@ -632,81 +815,12 @@ def relative_fix_ranges(
         usable, pairs = (1,), [(ab, bb)]
     else:
         return None
-    s2 = sigma * sigma
-    mods = []  # per ranged module n: (n, |x|, var(|x|) + σ², inconsistency)
-    for n, (a, b) in zip(usable, pairs, strict=True):
-        x, y, bad = _module_fix(a, b, l0)
-        # var(|x|) scores the mirror against the heading only: not needed without one.
-        var = 0.0 if peer_heading is None else _module_var_x(a, b, y, x, l0, sigma) + s2
-        mods.append((n, x, var, bad))
     rho, lat, m00, m01, m11 = _measure(pairs, l0, lp, sigma)
-    ax = ay = 0.0
-    if peer_heading is not None:
-        ax, ay = -math.sin(peer_heading) * lp, math.cos(peer_heading) * lp
     # The neighbour's module n sits at its centre + (1/2 - n) along (A: +, B: -).
-    ox, oy = ((0.5 - usable[0]) * ax, (0.5 - usable[0]) * ay) if len(usable) == 1 else (0.0, 0.0)
-    # Python's min/max written out (see _module_fix): lat_c = min(max(lat, -ρ), ρ), since
-    # noise may put |y| beyond ρ: the point on the line.
-    lat_c = -rho if -rho > lat else lat
-    lat_c = rho if rho < lat_c else lat_c
-    x2 = rho * rho - lat_c * lat_c
-    x_abs = math.sqrt(0.0 if x2 < 0.0 else x2)
-    prior_var = prior_sigma * prior_sigma
-    prior_var = 1.0e-12 if prior_var < 1.0e-12 else prior_var
-    heading = peer_heading is not None
-    # -log-likelihood of each mirror image, sign +1 (front) then -1, as floats: the
-    # modules' fit to the known heading, then the gap to the prior.
-    cy = lat_c - oy
-    cx = x_abs - ox
-    score_p = 0.0
-    if heading:
-        for n, x, var, _ in mods:
-            miss = abs(cx + (0.5 - n) * ax) - x
-            score_p += 0.5 * miss * miss / var
-    if prior is not None:
-        score_p += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
-    cx = -1.0 * x_abs - ox
-    score_m = 0.0
-    if heading:
-        for n, x, var, _ in mods:
-            miss = abs(cx + (0.5 - n) * ax) - x
-            score_m += 0.5 * miss * miss / var
-    if prior is not None:
-        score_m += 0.5 * ((cx - prior[0]) ** 2 + (cy - prior[1]) ** 2) / prior_var
-    sign = 1.0 if score_p <= score_m else -1.0
-    px, py = sign * x_abs - ox, lat_c - oy
-    # (x, y) of the measured point from (ρ, y): x = ±sqrt(ρ² - y²), floored near the line.
-    v = rho * rho * m00 - 2 * rho * lat * m01 + lat * lat * m11
-    spread = 2.0 * math.sqrt(0.0 if v < 0.0 else v)
-    floor = math.sqrt(0.5 * spread)
-    xe = floor if floor > x_abs else x_abs
-    xe = 1.0e-9 if xe < 1.0e-9 else xe
-    # cov = T M Tᵀ with T = [[t0, t1], [0, 1]] the Jacobian of (x, y) in (ρ, y).
-    t0, t1 = sign * rho / xe, -sign * lat_c / xe
-    c00 = (t0 * m00 + t1 * m01) * t0 + (t0 * m01 + t1 * m11) * t1
-    c01 = t0 * m01 + t1 * m11
-    dist = math.hypot(px, py)
-    bearing = math.atan2(py, px)
-    ux, uy = math.cos(bearing), math.sin(bearing)
-    radial_var = m00 if len(usable) == 2 else _quadratic(ux, uy, c00, c01, c01, m11)
-    across_var = _quadratic(-uy, ux, c00, c01, c01, m11)
-    worst = mods[0][3] if len(mods) == 1 else max(mods[0][3], mods[1][3])
-    clamped = False
-    for _, x, _, bad in mods:
-        clamped = clamped or (x == 0.0 and bad > 0.0)
-    return RelativeFix(
-        xy=(px, py),
-        xy_cov=(c00, c01, m11),
-        distance=dist,
-        bearing=bearing,
-        distance_sigma=math.sqrt(0.0 if radial_var < 0.0 else radial_var),
-        bearing_sigma=math.sqrt(0.0 if across_var < 0.0 else across_var)
-        / (1.0e-9 if dist < 1.0e-9 else dist),
-        ranges_used=2 * len(usable),
-        mirror_ambiguous=abs(score_p - score_m) < 1.0,
-        clamped=clamped,
-        inconsistency=worst,
-        rho_y=(rho, lat),
-        rho_y_cov=(m00, m01, m11),
-        offset_xy=(ox, oy),
-    )
+    ox = oy = 0.0
+    if len(usable) == 1:
+        assert peer_heading is not None
+        ax, ay = -math.sin(peer_heading) * lp, math.cos(peer_heading) * lp
+        ox, oy = (0.5 - usable[0]) * ax, (0.5 - usable[0]) * ay
+    args = (l0, sigma, prior, prior_sigma, peer_heading, lp, usable, pairs)
+    return PendingFix(args, (rho, lat), (m00, m01, m11), (ox, oy))

@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from protocol.scenario import PathSpec, Scenario
 
-__all__ = ["PathSample", "Reference", "formation_reference", "path_reference", "sample_path"]
+__all__ = [
+    "PathSample",
+    "Reference",
+    "formation_reference",
+    "formation_references",
+    "path_reference",
+    "sample_path",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -189,13 +196,41 @@ def formation_reference(
     turns with the reference heading ψ(t): x_di(t) = R(ψ) d_i, whose derivatives
     ψ' J R d_i and (ψ'' J - ψ'²) R d_i are added to v and a.
     """
-    ref, turn = sample_path(scenario, t) if sample is None else sample
     d = np.asarray(scenario.formation.offsets[robot], dtype=np.float64)
+    return _offset(sample_path(scenario, t) if sample is None else sample, d)
+
+
+def formation_references(
+    scenario: Scenario, t: float, sample: PathSample | None = None
+) -> Reference:
+    """Every robot's :func:`formation_reference` at one ``t``, in one pass.
+
+    Returns
+    -------
+    Reference
+        ``position``, ``velocity``, ``acceleration`` (N, 2) [m, m/s, m/s², world], row i
+        robot i's; ``heading`` the path's, scalar [rad].
+
+    Notes
+    -----
+    Row i is :func:`formation_reference` of robot i to the bit: the same elementwise
+    operations, on an (N, 2) array of offsets. An agent needs every neighbour's reference
+    every frame.
+    """
+    d = np.asarray(scenario.formation.offsets, dtype=np.float64).reshape(-1, 2)
+    pos, vel, acc, psi = _offset(sample_path(scenario, t) if sample is None else sample, d)
+    # Without a turning formation every robot shares the path's v and a: read-only rows.
+    return Reference(pos, np.broadcast_to(vel, pos.shape), np.broadcast_to(acc, pos.shape), psi)
+
+
+def _offset(sample: PathSample, d: FloatArray) -> Reference:
+    """The path ``sample`` plus the formation offset(s) ``d`` [m], (2,) or (N, 2)."""
+    ref, turn = sample
     if turn is None:
         return Reference(ref.position + d, ref.velocity, ref.acceleration, ref.heading)
     psi = ref.heading
     c, s = np.cos(psi), np.sin(psi)
-    rd = _stack(c * d[0] - s * d[1], s * d[0] + c * d[1])
+    rd = _stack(c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1])
     jrd = _stack(-rd[..., 1], rd[..., 0])
     v, a = ref.velocity, ref.acceleration
     dpsi, ddpsi = turn

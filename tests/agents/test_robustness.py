@@ -325,16 +325,16 @@ def test_first_fix_uses_every_range_in_one_multilateration_section_2() -> None:
 def test_step_evaluates_each_reference_once_per_frame(
     loop: Any, scen: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Fig. 2 hot path: one formation reference per robot, one σ and no new algorithm
-    objects per frame."""
+    """Fig. 2 hot path: every robot's formation reference in one pass, one σ and no new
+    algorithm objects per frame."""
     lp = loop(scen(), seed=1)
     lp.run(3.0)
-    calls: list[int] = []
-    real = agents.brain.formation_reference
+    calls: list[float] = []
+    real = agents.brain.formation_references
 
-    def counting(sc: Scenario, robot: int, t: float, sample: Any = None) -> Any:
-        calls.append(robot)
-        return real(sc, robot, t, sample)
+    def counting(sc: Scenario, t: float, sample: Any = None) -> Any:
+        calls.append(t)
+        return real(sc, t, sample)
 
     sig = {"n": 0}
     real_sigma = RangeEkf.sigma_position
@@ -346,7 +346,7 @@ def test_step_evaluates_each_reference_once_per_frame(
     def no_new(*_: Any, **__: Any) -> None:
         raise AssertionError("an algorithm object was built in the loop")
 
-    monkeypatch.setattr(agents.brain, "formation_reference", counting)
+    monkeypatch.setattr(agents.brain, "formation_references", counting)
     monkeypatch.setattr(RangeEkf, "sigma_position", property(sigma))
     for cls in (BehaviourBased, ConsensusLaw, VirtualStructure):
         monkeypatch.setattr(cls, "__init__", no_new)
@@ -355,7 +355,7 @@ def test_step_evaluates_each_reference_once_per_frame(
     assert len(f.robot_ranges) == 12  # four module ranges to each of three robots
     assert sorted(b.held) == [0, 2, 3]
     b.step(f)
-    assert sorted(calls) == [0, 1, 2, 3]
+    assert calls == [f.t]
     assert sig["n"] == 1
     lp.brains[0].step(lp.frame(0))  # the leader's path (virtual structure) too
 

@@ -803,6 +803,28 @@ def test_trigger_schema_refuses(rule: str, kwargs: dict[str, float], match: str)
         load_scenario("circle").with_overrides(trigger={"rule": rule, **kwargs})
 
 
+@pytest.mark.parametrize("rule", RULES)
+def test_a_rule_that_says_it_ignores_delta_sigma_does(rule: str) -> None:
+    """The brain computes σ_δ (two delta_sigma calls a frame) only for a rule that reads
+    it: any other must decide the same with σ_δ 0 as with σ_δ the noise's."""
+    spec = TriggerSpec(rule=rule, alpha=0.1, beta=0.1)  # type: ignore[arg-type]
+    signal = noisy_signal(3)
+    quiet = [
+        TriggerInput(i.t, i.delta_x, i.delta_v, i.state_x, i.state_v, i.sigma_x, i.sigma_v)
+        for i in signal
+    ]
+    noisy = [
+        TriggerInput(
+            i.t, i.delta_x, i.delta_v, i.state_x, i.state_v, i.sigma_x, i.sigma_v, 0.2, 0.1
+        )
+        for i in signal
+    ]
+    trig = make_trigger(spec, H, 0.0)
+    same = run(make_trigger(spec, H, 0.0), quiet) == run(make_trigger(spec, H, 0.0), noisy)
+    assert same != trig.reads_delta_sigma
+    assert trig.reads_delta_sigma == (rule == "eq14")
+
+
 @pytest.mark.parametrize(
     "trig",
     [

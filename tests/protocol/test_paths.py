@@ -8,7 +8,12 @@ import msgspec
 import numpy as np
 import pytest
 
-from protocol.paths import formation_reference, path_reference, sample_path
+from protocol.paths import (
+    formation_reference,
+    formation_references,
+    path_reference,
+    sample_path,
+)
 from protocol.scenario import PathSpec, Scenario
 
 PATHS = {
@@ -185,3 +190,11 @@ def test_one_path_sample_gives_every_robots_reference_exactly(rotate: bool) -> N
             )
             for a, b in zip(alone, shared, strict=True):
                 assert np.array_equal(a, b)
+        # Every robot's in one pass (what an agent takes each frame): row i, to the bit.
+        every = formation_references(sc, t, sample)
+        assert every.position.shape == every.velocity.shape == (3, 2)
+        for robot in range(3):
+            alone = formation_reference(sc, robot, t)
+            for k in range(3):
+                assert np.array_equal(alone[k], every[k][robot])
+            assert np.array_equal(alone.heading, every.heading)
