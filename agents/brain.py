@@ -445,12 +445,16 @@ class Brain:
         """Robot ``robot``'s formation reference at this frame (cached for the frame)."""
         ref = self._refs.get(robot)
         if ref is None:
-            assert self._t is not None
-            if self._all_refs is None:  # every robot's reference in one pass, once per frame
-                self._all_refs = formation_references(self.scenario, self._t)
-            pos, vel, acc, psi = self._all_refs
+            pos, vel, acc, psi = self._every_ref()
             ref = self._refs[robot] = Reference(pos[robot], vel[robot], acc[robot], psi)
         return ref
+
+    def _every_ref(self) -> Reference:
+        """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
+        if self._all_refs is None:
+            assert self._t is not None
+            self._all_refs = formation_references(self.scenario, self._t)
+        return self._all_refs
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
         """This frame's robot ranges by ranged robot (grouped once for the frame)."""
@@ -775,12 +779,13 @@ class Brain:
         # Held states of the robots tracked or ranged this frame (nothing reads the others').
         held = {j: self._fresh(j, frame) for j in self.tracks.keys() | ranged}
         vox, voy = v_own.tolist()
+        ref_v = self._every_ref().velocity.tolist()  # [robot] -> [vx, vy]
         for j, tr in self.tracks.items():
             st = held.get(j)
             if st is None:
                 tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
-                rvx, rvy = self._ref(j).velocity.tolist()
+                rvx, rvy = ref_v[j]
                 svx, svy = self._track_v_bar(st)
                 v_rel = (svx + rvx - vox, svy + rvy - voy)
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))

@@ -15,16 +15,31 @@ Pure: no clock, no I/O; time steps and measurements are arguments.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.linalg import eigvalsh, solve
 from agents.uwb import multilaterate
 
 __all__ = ["RangeEkf"]
 
 FloatArray = NDArray[np.float64]
+
+
+def _constant(a: FloatArray) -> FloatArray:
+    a.setflags(write=False)
+    return a
+
+
+# The filter's constant matrices, built once (numpy's constructors cost more than the
+# 4 x 4 arithmetic of a frame): the identity, and H of a velocity and of a position
+# measurement.
+_EYE4 = _constant(np.eye(4))
+_H_VELOCITY = _constant(np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]))
+_H_POSITION = _constant(np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]))
 
 
 @dataclass
@@ -54,6 +69,7 @@ class RangeEkf:
         self.initialised = False
         #: ranges rejected by the innovation gate
         self.rejected = 0
+        self._fg: tuple[float, FloatArray, FloatArray] | None = None
 
     @property
     def position(self) -> FloatArray:
@@ -73,12 +89,12 @@ class RangeEkf:
         -----
         Feeds the guarded trigger's dead-band (eqs. (12)-(14)).
         """
-        return float(np.sqrt(max(np.linalg.eigvalsh(self.P[:2, :2]).max(), 0.0)))
+        return float(np.sqrt(max(eigvalsh(self.P[:2, :2]).max(), 0.0)))
 
     @property
     def sigma_velocity(self) -> float:
         """1-σ of the velocity estimate [m/s]; the dead-band of eq. (13)'s guarded form."""
-        return float(np.sqrt(max(np.linalg.eigvalsh(self.P[2:, 2:]).max(), 0.0)))
+        return float(np.sqrt(max(eigvalsh(self.P[2:, 2:]).max(), 0.0)))
 
     def predict(self, u: FloatArray, h: float) -> None:
         """Propagate over ``h`` seconds with the commanded acceleration ``u`` (2,) [m/s²].
@@ -89,12 +105,20 @@ class RangeEkf:
         """
         if not self.initialised:
             return
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = h
-        G = np.array([[0.5 * h * h, 0.0], [0.0, 0.5 * h * h], [h, 0.0], [0.0, h]])
+        F, G = self._transition(h)
         self.x = F @ self.x + G @ u
         q = self.accel_sigma**2
         self.P = F @ self.P @ F.T + q * (G @ G.T)
+
+    def _transition(self, h: float) -> tuple[FloatArray, FloatArray]:
+        """F and G of eq. (8)'s double integrator over ``h`` (kept for the last h: the
+        frame period, nearly always)."""
+        if self._fg is None or self._fg[0] != h:
+            F = np.eye(4)
+            F[0, 2] = F[1, 3] = h
+            G = np.array([[0.5 * h * h, 0.0], [0.0, 0.5 * h * h], [h, 0.0], [0.0, h]])
+            self._fg = (h, _constant(F), _constant(G))
+        return self._fg[1], self._fg[2]
 
     def update(
         self,
@@ -125,10 +149,9 @@ class RangeEkf:
             return
         if len(ranges):
             self._update_ranges(anchors, ranges, offsets)
-        if odom_v is not None and np.all(np.isfinite(odom_v)):
-            H = np.zeros((2, 4))
-            H[0, 2] = H[1, 3] = 1.0
-            self._correct(np.asarray(odom_v) - self.x[2:], H, np.eye(2) * self.odom_sigma**2)
+        if odom_v is not None and all(map(math.isfinite, np.asarray(odom_v).tolist())):
+            R = np.eye(2) * self.odom_sigma**2
+            self._correct(np.asarray(odom_v) - self.x[2:], _H_VELOCITY, R)
 
     def start_at(self, position: FloatArray, sigma: float) -> None:
         """Initialise from a prior instead of an anchor fix (a scenario without anchors).
@@ -175,14 +198,12 @@ class RangeEkf:
         """
         if not self.initialised:
             return False
-        H = np.zeros((2, 4))
-        H[0, 0] = H[1, 1] = 1.0
         innov = np.asarray(position, dtype=np.float64) - self.x[:2]
         S = self.P[:2, :2] + cov
-        if float(innov @ np.linalg.solve(S, innov)) > self.gate_sigmas**2:
+        if float(innov @ solve(S, innov)) > self.gate_sigmas**2:
             self.rejected += 1
             return False
-        self._correct(innov, H, np.asarray(cov, dtype=np.float64))
+        self._correct(innov, _H_POSITION, np.asarray(cov, dtype=np.float64))
         return True
 
     def update_peers(
@@ -286,8 +307,8 @@ class RangeEkf:
 
     def _correct(self, innov: FloatArray, H: FloatArray, R: FloatArray) -> None:
         S = H @ self.P @ H.T + R
-        K = np.linalg.solve(S, H @ self.P).T
+        K = solve(S, H @ self.P).T
         self.x = self.x + K @ innov
-        IKH = np.eye(4) - K @ H
+        IKH = _EYE4 - K @ H
         # Joseph form: keeps P symmetric positive definite.
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T

@@ -87,7 +87,7 @@ def _vector(value: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.array(value, dtype=np.float64)  # a private copy: the caller may reuse its buffer
     if arr.ndim != 1 or arr.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D vector, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not all(map(math.isfinite, arr.tolist())):  # a (2,) vector: np.all costs 10x more
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr

@@ -219,8 +219,10 @@ def formation_references(
     """
     d = np.asarray(scenario.formation.offsets, dtype=np.float64).reshape(-1, 2)
     pos, vel, acc, psi = _offset(sample_path(scenario, t) if sample is None else sample, d)
-    # Without a turning formation every robot shares the path's v and a: read-only rows.
-    return Reference(pos, np.broadcast_to(vel, pos.shape), np.broadcast_to(acc, pos.shape), psi)
+    if vel.ndim == 1:  # a formation that does not turn: every robot has the path's v and a
+        n = len(d)
+        vel, acc = np.repeat(vel[None, :], n, axis=0), np.repeat(acc[None, :], n, axis=0)
+    return Reference(pos, vel, acc, psi)
 
 
 def _offset(sample: PathSample, d: FloatArray) -> Reference:
