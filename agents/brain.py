@@ -247,6 +247,7 @@ class Brain:
         self._refs: dict[int, Reference] = {}
         #: every robot's reference of this frame, (N, 2) rows (:func:`formation_references`)
         self._all_refs: Reference | None = None
+        self._ref_floats: list[list[float]] | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -449,6 +450,12 @@ class Brain:
             ref = self._refs[robot] = Reference(pos[robot], vel[robot], acc[robot], psi)
         return ref
 
+    def _ref_xy(self) -> list[list[float]]:
+        """Every robot's reference position at this frame as floats, ``[robot] -> [x, y]``."""
+        if self._ref_floats is None:
+            self._ref_floats = self._every_ref().position.tolist()
+        return self._ref_floats
+
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
         if self._all_refs is None:
@@ -517,6 +524,7 @@ class Brain:
         self._refs = {}
         self._holds = {}
         self._all_refs = None
+        self._ref_floats = None
         self._groups = None
         self._dist = None
         self._cands = None
@@ -1094,14 +1102,14 @@ class Brain:
         the broadcast (eq. (15)), which a robot cannot measure, held as
         :meth:`_held` says.
         """
-        ref = self._ref(st.robot).position
-        x_held, v_bar = self._held(st)
-        x_bar = self._tracked_x_bar(st.robot) if relative and self._tracked(st.robot) else x_held
+        j = st.robot
+        xx, xy, vx, vy = self._hold(st)
+        x_bar = self._tracked_x_bar(j) if relative and self._tracked(j) else np.array([xx, xy])
         return Peer(
-            robot=st.robot,
+            robot=j,
             x_bar=x_bar,
-            v_bar=self._law_v_bar(st, v_bar),
-            ref=ref,
+            v_bar=self._law_v_bar(st, np.array([vx, vy])),
+            ref=self._every_ref().position[j],
             weight=weight,
             distance=d,
             mode=st.mode,
@@ -1178,7 +1186,7 @@ class Brain:
         # In floats (one per neighbour per frame), added in numpy's order: the same bits.
         ex, ey = self.ekf.position.tolist()
         rx, ry = self.tracks[j].xy
-        fx, fy = self._ref(j).position.tolist()
+        fx, fy = self._ref_xy()[j]
         return np.array([ex + rx - fx, ey + ry - fy])
 
     def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:

@@ -54,7 +54,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Final, cast
 
 from agents.uwb import PendingFix, RelativeFix
 from protocol.messages import RobotRange
@@ -275,6 +275,7 @@ class FixWindow:
     def __init__(self, frames: int) -> None:
         #: per frame its FixQuality, or the arguments of fix_quality until it is read
         self._q: deque[FixQuality | _Unscored] = deque(maxlen=max(frames, 1))
+        self._unscored = False  # some frame is not scored yet
 
     def add(self, q: FixQuality) -> None:
         """Add one frame's fix quality (eqs. (1)-(7) information, §3)."""
@@ -286,16 +287,18 @@ class FixWindow:
         """Add one frame's fix (eqs. (1)-(7)), resolved and scored by :func:`fix_quality`
         once the window is read (§3)."""
         self._q.append((fix, ranges, peer, sigma))
+        self._unscored = True
 
-    def _scored(self) -> list[FixQuality]:
+    def _scored(self) -> deque[FixQuality]:
         """The window's qualities, oldest first, scoring the frames not scored yet."""
-        q, out = self._q, []
-        for k, item in enumerate(q):
-            if isinstance(item, tuple):
-                fix, ranges, peer, sigma = item
-                item = q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
-            out.append(item)
-        return out
+        q = self._q
+        if self._unscored:
+            for k, item in enumerate(q):
+                if isinstance(item, tuple):
+                    fix, ranges, peer, sigma = item
+                    q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
+            self._unscored = False
+        return cast("deque[FixQuality]", q)
 
     @property
     def full(self) -> bool:
