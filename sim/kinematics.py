@@ -68,7 +68,8 @@ def wheel_matrix(wheel_radius: float, wheel_base: float, wheel_angle: float) -> 
         and yaw rate [rad/s].
     """
     th = wheel_angle + 2.0 * np.pi * np.arange(3) / 3.0
-    return np.stack([-np.sin(th), np.cos(th), np.full(3, wheel_base)], axis=1) / wheel_radius
+    jac = np.stack([-np.sin(th), np.cos(th), np.full(3, wheel_base)], axis=1) / wheel_radius
+    return np.asarray(jac, dtype=np.float64)
 
 
 def body_to_wheels(twist: FloatArray, jac: FloatArray) -> FloatArray:

@@ -19,7 +19,7 @@ lidar carriers get their scan in their :class:`SensorFrame`.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -84,14 +84,26 @@ def sensor_frames(
         With its UWB ranges (to robots and anchors), odometry, heading, and for lidar
         carriers their scan (body frame).
     """
-    out: dict[int, SensorFrame] = {}
+    return dict(each_sensor_frame(batch, frame, robots, state_seqs))
+
+
+def each_sensor_frame(
+    batch: SensorBatch,
+    frame: int,
+    robots: list[int],
+    state_seqs: dict[int, int] | None = None,
+) -> Iterator[tuple[int, SensorFrame]]:
+    """:func:`sensor_frames` one robot at a time, in the order of ``robots``.
+
+    The sim publishes each frame as it is built, so that the robots' steps start while
+    it builds the others' (on another core) rather than after the last.
+    """
     scans = {int(c): k for k, c in enumerate(batch.lidar_robots.tolist())}
     odom = batch.odom_v.tolist()
     heading = batch.heading.tolist()
     all_seqs = sorted(state_seqs.items()) if state_seqs else []  # once per frame, not per robot
     for i in robots:
-        mod, peer, peer_mod, rr = (a.tolist() for a in batch.robot_ranges_of(i))
-        flags = batch.robot_flags_of(i).tolist()
+        mod, peer, peer_mod, rr, flags = (a.tolist() for a in batch.robot_view_of(i))
         ranges = [
             RobotRange(m, j, pm, r, f)
             for m, j, pm, r, f in zip(mod, peer, peer_mod, rr, flags, strict=True)
@@ -108,18 +120,20 @@ def sensor_frames(
             )
         wanted = None if len(robots) <= ALL_SEQS_MAX else {0, *peer}
         seqs = [(j, q) for j, q in all_seqs if j != i and (wanted is None or j in wanted)]
-        out[i] = SensorFrame(
-            robot=i,
-            frame=frame,
-            t=batch.t,
-            robot_ranges=ranges,
-            anchor_ranges=anchors,
-            odom_v=(odom[i][0], odom[i][1]),
-            heading=heading[i],
-            lidar=lidar,
-            state_seqs=seqs,
+        yield (
+            i,
+            SensorFrame(
+                robot=i,
+                frame=frame,
+                t=batch.t,
+                robot_ranges=ranges,
+                anchor_ranges=anchors,
+                odom_v=(odom[i][0], odom[i][1]),
+                heading=heading[i],
+                lidar=lidar,
+                state_seqs=seqs,
+            ),
         )
-    return out
 
 
 class _Commands(TypedSubscription[Command]):
@@ -311,6 +325,6 @@ def _publish_frame(
     )
     bus.publish(keys.truth, encode(truth))
     sent = time.now()
-    for i, msg in sensor_frames(batch, k, live, state_seqs).items():
+    for i, msg in each_sensor_frame(batch, k, live, state_seqs):
         bus.publish(keys.sensors(i), encode(msg))
     return sent

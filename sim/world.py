@@ -11,6 +11,7 @@ sockets, no global random state. The shell (:mod:`sim.shell`) owns those.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,35 +93,39 @@ class SensorBatch:
         range_m : (K,) [m]
             Only delivered ranges (no NaN).
         """
+        return self.robot_view_of(i)[:4]
+
+    def robot_flags_of(self, i: int) -> BoolArray:
+        """The chip's NLOS flags of :meth:`robot_ranges_of`, in the same order, (K,) bool."""
+        return self.robot_view_of(i)[4]
+
+    def robot_view_of(self, i: int) -> tuple[IntArray, IntArray, IntArray, FloatArray, BoolArray]:
+        """:meth:`robot_ranges_of` and :meth:`robot_flags_of` of robot i in one pass:
+        ``(module, peer, peer_module, range_m, nlos)``, each (K,)."""
         q = self.order[self.offsets[i] : self.offsets[i + 1]]
         npair = self.robot.i.shape[0]
         fwd = q < npair
         pair = np.where(fwd, q, q - npair)
         peer = np.where(fwd, self.robot.j[pair], self.robot.i[pair])
-        r = np.moveaxis(self.robot.ranges[:, :, pair], 2, 0)  # (K, 2, 2): [mod of i, mod of j]
-        # Own module first: transpose the reversed entries.
-        r = np.where(fwd[:, None, None], r, np.swapaxes(r, 1, 2)).reshape(-1, 4)
+        # Own module first: the reversed pairs' (2, 2) entries transposed.
+        flat = self._own_first(self.robot.ranges, pair, fwd)
+        ok = np.isfinite(flat)
         own = np.tile(np.repeat([0, 1], 2), q.shape[0])
         other = np.tile([0, 1], 2 * q.shape[0])
         peer4 = np.repeat(peer, 4)
-        flat = r.reshape(-1)
-        ok = np.isfinite(flat)
-        return own[ok], peer4[ok], other[ok], flat[ok]
+        flagged = self.robot.flagged
+        nlos = (
+            np.zeros(int(ok.sum()), dtype=bool)
+            if flagged is None
+            else self._own_first(flagged, pair, fwd)[ok]
+        )
+        return own[ok], peer4[ok], other[ok], flat[ok], nlos
 
-    def robot_flags_of(self, i: int) -> BoolArray:
-        """The chip's NLOS flags of :meth:`robot_ranges_of`, in the same order, (K,) bool."""
-        q = self.order[self.offsets[i] : self.offsets[i + 1]]
-        npair = self.robot.i.shape[0]
-        fwd = q < npair
-        pair = np.where(fwd, q, q - npair)
-        r = np.moveaxis(self.robot.ranges[:, :, pair], 2, 0)
-        r = np.where(fwd[:, None, None], r, np.swapaxes(r, 1, 2)).reshape(-1)
-        ok = np.isfinite(r)
-        if self.robot.flagged is None:
-            return np.zeros(int(ok.sum()), dtype=bool)
-        f = np.moveaxis(self.robot.flagged[:, :, pair], 2, 0)
-        f = np.where(fwd[:, None, None], f, np.swapaxes(f, 1, 2)).reshape(-1)
-        return f[ok]
+    @staticmethod
+    def _own_first(per_pair: NDArray[Any], pair: IntArray, fwd: BoolArray) -> NDArray[Any]:
+        """``per_pair[:, :, pair]`` as (K, 2, 2) [mod of i, mod of j], flattened (4K,)."""
+        r = np.moveaxis(per_pair[:, :, pair], 2, 0)
+        return np.where(fwd[:, None, None], r, np.swapaxes(r, 1, 2)).reshape(-1)
 
     def anchor_ranges_of(self, i: int) -> tuple[IntArray, IntArray, FloatArray]:
         """Robot i's measured anchor ranges: ``(module, anchor, range_m)``, no NaN."""
