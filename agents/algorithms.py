@@ -354,7 +354,8 @@ class LeaderFollowerLL:
         cands = [*([] if ctx.pin is None else [ctx.pin]), *ctx.neighbours]
         if len(cands) < 2:
             return _LPHI.control(ctx)
-        cands.sort(key=lambda q: (float(np.hypot(*(ctx.ref - q.ref))), q.robot))
+        rx, ry = ctx.ref.tolist()  # in floats, np.hypot's C hypot all the same: the same order
+        cands.sort(key=lambda q: (float(np.hypot(rx - q.ref[0], ry - q.ref[1])), q.robot))
         two = cands[:2]
         own = ctx.x_bar + ctx.ref
         e = np.zeros(2)
