@@ -89,7 +89,7 @@ from agents.trigger import (
 )
 from agents.uwb import PendingFix, RelativeFix, measure_fix
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
-from protocol.paths import Reference, formation_references
+from protocol.paths import Reference, formation_references, offset_array
 from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
@@ -247,7 +247,10 @@ class Brain:
         self._refs: dict[int, Reference] = {}
         #: every robot's reference of this frame, (N, 2) rows (:func:`formation_references`)
         self._all_refs: Reference | None = None
-        self._ref_floats: list[list[float]] | None = None
+        self._offsets = offset_array(scenario)  # x_di, (N, 2): static
+        self._offsets.setflags(write=False)
+        #: :meth:`_ref_floats` of this frame, by robot
+        self._ref_f: dict[int, tuple[float, float, float, float]] = {}
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -450,17 +453,22 @@ class Brain:
             ref = self._refs[robot] = Reference(pos[robot], vel[robot], acc[robot], psi)
         return ref
 
-    def _ref_xy(self) -> list[list[float]]:
-        """Every robot's reference position at this frame as floats, ``[robot] -> [x, y]``."""
-        if self._ref_floats is None:
-            self._ref_floats = self._every_ref().position.tolist()
-        return self._ref_floats
+    def _ref_floats(self, robot: int) -> tuple[float, float, float, float]:
+        """Robot ``robot``'s reference position and velocity at this frame as floats,
+        ``(x, y, vx, vy)`` (cached for the frame; per robot, not the whole array: at
+        1,000 robots converting every row would cost more than the rest)."""
+        f = self._ref_f.get(robot)
+        if f is None:
+            every = self._every_ref()
+            (x, y), (vx, vy) = every.position[robot].tolist(), every.velocity[robot].tolist()
+            f = self._ref_f[robot] = (x, y, vx, vy)
+        return f
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
         if self._all_refs is None:
             assert self._t is not None
-            self._all_refs = formation_references(self.scenario, self._t)
+            self._all_refs = formation_references(self.scenario, self._t, offsets=self._offsets)
         return self._all_refs
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
@@ -524,7 +532,7 @@ class Brain:
         self._refs = {}
         self._holds = {}
         self._all_refs = None
-        self._ref_floats = None
+        self._ref_f = {}
         self._groups = None
         self._dist = None
         self._cands = None
@@ -787,13 +795,12 @@ class Brain:
         # Held states of the robots tracked or ranged this frame (nothing reads the others').
         held = {j: self._fresh(j, frame) for j in self.tracks.keys() | ranged}
         vox, voy = v_own.tolist()
-        ref_v = self._every_ref().velocity.tolist()  # [robot] -> [vx, vy]
         for j, tr in self.tracks.items():
             st = held.get(j)
             if st is None:
                 tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
             else:
-                rvx, rvy = ref_v[j]
+                _, _, rvx, rvy = self._ref_floats(j)
                 svx, svy = self._track_v_bar(st)
                 v_rel = (svx + rvx - vox, svy + rvy - voy)
                 tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))
@@ -1186,7 +1193,7 @@ class Brain:
         # In floats (one per neighbour per frame), added in numpy's order: the same bits.
         ex, ey = self.ekf.position.tolist()
         rx, ry = self.tracks[j].xy
-        fx, fy = self._ref_xy()[j]
+        fx, fy, _, _ = self._ref_floats(j)
         return np.array([ex + rx - fx, ey + ry - fy])
 
     def _held(self, st: StateBroadcast) -> tuple[FloatArray, FloatArray]:

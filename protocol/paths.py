@@ -22,6 +22,7 @@ __all__ = [
     "Reference",
     "formation_reference",
     "formation_references",
+    "offset_array",
     "path_reference",
     "sample_path",
 ]
@@ -201,9 +202,22 @@ def formation_reference(
 
 
 def formation_references(
-    scenario: Scenario, t: float, sample: PathSample | None = None
+    scenario: Scenario,
+    t: float,
+    sample: PathSample | None = None,
+    offsets: FloatArray | None = None,
 ) -> Reference:
     """Every robot's :func:`formation_reference` at one ``t``, in one pass.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    t : float [s]
+    sample : PathSample, optional
+        :func:`sample_path` at ``t``.
+    offsets : (N, 2) [m], optional
+        ``scenario.formation.offsets`` as an array, where the caller keeps one (at 1,000
+        robots converting them costs more than the rest).
 
     Returns
     -------
@@ -217,12 +231,17 @@ def formation_references(
     operations, on an (N, 2) array of offsets. An agent needs every neighbour's reference
     every frame.
     """
-    d = np.asarray(scenario.formation.offsets, dtype=np.float64).reshape(-1, 2)
+    d = offset_array(scenario) if offsets is None else offsets
     pos, vel, acc, psi = _offset(sample_path(scenario, t) if sample is None else sample, d)
     if vel.ndim == 1:  # a formation that does not turn: every robot has the path's v and a
         n = len(d)
         vel, acc = np.repeat(vel[None, :], n, axis=0), np.repeat(acc[None, :], n, axis=0)
     return Reference(pos, vel, acc, psi)
+
+
+def offset_array(scenario: Scenario) -> FloatArray:
+    """The formation offsets x_di of eq. (11), (N, 2) [m], row i robot i's."""
+    return np.asarray(scenario.formation.offsets, dtype=np.float64).reshape(-1, 2)
 
 
 def _offset(sample: PathSample, d: FloatArray) -> Reference:
