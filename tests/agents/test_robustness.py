@@ -332,9 +332,9 @@ def test_step_evaluates_each_reference_once_per_frame(
     calls: list[float] = []
     real = agents.brain.formation_references
 
-    def counting(sc: Scenario, t: float, sample: Any = None) -> Any:
+    def counting(sc: Scenario, t: float, sample: Any = None, offsets: Any = None) -> Any:
         calls.append(t)
-        return real(sc, t, sample)
+        return real(sc, t, sample, offsets)
 
     sig = {"n": 0}
     real_sigma = RangeEkf.sigma_position
