@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+import agents.brain
 from agents.brain import TRACK_MARGIN, Brain
 from agents.relative import RelativeTrack, held_velocity_sigma, range_matrices, rotate
 from agents.uwb import relative_fix
@@ -336,3 +337,32 @@ def test_limited_neighbourhood_fixes_and_tracks_only_the_robots_read(
             assert len(b.tracks) == sc.robots - 1
     rmse = np.sqrt(np.mean(np.square(lp.shape_errors()[1:])))
     assert rmse < 0.2
+
+
+def test_a_fix_resolved_when_read_drives_the_loop_as_one_resolved_at_once(
+    loop: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`measure_fix` leaves a fix's mirror, bearing and σ until they are read (the leader's
+    and the l-l reference's fix quality, a restarting track), with the prior of the moment
+    it was measured: resolving every fix at once must give the same run, to the bit."""
+    sc = load_scenario("circle")  # relative followers
+
+    def run() -> list[Any]:
+        lp = loop(sc, seed=2)
+        lp.run(15.0)
+        fixes = {j: (f.xy, f.bearing_sigma) for j, f in lp.brains[1].fixes.items()}
+        steps = [[(s.command.u, s.broadcast) for s in row] for row in lp.steps]
+        return [steps, fixes, [b.mode_switches for b in lp.brains]]
+
+    lazy = run()
+    measure = agents.brain.measure_fix
+
+    def eager(*args: Any, **kwargs: Any) -> Any:
+        pending = measure(*args, **kwargs)
+        if pending is not None:
+            _ = pending.fix
+        return pending
+
+    monkeypatch.setattr(agents.brain, "measure_fix", eager)
+    assert run() == lazy
+    assert lazy[1] and sum(lazy[2]) > 0  # fixes were read, and the supervisor switched
