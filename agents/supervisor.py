@@ -275,7 +275,6 @@ class FixWindow:
     def __init__(self, frames: int) -> None:
         #: per frame its FixQuality, or the arguments of fix_quality until it is read
         self._q: deque[FixQuality | _Unscored] = deque(maxlen=max(frames, 1))
-        self._unscored = False  # some frame is not scored yet
 
     def add(self, q: FixQuality) -> None:
         """Add one frame's fix quality (eqs. (1)-(7) information, §3)."""
@@ -287,17 +286,14 @@ class FixWindow:
         """Add one frame's fix (eqs. (1)-(7)), resolved and scored by :func:`fix_quality`
         once the window is read (§3)."""
         self._q.append((fix, ranges, peer, sigma))
-        self._unscored = True
 
     def _scored(self) -> deque[FixQuality]:
         """The window's qualities, oldest first, scoring the frames not scored yet."""
         q = self._q
-        if self._unscored:
-            for k, item in enumerate(q):
-                if isinstance(item, tuple):
-                    fix, ranges, peer, sigma = item
-                    q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
-            self._unscored = False
+        for k, item in enumerate(q):
+            if isinstance(item, tuple):
+                fix, ranges, peer, sigma = item
+                q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
         return cast("deque[FixQuality]", q)
 
     @property

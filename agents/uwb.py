@@ -83,7 +83,6 @@ __all__ = [
     "measure_fix",
     "multilaterate",
     "relative_fix",
-    "relative_fix_ranges",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -579,7 +578,7 @@ def relative_fix(
     if not (math.isfinite(sigma) and sigma >= 0.0):
         raise ValueError(f"sigma must be finite and >= 0, got {sigma!r}")
     pp = None if prior is None else np.asarray(prior, dtype=np.float64)
-    return relative_fix_ranges(
+    pending = measure_fix(
         r.ravel().tolist(),
         l0,
         sigma,
@@ -588,40 +587,6 @@ def relative_fix(
         peer_heading,
         peer_l0,
     )
-
-
-def relative_fix_ranges(
-    ranges: Sequence[float],
-    l0: float,
-    sigma: float,
-    prior: tuple[float, float] | None = None,
-    prior_sigma: float = 1.0,
-    peer_heading: float | None = None,
-    peer_l0: float | None = None,
-) -> RelativeFix | None:
-    """:func:`relative_fix` on plain floats, unchecked: the per-frame path.
-
-    Parameters
-    ----------
-    ranges : sequence of 4 floats [m]
-        ``ranges[2 m + n]`` from own module m (0 = A, 1 = B) to the neighbour's module n,
-        the (2, 2) matrix of :func:`relative_fix` row by row; NaN where not measured.
-    l0, sigma, prior_sigma, peer_heading, peer_l0
-        As for :func:`relative_fix` (sigma finite and >= 0 is not checked here).
-    prior : (float, float) [m, own body frame], optional
-
-    Returns
-    -------
-    RelativeFix or None
-        As :func:`relative_fix`.
-
-    Notes
-    -----
-    Section 2 of the paper, eqs. (1)-(7); see :func:`relative_fix`. The 2 x 2 algebra is
-    written out in floats: one fix per ranged neighbour per frame, where numpy's call
-    overhead would cost more than the arithmetic.
-    """
-    pending = measure_fix(ranges, l0, sigma, prior, prior_sigma, peer_heading, peer_l0)
     return None if pending is None else pending.fix
 
 
@@ -643,8 +608,8 @@ class PendingFix:
     """A fix's measured part now, its mirror and bearing when first read.
 
     :func:`measure_fix` makes it from one neighbour's module ranges; :attr:`fix`
-    finishes it into the :class:`RelativeFix` that :func:`relative_fix_ranges` returns,
-    to the bit.
+    finishes it into the :class:`RelativeFix` that :func:`relative_fix` returns, to the
+    bit.
 
     Attributes
     ----------
@@ -787,20 +752,30 @@ def measure_fix(
     peer_heading: float | None = None,
     peer_l0: float | None = None,
 ) -> PendingFix | None:
-    """:func:`relative_fix_ranges` in two stages: the mirror-free part now (what a track
-    fuses), the rest when read.
+    """:func:`relative_fix` on plain floats, unchecked, in two stages: the per-frame path.
 
     Parameters
     ----------
-    ranges, l0, sigma, prior, prior_sigma, peer_heading, peer_l0
-        As for :func:`relative_fix_ranges`.
+    ranges : sequence of 4 floats [m]
+        ``ranges[2 m + n]`` from own module m (0 = A, 1 = B) to the neighbour's module n,
+        the (2, 2) matrix of :func:`relative_fix` row by row; NaN where not measured.
+    l0, sigma, prior_sigma, peer_heading, peer_l0
+        As for :func:`relative_fix` (sigma finite and >= 0 is not checked here).
+    prior : (float, float) [m, own body frame], optional
 
     Returns
     -------
     PendingFix or None
-        None where :func:`relative_fix_ranges` returns None; else the measured point's
-        distance, baseline coordinate and their covariance (eqs. (3)-(4), from all ranges
-        used: :func:`_measure`) and its offset, with :attr:`PendingFix.fix` the whole fix.
+        None where :func:`relative_fix` returns None; else the measured point's distance,
+        baseline coordinate and their covariance (eqs. (3)-(4), from all ranges used:
+        :func:`_measure`) and its offset now, what a track fuses, with
+        :attr:`PendingFix.fix` the whole fix, resolved when first read.
+
+    Notes
+    -----
+    Section 2 of the paper, eqs. (1)-(7); see :func:`relative_fix`. The 2 x 2 algebra is
+    written out in floats: one fix per ranged neighbour per frame, where numpy's call
+    overhead would cost more than the arithmetic.
     """
     lp = l0 if peer_l0 is None else peer_l0
     aa, ab, ba, bb = ranges

@@ -95,13 +95,9 @@ class SensorBatch:
         """
         return self.robot_view_of(i)[:4]
 
-    def robot_flags_of(self, i: int) -> BoolArray:
-        """The chip's NLOS flags of :meth:`robot_ranges_of`, in the same order, (K,) bool."""
-        return self.robot_view_of(i)[4]
-
     def robot_view_of(self, i: int) -> tuple[IntArray, IntArray, IntArray, FloatArray, BoolArray]:
-        """:meth:`robot_ranges_of` and :meth:`robot_flags_of` of robot i in one pass:
-        ``(module, peer, peer_module, range_m, nlos)``, each (K,)."""
+        """:meth:`robot_ranges_of` of robot i and the chip's NLOS flags of each range, in
+        one pass: ``(module, peer, peer_module, range_m, nlos)``, each (K,)."""
         q = self.order[self.offsets[i] : self.offsets[i + 1]]
         npair = self.robot.i.shape[0]
         fwd = q < npair
