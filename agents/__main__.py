@@ -14,6 +14,7 @@ from protocol.runtime import (
     add_bus_arguments,
     loss_percent,
     run_participant,
+    settle_gc,
     single_thread_blas,
     yield_cpu,
 )
@@ -104,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: robot ids {outside} are outside 0..{scenario.robots - 1}", file=sys.stderr)
         return ExitCode.USAGE
     keys = Keys(args.swarm_id)
+    settle_gc()  # start-up is done: what it built is never collected
 
     async def serve(bus: Bus) -> int:
         try:

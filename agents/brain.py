@@ -68,6 +68,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
+from agents.references import FrameReferences
 from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     FixWindow,
@@ -89,13 +90,16 @@ from agents.trigger import (
 )
 from agents.uwb import PendingFix, RelativeFix, measure_fix
 from protocol.messages import Command, RobotRange, SensorFrame, StateBroadcast
-from protocol.paths import Reference, formation_references, offset_array
+from protocol.paths import Reference
 from protocol.robot import module_offsets
 from protocol.scenario import Scenario
 
 __all__ = ["Brain", "Step"]
 
 FloatArray = NDArray[np.float64]
+
+_EYE2 = np.eye(2)
+_EYE2.setflags(write=False)
 
 # Stateless algorithms the modes share (the follower law is per brain).
 _BEHAVIOUR = BehaviourBased()
@@ -160,6 +164,9 @@ class Brain:
     scenario : Scenario
     robot : int
         0 is the leader; it tracks the reference path. 1..N-1 are followers.
+    references : FrameReferences, optional
+        Every robot's formation reference by frame time, shared by the robots one
+        process hosts (:mod:`agents.references`); by default the brain's own.
 
     Attributes
     ----------
@@ -194,7 +201,9 @@ class Brain:
         e.g. eq. (11)'s 0 <= τ <= h).
     """
 
-    def __init__(self, scenario: Scenario, robot: int) -> None:
+    def __init__(
+        self, scenario: Scenario, robot: int, references: FrameReferences | None = None
+    ) -> None:
         if not 0 <= robot < scenario.robots:
             raise ValueError(f"robot id {robot} is outside 0..{scenario.robots - 1}")
         ctl = scenario.control
@@ -245,10 +254,10 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
-        #: every robot's reference of this frame, (N, 2) rows (:func:`formation_references`)
+        #: every robot's reference of this frame, (N, 2) rows (:class:`FrameReferences`)
         self._all_refs: Reference | None = None
-        self._offsets = offset_array(scenario)  # x_di, (N, 2): static
-        self._offsets.setflags(write=False)
+        #: every robot's reference by frame time, shared with the robots hosted beside it
+        self._references = FrameReferences(scenario) if references is None else references
         #: :meth:`_ref_floats` of this frame, by robot
         self._ref_f: dict[int, tuple[float, float, float, float]] = {}
         #: this frame's robot ranges by ranged robot (grouped once per frame)
@@ -468,7 +477,7 @@ class Brain:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
         if self._all_refs is None:
             assert self._t is not None
-            self._all_refs = formation_references(self.scenario, self._t, offsets=self._offsets)
+            self._all_refs = self._references.at(self._t)
         return self._all_refs
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
@@ -700,22 +709,23 @@ class Brain:
         come back to it through the followers).
         """
         sc = self.scenario
-        offs = module_offsets(frame.heading, sc.uwb.baseline_m)
         odom = np.asarray(frame.odom_v, dtype=np.float64)
         if not self.ekf.initialised and not len(self.anchors):
             self.ekf.start_at(ref.position, max(sc.formation.initial_error_m, 0.05))
+        n_anchors = len(self.anchors)
         rows = [
             (r.module, r.anchor, r.range_m)
-            for r in frame.anchor_ranges
-            if r.anchor < len(self.anchors) and r.module < 2
+            for r in (frame.anchor_ranges if n_anchors else ())
+            if r.anchor < n_anchors and r.module < 2
         ]
-        if rows and len(self.anchors):
+        if rows:
+            offs = module_offsets(frame.heading, sc.uwb.baseline_m)
             idx = np.array([(m, a) for m, a, _ in rows], dtype=np.int64)
             rng = np.array([r for _, _, r in rows], dtype=np.float64)
             self.ekf.update(self.anchors[idx[:, 1]], rng, offs[idx[:, 0]], odom)
             self._used.add("anchors")
         else:
-            self.ekf.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), odom)
+            self.ekf.update_odometry(odom)
         if self.robot == 0 or not self.ekf.initialised:
             return
         self._fix_neighbours(frame)
@@ -724,6 +734,7 @@ class Brain:
             return
         if not sc.estimator.use_robot_ranges:
             return
+        offs = module_offsets(frame.heading, sc.uwb.baseline_m)
         peers, rngs, own_o, peer_o, var = [], [], [], [], []
         d2 = sc.trigger.deadband_sigmas**2
         # Each held neighbour once per frame: implied centre, module offsets, variance.
@@ -883,7 +894,7 @@ class Brain:
         if st is None or track is None or track.updates == 0:
             return
         lead = self._leader_shrunk(st)
-        cov = track.P + np.eye(2) * st.sigma_x**2
+        cov = track.P + _EYE2 * st.sigma_x**2
         self.ekf.update_position(lead.position - track.r, cov)
 
     def _leader_shrunk(self, st: StateBroadcast) -> Peer:
@@ -970,10 +981,10 @@ class Brain:
             dist = self._distances(frame)
             reach = self.scenario.control.comm_range_m
             cands = []
-            for j in sorted(self.held):
-                d = dist.get(j, math.inf)
-                # The distance first: at hundreds of robots most held ones are out of range.
-                if j == 0 or not d <= reach:
+            # The ranged robots, by id: at hundreds of robots most held ones are not.
+            for j in sorted(dist):
+                d = dist[j]
+                if j == 0 or not d <= reach or j not in self.held:
                     continue
                 st = self._fresh(j, frame)
                 if st is not None:

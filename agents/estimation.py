@@ -35,11 +35,12 @@ def _constant(a: FloatArray) -> FloatArray:
 
 
 # The filter's constant matrices, built once (numpy's constructors cost more than the
-# 4 x 4 arithmetic of a frame): the identity, and H of a velocity and of a position
-# measurement.
+# 4 x 4 arithmetic of a frame).
 _EYE4 = _constant(np.eye(4))
-_H_VELOCITY = _constant(np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]))
-_H_POSITION = _constant(np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]))
+#: the state's position and velocity entries: what H of a direct measurement selects
+_POSITION, _VELOCITY = slice(0, 2), slice(2, 4)
+#: distinct frame steps h whose transition matrices a filter keeps
+_TRANSITIONS_KEPT = 8
 
 
 @dataclass
@@ -69,7 +70,10 @@ class RangeEkf:
         self.initialised = False
         #: ranges rejected by the innovation gate
         self.rejected = 0
-        self._fg: tuple[float, FloatArray, FloatArray] | None = None
+        #: F, G and the process noise Q of eq. (8) by step h: the frame times' differences
+        #: take a few float values (0.1 s, 0.1 s plus or minus an ulp), so keep several
+        self._fgq: dict[float, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._r_odom = _constant(np.eye(2) * self.odom_sigma**2)
 
     @property
     def position(self) -> FloatArray:
@@ -105,20 +109,23 @@ class RangeEkf:
         """
         if not self.initialised:
             return
-        F, G = self._transition(h)
+        F, G, Q = self._transition(h)
         self.x = F @ self.x + G @ u
-        q = self.accel_sigma**2
-        self.P = F @ self.P @ F.T + q * (G @ G.T)
+        self.P = F @ self.P @ F.T + Q
 
-    def _transition(self, h: float) -> tuple[FloatArray, FloatArray]:
-        """F and G of eq. (8)'s double integrator over ``h`` (kept for the last h: the
-        frame period, nearly always)."""
-        if self._fg is None or self._fg[0] != h:
+    def _transition(self, h: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """F, G and Q = σ_a² G Gᵀ of eq. (8)'s double integrator over ``h`` (built once
+        per distinct h, of which a run has a handful)."""
+        fgq = self._fgq.get(h)
+        if fgq is None:
             F = np.eye(4)
             F[0, 2] = F[1, 3] = h
             G = np.array([[0.5 * h * h, 0.0], [0.0, 0.5 * h * h], [h, 0.0], [0.0, h]])
-            self._fg = (h, _constant(F), _constant(G))
-        return self._fg[1], self._fg[2]
+            Q = self.accel_sigma**2 * (G @ G.T)
+            if len(self._fgq) >= _TRANSITIONS_KEPT:
+                self._fgq.clear()
+            fgq = self._fgq[h] = (_constant(F), _constant(G), _constant(Q))
+        return fgq
 
     def update(
         self,
@@ -143,15 +150,28 @@ class RangeEkf:
         Section 2 of the paper (cooperative positioning with >= 3 anchors/modules) as
         filter updates, each range gated on its innovation (rejections counted).
         """
-        ok = np.isfinite(ranges)
-        anchors, ranges, offsets = anchors[ok], ranges[ok], offsets[ok]
+        if len(ranges):
+            ok = np.isfinite(ranges)
+            anchors, ranges, offsets = anchors[ok], ranges[ok], offsets[ok]
         if not self.initialised and not self._start(anchors, ranges, offsets):
             return
         if len(ranges):
             self._update_ranges(anchors, ranges, offsets)
-        if odom_v is not None and all(map(math.isfinite, np.asarray(odom_v).tolist())):
-            R = np.eye(2) * self.odom_sigma**2
-            self._correct(np.asarray(odom_v) - self.x[2:], _H_VELOCITY, R)
+        if odom_v is not None:
+            self.update_odometry(odom_v)
+
+    def update_odometry(self, odom_v: FloatArray | tuple[float, float]) -> None:
+        """Correct with the odometry velocity (2,) [m/s, world]; ignored if not finite or
+        before the filter has started.
+
+        Notes
+        -----
+        Fig. 2 of the paper: odometry beside the UWB ranges, a direct measurement of the
+        velocity in eq. (8)'s state.
+        """
+        if self.initialised and all(map(math.isfinite, np.asarray(odom_v).tolist())):
+            innov = np.asarray(odom_v, dtype=np.float64) - self.x[2:]
+            self._correct_part(innov, _VELOCITY, self._r_odom, self.P[2:, 2:] + self._r_odom)
 
     def start_at(self, position: FloatArray, sigma: float) -> None:
         """Initialise from a prior instead of an anchor fix (a scenario without anchors).
@@ -199,11 +219,12 @@ class RangeEkf:
         if not self.initialised:
             return False
         innov = np.asarray(position, dtype=np.float64) - self.x[:2]
-        S = self.P[:2, :2] + cov
+        R = np.asarray(cov, dtype=np.float64)
+        S = self.P[:2, :2] + R
         if float(innov @ solve(S, innov)) > self.gate_sigmas**2:
             self.rejected += 1
             return False
-        self._correct(innov, _H_POSITION, np.asarray(cov, dtype=np.float64))
+        self._correct_part(innov, _POSITION, R, S)
         return True
 
     def update_peers(
@@ -304,6 +325,25 @@ class RangeEkf:
             return
         R = np.eye(int(good.sum())) * self.range_sigma**2
         self._correct(innov[good], H[good], R)
+
+    def _correct_part(self, innov: FloatArray, part: slice, R: FloatArray, S: FloatArray) -> None:
+        """:meth:`_correct` for H = the rows of the identity in ``part`` (a direct
+        measurement of the position or the velocity), with ``S = P[part, part] + R``.
+
+        Notes
+        -----
+        The same values as ``_correct(innov, H, R)``: with H a 0/1 selection, H P, H P Hᵀ
+        and K H are exact copies of P's and K's entries (products with 0 and 1 and sums
+        with 0 round to nothing), so slicing gives them bit for bit, without three
+        matrix products.
+        """
+        P = self.P
+        K = solve(S, P[part, :]).T
+        self.x = self.x + K @ innov
+        IKH = _EYE4.copy()
+        IKH[:, part] -= K
+        # Joseph form: keeps P symmetric positive definite.
+        self.P = IKH @ P @ IKH.T + K @ R @ K.T
 
     def _correct(self, innov: FloatArray, H: FloatArray, R: FloatArray) -> None:
         S = H @ self.P @ H.T + R

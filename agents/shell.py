@@ -25,6 +25,7 @@ import msgspec
 
 from agents.brain import Brain
 from agents.lossy import LossyLink
+from agents.references import FrameReferences
 from agents.steptimes import StepTimes
 from protocol.bus import Bus
 from protocol.codec import TypedSubscription, encode
@@ -159,9 +160,10 @@ async def run_agents(
     """
     if not robots or len(set(robots)) != len(robots):
         raise ValueError(f"robots must be distinct and non-empty, got {list(robots)}")
+    references = FrameReferences(scenario)  # the hosted robots are at the same frame
     hosted = {
         r: _Hosted(
-            Brain(scenario, r),
+            Brain(scenario, r, references),
             keys.state(r),
             keys.cmd(r),
             keys.status(r),

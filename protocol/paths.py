@@ -47,6 +47,8 @@ class Reference(NamedTuple):
 
 
 def _stack(x: FloatArray, y: FloatArray) -> FloatArray:
+    if np.ndim(x) == 0 and np.ndim(y) == 0:  # one t (every frame): np.stack costs 5x more
+        return np.array([x, y], dtype=np.float64)
     return np.stack([x, y], axis=-1)
 
 
@@ -76,7 +78,6 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
       point, keeping the last segment's heading.
     """
     tt = np.asarray(t, dtype=np.float64)
-    zero = np.zeros_like(tt)
     cx, cy = path.center
     if path.kind == "circle":
         r = path.radius
@@ -90,6 +91,7 @@ def path_reference(path: PathSpec, t: float | FloatArray) -> Reference:
         # The paper's sin(x): y = A sin(2π x / λ + φ), advancing at a constant speed along x
         # (wavelength 2π and amplitude 1 give y = sin x exactly).
         k = 2.0 * np.pi / path.wavelength
+        zero = np.zeros_like(tt)
         x = path.speed * tt
         arg = k * x + path.phase
         pos = _stack(cx + x, cy + path.amplitude * (np.sin(arg) - np.sin(path.phase)))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import os
 import re
 import signal
@@ -32,12 +33,14 @@ from protocol.exitcode import ExitCode
 __all__ = [
     "BLAS_THREAD_VARIABLES",
     "CONFIG_ENV",
+    "GC_YOUNG_THRESHOLD",
     "NICE_ENV",
     "PARENT_ENV",
     "add_bus_arguments",
     "endpoint",
     "loss_percent",
     "run_participant",
+    "settle_gc",
     "single_thread_blas",
     "watched_parent",
     "yield_cpu",
@@ -73,6 +76,29 @@ def single_thread_blas() -> None:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
+
+
+#: allocations between two collections of the youngest generation (CPython's default: 700)
+GC_YOUNG_THRESHOLD = 10_000
+
+
+def settle_gc() -> None:
+    """Once start-up is done: freeze what it built and collect young objects less often.
+
+    Notes
+    -----
+    Reference counting frees nearly everything a frame allocates; the cyclic collector
+    only adds pauses, which grew with what a process holds: in an agent process of 63
+    robots (``swarm run --robots 1000``) a full collection took 80 ms of CPU and the
+    collector 7 % of the process's CPU. :func:`gc.freeze` takes the modules, scenario and
+    other start-up objects out of every later collection, and a young generation of
+    :data:`GC_YOUNG_THRESHOLD` allocations lets a frame's short-lived containers die
+    before the collector ever looks at them. Cycles are still collected.
+    """
+    gc.collect()
+    gc.freeze()
+    _, older, oldest = gc.get_threshold()
+    gc.set_threshold(GC_YOUNG_THRESHOLD, older, oldest)
 
 
 def yield_cpu() -> None:

@@ -10,7 +10,13 @@ import textwrap
 from protocol.bus import Bus
 from protocol.exitcode import ExitCode
 from protocol.keys import Keys
-from protocol.runtime import add_bus_arguments, run_participant, single_thread_blas, yield_cpu
+from protocol.runtime import (
+    add_bus_arguments,
+    run_participant,
+    settle_gc,
+    single_thread_blas,
+    yield_cpu,
+)
 from protocol.scenario import ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
 from sim.params import format_params
@@ -64,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed is not None:
         scenario = scenario.with_overrides(seed=args.seed)
     keys = Keys(args.swarm_id)
+    settle_gc()  # start-up is done: what it built is never collected
 
     async def serve(bus: Bus) -> int:
         try:

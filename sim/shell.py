@@ -101,15 +101,26 @@ def each_sensor_frame(
     scans = {int(c): k for k, c in enumerate(batch.lidar_robots.tolist())}
     odom = batch.odom_v.tolist()
     heading = batch.heading.tolist()
-    all_seqs = sorted(state_seqs.items()) if state_seqs else []  # once per frame, not per robot
+    seqs_of = state_seqs or {}
+    # Up to ALL_SEQS_MAX robots every robot's seq, sorted once per frame, not per robot.
+    every_seq = sorted(seqs_of.items()) if len(robots) <= ALL_SEQS_MAX else None
+    # Every robot's ranges as lists once a frame; each robot's frame slices them.
+    rv, av = batch.robot_views, batch.anchor_views
+    mod, peer, peer_mod, rr, flags = (a.tolist() for a in rv[:5])
+    amod, anc, ar = (a.tolist() for a in av[:3])
     for i in robots:
-        mod, peer, peer_mod, rr, flags = (a.tolist() for a in batch.robot_view_of(i))
+        lo, hi = rv.bounds[i], rv.bounds[i + 1]
         ranges = [
             RobotRange(m, j, pm, r, f)
-            for m, j, pm, r, f in zip(mod, peer, peer_mod, rr, flags, strict=True)
+            for m, j, pm, r, f in zip(
+                mod[lo:hi], peer[lo:hi], peer_mod[lo:hi], rr[lo:hi], flags[lo:hi], strict=True
+            )
         ]
-        amod, anc, ar = (a.tolist() for a in batch.anchor_ranges_of(i))
-        anchors = [AnchorRange(m, a, r) for m, a, r in zip(amod, anc, ar, strict=True)]
+        alo, ahi = av.bounds[i], av.bounds[i + 1]
+        anchors = [
+            AnchorRange(m, a, r)
+            for m, a, r in zip(amod[alo:ahi], anc[alo:ahi], ar[alo:ahi], strict=True)
+        ]
         lidar = None
         if i in scans:
             lidar = LidarScan(
@@ -118,8 +129,10 @@ def each_sensor_frame(
                 max_range=batch.lidar_max_range,
                 ranges=batch.lidar[scans[i]].tolist(),
             )
-        wanted = None if len(robots) <= ALL_SEQS_MAX else {0, *peer}
-        seqs = [(j, q) for j, q in all_seqs if j != i and (wanted is None or j in wanted)]
+        if every_seq is not None:
+            seqs = [(j, q) for j, q in every_seq if j != i]
+        else:  # the leader's and the ranged robots', by robot id
+            seqs = [(j, seqs_of[j]) for j in sorted({0, *peer[lo:hi]} - {i}) if j in seqs_of]
         yield (
             i,
             SensorFrame(

@@ -11,7 +11,8 @@ sockets, no global random state. The shell (:mod:`sim.shell`) owns those.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from functools import cached_property
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +39,7 @@ from sim.uwb import (
     range_robots,
 )
 
-__all__ = ["SensorBatch", "World"]
+__all__ = ["AnchorViews", "RangeViews", "SensorBatch", "World"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -98,7 +99,28 @@ class SensorBatch:
     def robot_view_of(self, i: int) -> tuple[IntArray, IntArray, IntArray, FloatArray, BoolArray]:
         """:meth:`robot_ranges_of` of robot i and the chip's NLOS flags of each range, in
         one pass: ``(module, peer, peer_module, range_m, nlos)``, each (K,)."""
-        q = self.order[self.offsets[i] : self.offsets[i + 1]]
+        view = self.robot_views
+        lo, hi = view.bounds[i], view.bounds[i + 1]
+        return (
+            view.module[lo:hi],
+            view.peer[lo:hi],
+            view.peer_module[lo:hi],
+            view.range_m[lo:hi],
+            view.nlos[lo:hi],
+        )
+
+    @cached_property
+    def robot_views(self) -> RangeViews:
+        """Every robot's :meth:`robot_view_of` in one pass over all pairs (built once).
+
+        Notes
+        -----
+        ``order`` lists the robots' entries robot after robot, so the same elementwise
+        steps as for one robot, taken over all of it at once, give every robot's view
+        concatenated; the NaN filter keeps the order. A frame's work is then bounded by
+        the number of ranges, not by numpy calls per robot.
+        """
+        q = self.order
         npair = self.robot.i.shape[0]
         fwd = q < npair
         pair = np.where(fwd, q, q - npair)
@@ -108,14 +130,20 @@ class SensorBatch:
         ok = np.isfinite(flat)
         own = np.tile(np.repeat([0, 1], 2), q.shape[0])
         other = np.tile([0, 1], 2 * q.shape[0])
-        peer4 = np.repeat(peer, 4)
         flagged = self.robot.flagged
         nlos = (
             np.zeros(int(ok.sum()), dtype=bool)
             if flagged is None
             else self._own_first(flagged, pair, fwd)[ok]
         )
-        return own[ok], peer4[ok], other[ok], flat[ok], nlos
+        return RangeViews(
+            own[ok],
+            np.repeat(peer, 4)[ok],
+            other[ok],
+            flat[ok],
+            nlos,
+            _kept_bounds(ok, 4 * self.offsets),
+        )
 
     @staticmethod
     def _own_first(per_pair: NDArray[Any], pair: IntArray, fwd: BoolArray) -> NDArray[Any]:
@@ -125,13 +153,51 @@ class SensorBatch:
 
     def anchor_ranges_of(self, i: int) -> tuple[IntArray, IntArray, FloatArray]:
         """Robot i's measured anchor ranges: ``(module, anchor, range_m)``, no NaN."""
-        lo, hi = self.anchor_offsets[i], self.anchor_offsets[i + 1]
-        r = self.anchors.ranges[lo:hi]
-        module = np.tile([0, 1], hi - lo)
-        anchor = np.repeat(self.anchors.anchor[lo:hi], 2)
-        flat = r.reshape(-1)
+        view = self.anchor_views
+        lo, hi = view.bounds[i], view.bounds[i + 1]
+        return view.module[lo:hi], view.anchor[lo:hi], view.range_m[lo:hi]
+
+    @cached_property
+    def anchor_views(self) -> AnchorViews:
+        """Every robot's :meth:`anchor_ranges_of` in one pass (built once; rows are by
+        robot, module-major within a row)."""
+        flat = self.anchors.ranges.reshape(-1)
         ok = np.isfinite(flat)
-        return module[ok], anchor[ok], flat[ok]
+        module = np.tile([0, 1], self.anchors.anchor.shape[0])
+        anchor = np.repeat(self.anchors.anchor, 2)
+        return AnchorViews(
+            module[ok], anchor[ok], flat[ok], _kept_bounds(ok, 2 * self.anchor_offsets)
+        )
+
+
+class RangeViews(NamedTuple):
+    """Every robot's delivered robot ranges, own module first, robot after robot: robot
+    i's are entries ``bounds[i]:bounds[i + 1]`` of each (K,) array."""
+
+    module: IntArray
+    peer: IntArray
+    peer_module: IntArray
+    range_m: FloatArray
+    nlos: BoolArray
+    bounds: list[int]  #: (N + 1,)
+
+
+class AnchorViews(NamedTuple):
+    """Every robot's delivered anchor ranges; robot i's are ``bounds[i]:bounds[i + 1]``."""
+
+    module: IntArray
+    anchor: IntArray
+    range_m: FloatArray
+    bounds: list[int]  #: (N + 1,)
+
+
+def _kept_bounds(ok: BoolArray, starts: IntArray) -> list[int]:
+    """Where each block of a filtered array starts: ``starts`` (N + 1,) indexes the array
+    before the filter ``ok``, the result the array after it."""
+    kept = np.zeros(ok.shape[0] + 1, dtype=np.int64)
+    np.cumsum(ok, out=kept[1:])
+    bounds: list[int] = kept[starts].tolist()
+    return bounds
 
 
 class World:

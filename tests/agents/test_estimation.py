@@ -100,3 +100,46 @@ def test_no_anchor_prior_and_non_finite_ranges() -> None:
     n = ekf.update_peers(np.array([[4.0, 4.0]]), np.array([np.nan]), offs[:1], offs[:1], np.ones(1))
     assert n == 0
     np.testing.assert_allclose(ekf.position, [3.0, 4.0])
+
+
+def test_a_direct_measurement_corrects_by_slicing_to_the_bit() -> None:
+    """Fig. 2's odometry and relative placement (direct measurements of the velocity and
+    the position) go through :meth:`RangeEkf._correct_part`, which slices P where the
+    general update multiplies by a 0/1 H: the same state and covariance, bit for bit, on
+    random filters."""
+    rng = np.random.default_rng(7)
+    rows = {"velocity": [2, 3], "position": [0, 1]}
+    for _ in range(200):
+        a = rng.normal(size=(4, 4)) * rng.choice([1e-3, 1.0, 30.0])
+        P = a @ a.T + 1e-6 * np.eye(4)
+        x, innov = rng.normal(size=4), rng.normal(size=2)
+        b = rng.normal(size=(2, 2)) * 0.1
+        R = b @ b.T + 1e-4 * np.eye(2)
+        for name, idx in rows.items():
+            general, sliced = RangeEkf(0.1, 0.02, 0.1, GATE), RangeEkf(0.1, 0.02, 0.1, GATE)
+            for ekf in (general, sliced):
+                ekf.x, ekf.P, ekf.initialised = x.copy(), P.copy(), True
+            H = np.eye(4)[idx]
+            general._correct(innov, H, R)
+            part = slice(idx[0], idx[1] + 1)
+            sliced._correct_part(innov, part, R, P[part, part] + R)
+            assert general.x.tobytes() == sliced.x.tobytes(), name
+            assert general.P.tobytes() == sliced.P.tobytes(), name
+
+
+def test_odometry_alone_is_the_general_update_with_no_anchor_ranges() -> None:
+    """A follower without anchors fuses only its odometry (`update_odometry`): the same
+    filter as `update` with empty anchor ranges; a non-finite reading is ignored."""
+    a, b = RangeEkf(0.1, 0.02, 0.1, GATE), RangeEkf(0.1, 0.02, 0.1, GATE)
+    for ekf in (a, b):
+        ekf.start_at(np.array([1.0, -2.0]), 0.2)
+    for k in range(20):
+        odom = np.array([0.3 + 0.01 * k, -0.1])
+        for ekf in (a, b):
+            ekf.predict(np.array([0.1, 0.0]), 0.1)
+        a.update(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), odom)
+        b.update_odometry(odom)
+    assert a.x.tobytes() == b.x.tobytes() and a.P.tobytes() == b.P.tobytes()
+    before = b.x.copy()
+    b.update_odometry(np.array([np.nan, 0.0]))
+    assert b.x.tobytes() == before.tobytes()

@@ -14,9 +14,11 @@ import pytest
 
 import agents.brain
 import agents.estimation
+import agents.references
 from agents.algorithms import BehaviourBased, ConsensusLaw, VirtualStructure
 from agents.brain import Brain
 from agents.estimation import RangeEkf
+from agents.references import FrameReferences
 from agents.supervisor import Situation, Supervisor
 from agents.trigger import (
     DynamicTrigger,
@@ -330,7 +332,7 @@ def test_step_evaluates_each_reference_once_per_frame(
     lp = loop(scen(), seed=1)
     lp.run(3.0)
     calls: list[float] = []
-    real = agents.brain.formation_references
+    real = agents.references.formation_references
 
     def counting(sc: Scenario, t: float, sample: Any = None, offsets: Any = None) -> Any:
         calls.append(t)
@@ -346,7 +348,7 @@ def test_step_evaluates_each_reference_once_per_frame(
     def no_new(*_: Any, **__: Any) -> None:
         raise AssertionError("an algorithm object was built in the loop")
 
-    monkeypatch.setattr(agents.brain, "formation_references", counting)
+    monkeypatch.setattr(agents.references, "formation_references", counting)
     monkeypatch.setattr(RangeEkf, "sigma_position", property(sigma))
     for cls in (BehaviourBased, ConsensusLaw, VirtualStructure):
         monkeypatch.setattr(cls, "__init__", no_new)
@@ -358,6 +360,33 @@ def test_step_evaluates_each_reference_once_per_frame(
     assert calls == [f.t]
     assert sig["n"] == 1
     lp.brains[0].step(lp.frame(0))  # the leader's path (virtual structure) too
+
+
+def test_hosted_brains_share_one_reference_evaluation_per_frame(
+    loop: Any, scen: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The robots one process hosts share one :class:`FrameReferences`: every robot's
+    reference is evaluated once per frame for all of them, and their steps are the same,
+    bit for bit, as with a reference evaluation each."""
+    sc = scen()
+    own, shared = loop(sc, seed=2), loop(sc, seed=2)
+    refs = FrameReferences(sc)
+    shared.brains = [Brain(sc, i, refs) for i in range(sc.robots)]
+    calls: list[float] = []
+    real = agents.references.formation_references
+
+    def counting(sc: Scenario, t: float, sample: Any = None, offsets: Any = None) -> Any:
+        calls.append(t)
+        return real(sc, t, sample, offsets)
+
+    for _ in range(30):
+        a = own.step()
+        monkeypatch.setattr(agents.references, "formation_references", counting)
+        b = shared.step()
+        monkeypatch.undo()
+        assert [s.command.u for s in a if s] == [s.command.u for s in b if s]
+        assert [s.broadcast for s in a if s] == [s.broadcast for s in b if s]
+    assert calls == [k * sc.period_s for k in range(30)]
 
 
 def test_a_rejoining_neighbour_gets_a_fresh_broadcast(loop: Any, scen: Any) -> None:

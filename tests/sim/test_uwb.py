@@ -170,6 +170,42 @@ def test_world_sense_respects_dropout_and_offsets() -> None:
     np.testing.assert_array_equal(np.sort(ar), np.sort(mine[np.isfinite(mine)]))
 
 
+def test_every_robots_view_from_one_pass_is_its_pairs_own_module_first() -> None:
+    """SensorBatch.robot_views (one pass over all pairs) gives each robot, in its pairs'
+    order, the four module ranges of each pair with its own module first, NaN left out:
+    the per-robot definition, written out here in plain Python."""
+    sc = scenario(
+        robots=12,
+        formation={"offsets": [(float(i % 4), float(i // 4)) for i in range(12)]},
+        uwb={"sigma_m": 0.1, "dropout_probability": 0.3, "max_range_m": 2.5},
+        arena={"anchors": [(-3.0, -3.0), (3.0, 3.0), (0.0, 5.0)]},
+    )
+    b = World(sc, np.random.default_rng(4)).sense(0.0)
+    rr, npair = b.robot, b.robot.i.shape[0]
+    for i in range(sc.robots):
+        want = []
+        for q in b.order[b.offsets[i] : b.offsets[i + 1]].tolist():
+            k, fwd = (q, True) if q < npair else (q - npair, False)
+            peer = int(rr.j[k] if fwd else rr.i[k])
+            for own in (0, 1):
+                for other in (0, 1):
+                    r = float(rr.ranges[own, other, k] if fwd else rr.ranges[other, own, k])
+                    if np.isfinite(r):
+                        want.append((own, peer, other, r, False))
+        got = list(zip(*(a.tolist() for a in b.robot_view_of(i)), strict=True))
+        assert got == want, i
+        amod, anc, ar = (a.tolist() for a in b.anchor_ranges_of(i))
+        rows = np.flatnonzero(b.anchors.robot == i).tolist()
+        awant = [
+            (m, int(b.anchors.anchor[k]), float(b.anchors.ranges[k, m]))
+            for k in rows
+            for m in (0, 1)
+            if np.isfinite(b.anchors.ranges[k, m])
+        ]
+        assert list(zip(amod, anc, ar, strict=True)) == awant, i
+    assert b.robot_views.bounds[-1] == int(np.isfinite(rr.ranges).sum()) * 2
+
+
 def test_world_range_statistics_end_to_end() -> None:
     """Through World.sense: σ, NLOS bias and dropout rate of the delivered ranges."""
     sc = scenario(
