@@ -341,7 +341,7 @@ class World:
             rr = range_robots(self.p, self.heading, idx, uw, rng, obst, near, tree, self.blockage)
         else:
             e = np.zeros(0, dtype=np.int64)
-            rr = RobotRanges(e, e, np.zeros((0, 2, 2)), np.zeros((0, 2, 2), dtype=bool))
+            rr = RobotRanges(e, e, np.zeros((2, 2, 0)), np.zeros((2, 2, 0), dtype=bool))
         order, offsets = _csr_by(np.concatenate([rr.i, rr.j]), n)
         ar = range_anchors(
             self.p, self.heading, idx, self.anchors, self._anchor_tree, uw, rng, obst, near, tree

@@ -11,6 +11,7 @@ import pytest
 from protocol.robot import module_offsets
 from protocol.scenario import ObstacleSpec, Scenario, UwbSpec
 from sim.obstacles import Obstacles
+from sim.shell import sensor_frames
 from sim.uwb import LinkBlockage, bernoulli, corrupt, gaussian, range_anchors, range_robots
 from sim.world import World
 
@@ -204,6 +205,19 @@ def test_every_robots_view_from_one_pass_is_its_pairs_own_module_first() -> None
         ]
         assert list(zip(amod, anc, ar, strict=True)) == awant, i
     assert b.robot_views.bounds[-1] == int(np.isfinite(rr.ranges).sum()) * 2
+
+
+def test_views_of_a_world_with_every_robot_lost_are_empty() -> None:
+    """No live robot, so no pair was ranged (a router restart loses every robot): the
+    views and the frames built from them are empty, not an error."""
+    sc = scenario(robots=3, formation={"offsets": [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]})
+    w = World(sc, np.random.default_rng(0))
+    for i in range(3):
+        w.deactivate(i)
+    b = w.sense(0.0)
+    assert b.robot_views.bounds == [0, 0, 0, 0]
+    assert all(len(a) == 0 for a in b.robot_view_of(1))
+    assert sensor_frames(b, 0, []) == {}
 
 
 def test_world_range_statistics_end_to_end() -> None:
