@@ -47,7 +47,7 @@ class Reference(NamedTuple):
 
 
 def _stack(x: FloatArray, y: FloatArray) -> FloatArray:
-    if np.ndim(x) == 0 and np.ndim(y) == 0:  # one t (every frame): np.stack costs 5x more
+    if np.ndim(x) == 0 and np.ndim(y) == 0:  # one t (every frame): np.stack costs 3x more
         return np.array([x, y], dtype=np.float64)
     return np.stack([x, y], axis=-1)
 
