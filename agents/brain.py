@@ -254,8 +254,6 @@ class Brain:
         self.rejected_states = 0
         #: formation references of this frame, by robot (evaluated once per frame)
         self._refs: dict[int, Reference] = {}
-        #: every robot's reference of this frame, (N, 2) rows (:class:`FrameReferences`)
-        self._all_refs: Reference | None = None
         #: every robot's reference by frame time, shared with the robots hosted beside it
         self._references = FrameReferences(scenario) if references is None else references
         #: :meth:`_ref_floats` of this frame, by robot
@@ -475,10 +473,8 @@ class Brain:
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
-        if self._all_refs is None:
-            assert self._t is not None
-            self._all_refs = self._references.at(self._t)
-        return self._all_refs
+        assert self._t is not None
+        return self._references.at(self._t)  # kept there for the frame's t
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
         """This frame's robot ranges by ranged robot (grouped once for the frame)."""
@@ -540,7 +536,6 @@ class Brain:
         self._t, self._frame = t, frame.frame
         self._refs = {}
         self._holds = {}
-        self._all_refs = None
         self._ref_f = {}
         self._groups = None
         self._dist = None
@@ -713,13 +708,19 @@ class Brain:
         if not self.ekf.initialised and not len(self.anchors):
             self.ekf.start_at(ref.position, max(sc.formation.initial_error_m, 0.05))
         n_anchors = len(self.anchors)
+        # Own module offsets: for anchor ranges and, in anchor mode, inter-robot ranges.
+        offs = (
+            module_offsets(frame.heading, sc.uwb.baseline_m)
+            if n_anchors or not self.relative
+            else None
+        )
         rows = [
             (r.module, r.anchor, r.range_m)
             for r in (frame.anchor_ranges if n_anchors else ())
             if r.anchor < n_anchors and r.module < 2
         ]
         if rows:
-            offs = module_offsets(frame.heading, sc.uwb.baseline_m)
+            assert offs is not None
             idx = np.array([(m, a) for m, a, _ in rows], dtype=np.int64)
             rng = np.array([r for _, _, r in rows], dtype=np.float64)
             self.ekf.update(self.anchors[idx[:, 1]], rng, offs[idx[:, 0]], odom)
@@ -734,7 +735,7 @@ class Brain:
             return
         if not sc.estimator.use_robot_ranges:
             return
-        offs = module_offsets(frame.heading, sc.uwb.baseline_m)
+        assert offs is not None  # anchor mode
         peers, rngs, own_o, peer_o, var = [], [], [], [], []
         d2 = sc.trigger.deadband_sigmas**2
         # Each held neighbour once per frame: implied centre, module offsets, variance.

@@ -32,12 +32,8 @@ runpy.run_module(module, run_name="__main__", alter_sys=True)
 """
 
 
-def _report(*args: str, nice: int | None = None) -> tuple[list[dict], int]:  # type: ignore[type-arg]
-    pools, niced, _ = _report_all(*args, nice=nice)
-    return pools, niced
-
-
-def _report_all(*args: str, nice: int | None = None) -> tuple[list[dict], int, list[int]]:  # type: ignore[type-arg]
+def _report(*args: str, nice: int | None = None) -> tuple[list[dict], int, list[int]]:  # type: ignore[type-arg]
+    """The child's BLAS pools, nice value and [young threshold, frozen objects] at exit."""
     env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
     env.pop(NICE_ENV, None)
     if nice is not None:
@@ -66,7 +62,7 @@ BUS = ["--scenario", "/nonexistent/scenario.toml", "--connect", "tcp/127.0.0.1:9
     ids=["agent", "hosting agent", "sim"],
 )
 def test_child_processes_have_one_blas_thread(entry: list[str]) -> None:
-    pools, _ = _report(*entry)
+    pools, _, _ = _report(*entry)
     blas = [p for p in pools if p["user_api"] == "blas"]
     assert blas, f"numpy's BLAS was not loaded in the child: {pools}"
     assert all(p["num_threads"] == 1 for p in pools), pools
@@ -88,8 +84,8 @@ def test_the_check_can_fail_a_plain_numpy_child_has_a_pool_per_core() -> None:
 )
 def test_a_launchers_child_lowers_its_priority_by_swarm_nice(entry: list[str]) -> None:
     ours = os.nice(0)
-    _, plain = _report(*entry)
-    _, niced = _report(*entry, nice=3)
+    _, plain, _ = _report(*entry)
+    _, niced, _ = _report(*entry, nice=3)
     assert plain == ours
     assert niced == min(ours + 3, 19)
 
@@ -109,8 +105,8 @@ def test_child_processes_settle_the_collector_after_start_up(
     bad = tmp_path / "bad.json5"
     bad.write_text("{")
     bus = ["--connect", "tcp/127.0.0.1:9", "--zenoh-config", str(bad)]
-    _, _, (threshold, frozen) = _report_all(*entry, "--scenario", "circle", *bus)
+    _, _, (threshold, frozen) = _report(*entry, "--scenario", "circle", *bus)
     assert threshold == GC_YOUNG_THRESHOLD
     assert frozen > 10_000  # the modules, numpy, msgspec and zenoh's bindings
-    _, _, (threshold, frozen) = _report_all(*entry, *BUS)
+    _, _, (threshold, frozen) = _report(*entry, *BUS)
     assert (threshold, frozen) == (700, 0)
