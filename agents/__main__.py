@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 
 from protocol.bus import Bus
 from protocol.exitcode import ExitCode
@@ -110,7 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     async def serve(bus: Bus) -> int:
         try:
             await run_agents(
-                bus, scenario, keys, ids, loss=args.loss / 100.0, loss_window=args.loss_window
+                bus,
+                scenario,
+                keys,
+                ids,
+                loss=args.loss / 100.0,
+                loss_window=args.loss_window,
+                process_cpu=time.process_time,  # the process is these robots' own
             )
         except Refused as exc:
             print(f"error: agent {label}: {exc}", file=sys.stderr)

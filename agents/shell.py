@@ -18,7 +18,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import msgspec
@@ -57,8 +57,10 @@ def _status(
     final: bool,
     loss_dropped: int = 0,
     steps: StepTimes | None = None,
+    process_cpu_s: float | None = None,
 ) -> AgentStatus:
     q = steps.quantiles_ms() if final and steps is not None else None
+    cpu_ms = steps.mean_cpu_ms() if final and steps is not None else None
     return AgentStatus(
         robot=brain.robot,
         frame=frame,
@@ -76,6 +78,8 @@ def _status(
         step_p50_ms=q[0] if q else None,
         step_p99_ms=q[1] if q else None,
         step_max_ms=q[2] if q else None,
+        step_cpu_ms=cpu_ms,
+        process_cpu_s=process_cpu_s,
     )
 
 
@@ -96,13 +100,20 @@ class _Hosted:
     rejected: int = 0
     #: a lockstep frame waiting for the broadcasts it names (SensorFrame.state_seqs)
     pending: SensorFrame | None = None
-    #: the wall time of each Brain.step, for the final status
+    #: the wall and CPU time of each Brain.step, for the final status
     steps: StepTimes = field(default_factory=StepTimes)
 
-    def status(self, shared_dropped: int, final: bool, frame: int, t: float) -> AgentStatus:
+    def status(
+        self,
+        shared_dropped: int,
+        final: bool,
+        frame: int,
+        t: float,
+        process_cpu_s: float | None = None,
+    ) -> AgentStatus:
         dropped = shared_dropped + self.rejected + self.brain.dropped
         lost = self.link.dropped if self.link is not None else 0
-        return _status(self.brain, frame, t, dropped, final, lost, self.steps)
+        return _status(self.brain, frame, t, dropped, final, lost, self.steps, process_cpu_s)
 
 
 async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:
@@ -139,6 +150,7 @@ async def run_agents(
     *,
     loss: float = 0.0,
     loss_window: tuple[float, float] | None = None,
+    process_cpu: Callable[[], float] | None = None,
 ) -> list[AgentStatus]:
     """Run the robots ``robots`` on one bus until the sim ends the run (or disappears).
 
@@ -152,6 +164,11 @@ async def run_agents(
     injection, :class:`agents.lossy.LossyLink`; seeded from the scenario's seed, counted
     in ``AgentStatus.loss_dropped``), from ``loss_window[0]`` until ``loss_window[1]`` [s,
     sim time] if given.
+
+    ``process_cpu``: the process's CPU clock [s] (``time.process_time``), given where the
+    robots have the process to themselves (``python -m agents``): the lowest-numbered
+    robot's final status then carries the process's CPU time from its first sensor frame
+    (``AgentStatus.process_cpu_s``).
 
     Returns
     -------
@@ -184,12 +201,22 @@ async def run_agents(
     tokens = [bus.declare_token(keys.alive(r)) for r in robots]
     label = f"robot {robots[0]}" if len(robots) == 1 else f"robots {robots[0]}..{robots[-1]}"
 
+    cpu_at_first_frame: float | None = None
+
     async def finals(frame: int | None = None, t: float | None = None) -> list[AgentStatus]:
+        cpu = None
+        if process_cpu is not None and cpu_at_first_frame is not None:
+            cpu = process_cpu() - cpu_at_first_frame
+        first = min(hosted)
         out = [
             h.status(
-                sub.dropped, True, h.frame if frame is None else frame, h.t if t is None else t
+                sub.dropped,
+                True,
+                h.frame if frame is None else frame,
+                h.t if t is None else t,
+                cpu if r == first else None,
             )
-            for h in hosted.values()
+            for r, h in hosted.items()
         ]
         # Acknowledged by the tap (protocol.handshake.deliver), all robots at once.
         await asyncio.gather(
@@ -228,11 +255,11 @@ async def run_agents(
                 return
 
     def on_frame(h: _Hosted, msg: SensorFrame) -> None:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         step = h.brain.step(msg)
         if step is None:
             return  # duplicate or older frame: dropped (counted)
-        h.steps.add(time.perf_counter() - start)
+        h.steps.add(time.perf_counter() - start, time.thread_time() - start_cpu)
         if step.switch is not None:
             log.info("robot %d: mode %s", h.brain.robot, step.switch)
         command = step.command
@@ -302,6 +329,8 @@ async def run_agents(
                             else:
                                 h.brain.receive(msg)
                     case SensorFrame():
+                        if cpu_at_first_frame is None and process_cpu is not None:
+                            cpu_at_first_frame = process_cpu()
                         on_key = robot_of(key)
                         target = hosted.get(on_key) if on_key is not None else None
                         if target is None:

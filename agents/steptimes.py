@@ -1,10 +1,12 @@
-"""What an agent's frames cost: the wall time of each ``Brain.step``, kept bounded.
+"""What an agent's frames cost: the wall and CPU time of each ``Brain.step``, kept bounded.
 
-The shell times every step (``time.perf_counter`` around :meth:`agents.brain.Brain.step`)
-and its final status carries the median, the 99th percentile and the maximum
-(``AgentStatus.step_p50_ms`` ...), so that a run's summary.json says what each robot's own
-computation took per frame, beside the latency ``swarm bench latency`` measures on the bus.
-Wall time, not CPU time: a step that waits for a core counts the wait, as the command does.
+The shell times every step (``time.perf_counter`` and ``time.thread_time`` around
+:meth:`agents.brain.Brain.step`) and its final status carries the wall time's median, 99th
+percentile and maximum (``AgentStatus.step_p50_ms`` ...) and the mean CPU time
+(``step_cpu_ms``), so that a run's summary.json says what each robot's own computation
+took per frame, beside the latency ``swarm bench latency`` measures on the bus. The wall
+time counts a step's wait for a core, as the command does; the CPU time does not, so the
+two apart say whether a step was long or waited.
 """
 
 from __future__ import annotations
@@ -31,12 +33,19 @@ class StepTimes:
         self._recent: deque[float] = deque(maxlen=size)
         self.max_s = 0.0
         self.count = 0
+        self.cpu_s = 0.0
 
-    def add(self, seconds: float) -> None:
-        """Record one step of ``seconds`` [s, wall, >= 0: a monotonic clock's difference]."""
+    def add(self, seconds: float, cpu_seconds: float = 0.0) -> None:
+        """Record one step of ``seconds`` [s, wall, >= 0: a monotonic clock's difference]
+        that took ``cpu_seconds`` [s, the thread's CPU time, >= 0]."""
         self._recent.append(seconds)
         self.count += 1
         self.max_s = max(self.max_s, seconds)
+        self.cpu_s += cpu_seconds
+
+    def mean_cpu_ms(self) -> float | None:
+        """The steps' mean CPU time [ms], rounded to the microsecond; None before a step."""
+        return round(1e3 * self.cpu_s / self.count, 3) if self.count else None
 
     def quantiles_ms(self) -> tuple[float, float, float] | None:
         """(p50, p99, max) [ms], nearest rank, rounded to the microsecond; None before a step.

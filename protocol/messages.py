@@ -172,6 +172,10 @@ class SimReport(_Wire, frozen=True, tag="simreport"):
     rejoined_at: list[Time | None] = []
     #: realtime clock, per robot: frames it braked to rest for want of a fresh command
     braked_frames: list[Count] = []
+    #: CPU time of the sim's process over the stepping loop (the span of ``wall_s``), its
+    #: zenoh threads included [s]; None where the sim shares its process (``--transport
+    #: memory``)
+    cpu_s: Sigma | None = None
 
 
 class AgentStatus(_Wire, frozen=True, tag="status"):
@@ -196,6 +200,13 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     step_p50_ms: Duration_ms | None = None
     step_p99_ms: Duration_ms | None = None
     step_max_ms: Duration_ms | None = None
+    #: CPU time (thread) of the robot's Brain.step per frame, the run's mean [ms] (final)
+    step_cpu_ms: Duration_ms | None = None
+    #: CPU time of the agent process from its first sensor frame to its final status, all
+    #: its threads [s]: on the final status of the lowest-numbered robot it hosts only (so
+    #: a sum over robots counts each process once), None where the process is shared
+    #: (``--transport memory``)
+    process_cpu_s: Sigma | None = None
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import textwrap
+import time
 
 from protocol.bus import Bus
 from protocol.exitcode import ExitCode
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
 
     async def serve(bus: Bus) -> int:
         try:
-            await run_sim(bus, scenario, keys)
+            await run_sim(bus, scenario, keys, cpu=time.process_time)  # its own process
         except SimError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return ExitCode.FAILED

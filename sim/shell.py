@@ -199,6 +199,7 @@ async def run_sim(
     on_frame: Callable[[int], None] | None = None,
     time: TimeSource | None = None,
     world: World | None = None,
+    cpu: Callable[[], float] | None = None,
 ) -> SimReport:
     """Run the whole experiment on ``bus`` and return the sim's own accounting.
 
@@ -213,6 +214,10 @@ async def run_sim(
         The wall clock by default; tests pass :class:`sim.clock.FakeTime`.
     world : World, optional
         The scenario's world seeded with ``scenario.seed`` by default.
+    cpu : callable, optional
+        The process's CPU clock [s] (``time.process_time``), where the sim has the process
+        to itself (``python -m sim``): the report then carries its CPU time over the
+        stepping loop (``SimReport.cpu_s``).
     """
     n, h, frames = scenario.robots, scenario.period_s, scenario.frames
     time = time or WallTime()
@@ -270,7 +275,7 @@ async def run_sim(
             time=time,
             hold_s=scenario.clock.command_hold_s,
         )
-        started = time.now()
+        started, cpu_started = time.now(), cpu() if cpu is not None else 0.0
         start = SimEvent(
             "start", 0, 0.0, frames=frames, scenario=scenario.name, digest=scenario_digest(scenario)
         )
@@ -305,6 +310,7 @@ async def run_sim(
             behind_max_s=clock.behind_max,
             rejoined_at=rejoined_at,
             braked_frames=clock.braked_frames,
+            cpu_s=cpu() - cpu_started if cpu is not None else None,
         )
         await deliver(bus, keys.clock, encode(report))  # acknowledged by the tap
         return report

@@ -83,6 +83,7 @@ def _row(n: int, trigger: str, s: Summary, base: Summary | None) -> dict[str, An
         "formation_rmse_ratio": ratio(form, bt.follower_formation_rmse_m if bt else None),
         "wall_s": t.wall_s,
         "rtf": t.rtf,
+        "cpu_ms_per_frame": t.cpu_ms_per_frame,
         "agent_processes": len(agents),
         "agent_peak_rss_mb": max(agents) if agents else None,
     }
@@ -174,6 +175,7 @@ COLUMNS = (
     (Column("form_ratio", ".2f"), "formation_rmse_ratio"),
     (Column("wall_s", ".1f", 7), "wall_s"),
     (Column("rtf", ".2f", 6), "rtf"),
+    (Column("cpu_ms/frame", ".1f"), "cpu_ms_per_frame"),
 )
 
 

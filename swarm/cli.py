@@ -142,8 +142,9 @@ def _add_run(sub: _Commands) -> None:
         help="run a scenario: sim + one agent per robot, print a per-robot table",
         description="Run a scenario end to end: an embedded zenoh router (unless --connect), "
         "the simulator process and one agent process per robot, and a tap that counts every "
-        "state message and byte per robot from the bus. Prints a per-robot table and writes "
-        "DIR/summary.json (and DIR/scenario.json, the resolved scenario).",
+        "state message and byte per robot from the bus. Prints a per-robot table, the totals "
+        "and what a frame cost in CPU by process, and writes DIR/summary.json (and "
+        "DIR/scenario.json, the resolved scenario).",
     )
     _add_run_scenario(run)
     _add_run_bus(run)
@@ -302,7 +303,9 @@ def _add_run_output(run: argparse.ArgumentParser) -> None:
         type=_positive_int,
         metavar="K",
         help="robots per agent process (`python -m agents --ids`; default: 1 up to 32 robots, "
-        "then as many as keep about 16 agent processes)",
+        "then as many as keep about 16 agent processes). On a machine with fewer cores than "
+        "robots, fewer and larger processes run faster (each robot stays its own zenoh "
+        "participant); the results are the same",
     )
 
 

@@ -212,7 +212,8 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, 
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     # Every process of the run reads this one resolved scenario.
     (opts.out_dir / "scenario.json").write_bytes(encode_scenario(scenario))
-    tap = Tap(keys, scenario.robots, scenario.frames)
+    # The swarm process's CPU over the run (on the memory transport, the whole run's).
+    tap = Tap(keys, scenario.robots, scenario.frames, cpu=time.process_time)
     progress = Progress(scenario.frames, scenario.period_s, opts.progress)
     tap.on_truth = progress.update
     recorder = Recorder(opts.out_dir / RECORDING, scenario) if opts.record else None
@@ -225,6 +226,7 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, 
             "swarm_id": keys.swarm_id,
             "transport": opts.transport,
             "wall_s": summary.totals.wall_s,
+            "swarm_cpu_s": summary.totals.swarm_cpu_s,
             "process_exit_codes": summary.process_exit_codes,
             "tap_overflowed": summary.totals.tap_overflowed,
         }

@@ -42,6 +42,7 @@ def replay(path: Path) -> tuple[Summary, Tap, Recording]:
         tap,
         transport=str(run.get("transport", "unknown")),
         wall_s=float(run.get("wall_s", 0.0)),
+        swarm_cpu_s=run.get("swarm_cpu_s"),
     )
     totals = msgspec.structs.replace(
         summary.totals, tap_overflowed=int(run.get("tap_overflowed", 0))

@@ -20,11 +20,20 @@ def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else round(float(x), 6)
 
 
-def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float) -> Summary:
+def build_summary(
+    scenario: Scenario,
+    tap: Tap,
+    *,
+    transport: str,
+    wall_s: float,
+    swarm_cpu_s: float | None = None,
+) -> Summary:
     """The summary of a finished run, from what the tap counted and recorded.
 
     ``periodic_messages`` is what broadcasting every frame would have sent: one state
     message per live robot per frame. ``message_ratio`` = state_messages / that.
+    ``swarm_cpu_s``: the swarm process's CPU time over the run [s], if not the tap's own
+    measure (``swarm replay`` takes it from the recording).
     """
     n, frames = scenario.robots, scenario.frames
     report = tap.report
@@ -85,8 +94,10 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
                 step_p50_ms=st.step_p50_ms if st else None,
                 step_p99_ms=st.step_p99_ms if st else None,
                 step_max_ms=st.step_max_ms if st else None,
+                step_cpu_ms=st.step_cpu_ms if st else None,
             )
         )
+    cpu = _cpu_totals(tap, transport, frames, tap.cpu_s if swarm_cpu_s is None else swarm_cpu_s)
     total_msgs = int(tap.state_messages.sum())
     follower_rmse = [float(x) for x in te.rmse_m[1:] if np.isfinite(x)]
     formation_rmse = [float(x) for x in fe.rmse_m[1:] if np.isfinite(x)]
@@ -132,9 +143,54 @@ def build_summary(scenario: Scenario, tap: Tap, *, transport: str, wall_s: float
             if report and report.wall_s > 0
             else None,
             loss_dropped=sum(r.loss_dropped or 0 for r in robots),
+            **cpu,
         ),
         # every sample the tap counted, per key (a recording's per-topic counts match it)
         messages_by_key=dict(sorted(tap.messages_by_key.items())),
+    )
+
+
+def _cpu_totals(
+    tap: Tap, transport: str, frames: int, swarm_cpu_s: float | None
+) -> dict[str, float | None]:
+    """The CPU fields of :class:`Totals`: per process kind, per frame and per step.
+
+    On the memory transport the swarm process is the whole run, and the agents and the sim
+    report none of their own.
+    """
+    agents = [st.process_cpu_s for st in tap.status.values() if st.process_cpu_s is not None]
+    steps = [st.step_cpu_ms for st in tap.status.values() if st.step_cpu_ms is not None]
+    agents_s = round(sum(agents), 3) if agents else None
+    sim_s = tap.report.cpu_s if tap.report is not None else None
+    sim_s = round(sim_s, 3) if sim_s is not None else None
+    swarm_s = round(swarm_cpu_s, 3) if swarm_cpu_s is not None else None
+    parts = [swarm_s] if transport == "memory" else [swarm_s, sim_s, agents_s]
+    known = [x for x in parts if x is not None]
+    per_frame = 1e3 * sum(known) / frames if frames and len(known) == len(parts) else None
+    return {
+        "agents_cpu_s": agents_s,
+        "sim_cpu_s": sim_s,
+        "swarm_cpu_s": swarm_s,
+        "cpu_ms_per_frame": round(per_frame, 3) if per_frame is not None else None,
+        "step_cpu_ms": round(float(np.mean(steps)), 3) if steps else None,
+    }
+
+
+def format_cpu(summary: Summary) -> str | None:
+    """One line: what a frame cost in CPU, by process kind; None if not measured."""
+    tot = summary.totals
+    if tot.cpu_ms_per_frame is None:
+        return None
+    f, n = tot.frames, summary.robots_count
+    step = f"Brain.step {cell(tot.step_cpu_ms, '.2f')} ms per robot"
+    rtf = f"rtf {cell(tot.rtf, '.3f')}"
+    agents, sim, swarm = tot.agents_cpu_s, tot.sim_cpu_s, tot.swarm_cpu_s
+    if summary.transport == "memory" or agents is None or sim is None or swarm is None:
+        return f"CPU per frame {tot.cpu_ms_per_frame:.1f} ms, one process ({step}); {rtf}"
+    return (
+        f"CPU per frame {tot.cpu_ms_per_frame:.1f} ms: {n} agents "
+        f"{1e3 * agents / f:.1f} ({step}), sim {1e3 * sim / f:.1f}, "
+        f"swarm (router, tap) {1e3 * swarm / f:.1f}; {rtf}"
     )
 
 
@@ -196,5 +252,6 @@ def format_table(summary: Summary) -> str:
             f"{cell(tot.follower_formation_rmse_m, '.3f')} m "
             f"[{summary.trigger_rule} trigger, {summary.transport}, {summary.clock}, "
             f"seed {summary.seed}]",
+            *filter(None, [format_cpu(summary)]),
         ]
     )

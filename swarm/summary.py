@@ -161,6 +161,17 @@ class RobotResult(msgspec.Struct, frozen=True):
     step_max_ms: (
         Annotated[float, Meta(ge=0, description="[ms, wall] the longest step of the run")] | None
     ) = None
+    step_cpu_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms, CPU] mean CPU time of the robot's Brain.step per frame (its "
+                "thread's; unlike step_p50_ms, no wait for a core)",
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):
@@ -232,6 +243,55 @@ class Totals(msgspec.Struct, frozen=True):
     loss_dropped: Annotated[
         int, Meta(ge=0, description="state broadcasts lost on purpose before the bus (--loss)")
     ] = 0
+    agents_cpu_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[s, CPU] the agent processes' CPU time from their first sensor "
+                "frame to their final status, all threads, summed over the processes that sent "
+                "one (null on the memory transport)",
+            ),
+        ]
+        | None
+    ) = None
+    sim_cpu_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[s, CPU] the sim process's over its stepping loop (null on the "
+                "memory transport)",
+            ),
+        ]
+        | None
+    ) = None
+    swarm_cpu_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[s, CPU] the swarm process's (the embedded router and the tap; "
+                "the tap alone with --connect; on the memory transport the whole run) from the "
+                "sim's start to its report",
+            ),
+        ]
+        | None
+    ) = None
+    cpu_ms_per_frame: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms, CPU] (agents_cpu_s + sim_cpu_s + swarm_cpu_s) / frames: what "
+                "a frame costs the machine, all processes (null if a part is missing)",
+            ),
+        ]
+        | None
+    ) = None
+    step_cpu_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, CPU] mean of the robots' step_cpu_ms")] | None
+    ) = None
 
 
 class Summary(msgspec.Struct, frozen=True, omit_defaults=True, tag_field="schema", tag=SCHEMA):

@@ -184,6 +184,8 @@ async def test_a_late_joiner_reports_status_once_a_period(rig: Rig, loop: Any) -
     final = [s for s in rig.statuses if s.final][-1]
     assert final.step_p50_ms is not None and final.step_p99_ms is not None
     assert 0.0 < final.step_p50_ms <= final.step_p99_ms <= final.step_max_ms
+    assert final.step_cpu_ms is not None and final.step_cpu_ms > 0.0
+    assert final.process_cpu_s is None  # run_agent was given no process CPU clock
 
 
 @pytest.mark.asyncio

@@ -23,3 +23,11 @@ def test_only_the_latest_steps_are_kept_but_the_maximum_counts_all() -> None:
 def test_at_least_one_step_is_kept() -> None:
     with pytest.raises(ValueError, match="size"):
         StepTimes(size=0)
+
+
+def test_the_mean_cpu_time_counts_every_step() -> None:
+    st = StepTimes(size=2)
+    assert st.mean_cpu_ms() is None
+    for wall, cpu in [(0.010, 0.001), (0.020, 0.002), (0.030, 0.006)]:
+        st.add(wall, cpu)
+    assert st.mean_cpu_ms() == 3.0  # (1 + 2 + 6) / 3 ms, the dropped first step included

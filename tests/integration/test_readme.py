@@ -44,11 +44,12 @@ def _blocks(section: str, lang: str) -> list[str]:
     return re.findall(rf"```{lang}\n(.*?)```", section, flags=re.S)
 
 
-def _table(block: str) -> tuple[list[dict[str, str]], str]:
+def _table(block: str) -> tuple[list[dict[str, str]], str, str]:
+    """The robots' rows, the totals line and the CPU line (the machine's: not compared)."""
     lines = [ln for ln in block.splitlines() if ln.strip() and not set(ln) <= {"-"}]
     header = lines[0].split()
-    rows = [dict(zip(header, ln.split(), strict=True)) for ln in lines[1:-1]]
-    return rows, lines[-1]
+    rows = [dict(zip(header, ln.split(), strict=True)) for ln in lines[1:-2]]
+    return rows, lines[-2], lines[-1]
 
 
 def _same(shown: str, value: Any) -> bool:
@@ -84,7 +85,7 @@ def _subset(shown: Any, actual: Any, path: str = "") -> list[str]:
 def test_readme_examples_match_a_real_run(tmp_path: Path) -> None:
     summary = run_swarm(tmp_path, "circle")
     section = _section("## What `make run` shows")
-    rows, totals = _table(_blocks(section, "")[0])
+    rows, totals, cpu = _table(_blocks(section, "")[0])
     assert [int(r["robot"]) for r in rows] == [r.id for r in summary.robots]
     wrong = [
         f"robot {row['robot']} {col}: README {row[col]}, run {getattr(actual, field)}"
@@ -96,6 +97,8 @@ def test_readme_examples_match_a_real_run(tmp_path: Path) -> None:
     tot = summary.totals
     assert f"state messages {tot.state_messages} of {tot.periodic_messages}" in totals
     assert f"(ratio {tot.message_ratio:.4f})" in totals
+    assert cpu.startswith("CPU per frame") and tot.cpu_ms_per_frame is not None
+    assert f"{summary.robots_count} agents" in cpu
 
     excerpt = json.loads(_blocks(_section("## summary.json"), "json")[0])
     wrong = _subset(excerpt, msgspec.to_builtins(summary))

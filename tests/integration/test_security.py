@@ -273,7 +273,7 @@ def test_secure_run_gives_the_same_per_robot_results(tmp_path: Path) -> None:
     plain = run_swarm(tmp_path / "plain", *args)
     secure = run_swarm(tmp_path / "secure", *args, "--secure")
     # Everything but what the agents' own clocks measured (step_*_ms).
-    wall = {"step_p50_ms": None, "step_p99_ms": None, "step_max_ms": None}
+    wall = dict.fromkeys(["step_p50_ms", "step_p99_ms", "step_max_ms", "step_cpu_ms"])
     assert [msgspec.structs.replace(r, **wall) for r in secure.robots] == [
         msgspec.structs.replace(r, **wall) for r in plain.robots
     ]

@@ -27,7 +27,7 @@ def test_bandwidth_runs_every_trigger_per_size_with_ratios_to_periodic(tmp_path:
             base = next(b for b in rows if b["robots"] == r["robots"] and b is not r)
             assert r["rmse_ratio"] == round(r["rmse_m"] / base["rmse_m"], 4)
             assert r["bytes_per_robot"] > 0 and r["rtf"] > 0
-        for key in ("formation_rmse_m", "wall_s", "bytes_per_s_per_robot"):
+        for key in ("formation_rmse_m", "wall_s", "bytes_per_s_per_robot", "cpu_ms_per_frame"):
             assert r[key] is not None
     assert json.loads((tmp_path / "bandwidth.json").read_text())["rows"] == rows
     assert (tmp_path / "6-periodic" / "summary.json").exists()

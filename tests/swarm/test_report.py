@@ -1,15 +1,19 @@
+import asyncio
 import json
 
 import msgspec
 import numpy as np
 import pytest
 
+from agents.shell import run_agents
 from protocol.bus import Sample
 from protocol.codec import encode
 from protocol.keys import Keys
+from protocol.memory_bus import MemoryHub
 from protocol.messages import AgentStatus, SimEvent, SimReport, StateBroadcast, Truth
 from protocol.paths import formation_reference
 from protocol.scenario import load_scenario
+from sim.shell import run_sim
 from swarm.report import build_summary, format_table
 from swarm.summary import decode_summary, encode_summary, summary_schema
 from swarm.tap import Tap
@@ -58,6 +62,7 @@ ROBOT_KEYS = [
     "step_p50_ms",  # appended (issue 9, what a frame costs)
     "step_p99_ms",
     "step_max_ms",
+    "step_cpu_ms",  # appended (issue 9, what a frame costs in CPU)
 ]
 TOTALS_KEYS = [
     "state_messages",
@@ -81,6 +86,11 @@ TOTALS_KEYS = [
     "follower_formation_rmse_m",
     "rtf",
     "loss_dropped",  # appended (issue 11, --loss)
+    "agents_cpu_s",  # appended (issue 9, what a frame costs in CPU)
+    "sim_cpu_s",
+    "swarm_cpu_s",
+    "cpu_ms_per_frame",
+    "step_cpu_ms",
 ]
 
 
@@ -130,6 +140,93 @@ def test_summary_schema_and_counts_come_from_the_tap() -> None:
     assert tot.invalid_messages_at_tap == 1
     table = format_table(s)
     assert "follower" in table and "ratio 0.0200" in table
+
+
+class _FakeCpu:
+    """A CPU clock that advances by ``step`` [s] at every reading."""
+
+    def __init__(self, step: float) -> None:
+        self.now, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+
+def test_cpu_per_frame_adds_the_processes_once_each() -> None:
+    sc = load_scenario("circle")
+    keys = Keys("t")
+    tap = Tap(keys, sc.robots, sc.frames, cpu=_FakeCpu(0.5))  # start 0.5, report 1.0
+    tap.consume(Sample(keys.clock, encode(SimEvent("start", 0, 0.0, frames=sc.frames))))
+    report = SimReport(sc.frames, [0] * sc.robots, [None] * sc.robots, 0, 1.0, cpu_s=2.0)
+    tap.consume(Sample(keys.clock, encode(report)))
+    # Robots 0-1 in one process, 2-3 in another: each process's CPU on its lowest robot.
+    for i, process_cpu in [(0, 3.0), (1, None), (2, 4.0), (3, None)]:
+        status = AgentStatus(
+            i, sc.frames, sc.duration_s, 0, 0, "m", 0, 0, True, step_cpu_ms=1.0 + i,
+            process_cpu_s=process_cpu,
+        )  # fmt: skip
+        tap.consume(Sample(keys.status(i), encode(status)))
+    tot = build_summary(sc, tap, transport="zenoh", wall_s=1.0).totals
+    assert (tot.agents_cpu_s, tot.sim_cpu_s, tot.swarm_cpu_s) == (7.0, 2.0, 0.5)
+    assert tot.cpu_ms_per_frame == round(1e3 * 9.5 / sc.frames, 3)
+    assert tot.step_cpu_ms == 2.5
+    s = build_summary(sc, tap, transport="zenoh", wall_s=1.0)
+    assert [r.step_cpu_ms for r in s.robots] == [1.0, 2.0, 3.0, 4.0]
+    line = format_table(s).splitlines()[-1]
+    per_frame = 1e3 / sc.frames
+    assert line.startswith(f"CPU per frame {9.5 * per_frame:.1f} ms: 4 agents {7 * per_frame:.1f}")
+    assert f"sim {2 * per_frame:.1f}" in line and "Brain.step 2.50 ms per robot" in line
+    # On the memory transport the swarm process is the whole run.
+    mem = build_summary(sc, tap, transport="memory", wall_s=1.0)
+    assert mem.totals.cpu_ms_per_frame == round(1e3 * 0.5 / sc.frames, 3)
+    assert "one process" in format_table(mem).splitlines()[-1]
+
+
+def test_the_sim_and_each_hosting_process_report_their_cpu_once() -> None:
+    """A run of the real shells on the in-memory bus, the robots hosted two per "process",
+    each with its own fake CPU clock: the lowest robot of each carries that process's CPU
+    from its first frame, the sim its stepping loop's, every robot its steps' CPU."""
+    sc = load_scenario("circle").with_overrides(duration_s=1.0, warmup_s=0.5)
+    keys = Keys("cpu")
+    clocks = {"sim": _FakeCpu(0.25), "a": _FakeCpu(1.0), "b": _FakeCpu(2.0)}
+
+    async def main() -> Tap:
+        hub = MemoryHub()
+        tap = Tap(keys, sc.robots, sc.frames)
+        tapping = tap.subscribe(hub.bus())
+        hosts = [
+            run_agents(hub.bus(), sc, keys, [0, 1], process_cpu=clocks["a"]),
+            run_agents(hub.bus(), sc, keys, [2, 3], process_cpu=clocks["b"]),
+        ]
+        agents = [asyncio.create_task(h) for h in hosts]
+        await run_sim(hub.bus(), sc, keys, cpu=clocks["sim"])
+        await asyncio.gather(*agents)
+        await asyncio.wait_for(tap.finals.wait(), 5.0)
+        tapping.cancel()
+        return tap
+
+    tap = asyncio.run(main())
+    st = tap.status
+    # Each clock read twice, at the first frame and at the final status: one step each.
+    assert [st[i].process_cpu_s for i in range(4)] == [1.0, None, 2.0, None]
+    assert tap.report is not None and tap.report.cpu_s == 0.25
+    assert all(st[i].step_cpu_ms is not None and st[i].step_cpu_ms > 0 for i in range(4))
+    tot = build_summary(sc, tap, transport="zenoh", wall_s=1.0).totals
+    assert (tot.agents_cpu_s, tot.sim_cpu_s) == (3.0, 0.25)
+
+
+def test_cpu_per_frame_is_null_when_a_process_did_not_say() -> None:
+    sc = load_scenario("circle")
+    keys = Keys("t")
+    tap = Tap(keys, sc.robots, sc.frames)  # no CPU clock: the swarm process's is unknown
+    _feed(tap, keys, sc, {0: 1, 1: 1, 2: 1, 3: 1})
+    s = build_summary(sc, tap, transport="zenoh", wall_s=1.0)
+    assert s.totals.cpu_ms_per_frame is None and s.totals.swarm_cpu_s is None
+    assert not format_table(s).splitlines()[-1].startswith("CPU")
+    # A replay gives the recorded swarm CPU back, but the sim reported none here.
+    again = build_summary(sc, tap, transport="zenoh", wall_s=1.0, swarm_cpu_s=0.2)
+    assert again.totals.swarm_cpu_s == 0.2 and again.totals.cpu_ms_per_frame is None
 
 
 def test_periodic_messages_stop_at_a_robot_s_loss() -> None:
