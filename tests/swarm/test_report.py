@@ -167,11 +167,11 @@ def test_cpu_per_frame_adds_the_processes_once_each() -> None:
             process_cpu_s=process_cpu,
         )  # fmt: skip
         tap.consume(Sample(keys.status(i), encode(status)))
-    tot = build_summary(sc, tap, transport="zenoh", wall_s=1.0).totals
+    s = build_summary(sc, tap, transport="zenoh", wall_s=1.0)
+    tot = s.totals
     assert (tot.agents_cpu_s, tot.sim_cpu_s, tot.swarm_cpu_s) == (7.0, 2.0, 0.5)
     assert tot.cpu_ms_per_frame == round(1e3 * 9.5 / sc.frames, 3)
     assert tot.step_cpu_ms == 2.5
-    s = build_summary(sc, tap, transport="zenoh", wall_s=1.0)
     assert [r.step_cpu_ms for r in s.robots] == [1.0, 2.0, 3.0, 4.0]
     line = format_table(s).splitlines()[-1]
     per_frame = 1e3 / sc.frames
@@ -204,6 +204,7 @@ def test_the_sim_and_each_hosting_process_report_their_cpu_once() -> None:
         await asyncio.gather(*agents)
         await asyncio.wait_for(tap.finals.wait(), 5.0)
         tapping.cancel()
+        await asyncio.gather(tapping, return_exceptions=True)
         return tap
 
     tap = asyncio.run(main())
