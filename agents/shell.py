@@ -49,40 +49,6 @@ STATE_WAIT_S = 2.0
 SIM_GONE_GRACE_S = 20.0
 
 
-def _status(
-    brain: Brain,
-    frame: int,
-    t: float,
-    dropped: int,
-    final: bool,
-    loss_dropped: int = 0,
-    steps: StepTimes | None = None,
-    process_cpu_s: float | None = None,
-) -> AgentStatus:
-    q = steps.quantiles_ms() if final and steps is not None else None
-    cpu_ms = steps.mean_cpu_ms() if final and steps is not None else None
-    return AgentStatus(
-        robot=brain.robot,
-        frame=frame,
-        t=t,
-        triggers=brain.triggers,
-        heartbeats=brain.heartbeats,
-        mode=brain.mode,
-        mode_switches=brain.mode_switches,
-        dropped_messages=dropped,
-        final=final,
-        sources=brain.sources,
-        rejected_ranges=brain.rejected_ranges,
-        switch_log=brain.switch_log,
-        loss_dropped=loss_dropped,
-        step_p50_ms=q[0] if q else None,
-        step_p99_ms=q[1] if q else None,
-        step_max_ms=q[2] if q else None,
-        step_cpu_ms=cpu_ms,
-        process_cpu_s=process_cpu_s,
-    )
-
-
 @dataclass
 class _Hosted:
     """One hosted robot: its brain, keys and the counters its status reports."""
@@ -111,9 +77,29 @@ class _Hosted:
         t: float,
         process_cpu_s: float | None = None,
     ) -> AgentStatus:
-        dropped = shared_dropped + self.rejected + self.brain.dropped
-        lost = self.link.dropped if self.link is not None else 0
-        return _status(self.brain, frame, t, dropped, final, lost, self.steps, process_cpu_s)
+        """The robot's status; the final one also says what its steps cost."""
+        brain = self.brain
+        q = self.steps.quantiles_ms() if final else None
+        return AgentStatus(
+            robot=brain.robot,
+            frame=frame,
+            t=t,
+            triggers=brain.triggers,
+            heartbeats=brain.heartbeats,
+            mode=brain.mode,
+            mode_switches=brain.mode_switches,
+            dropped_messages=shared_dropped + self.rejected + brain.dropped,
+            final=final,
+            sources=brain.sources,
+            rejected_ranges=brain.rejected_ranges,
+            switch_log=brain.switch_log,
+            loss_dropped=self.link.dropped if self.link is not None else 0,
+            step_p50_ms=q[0] if q else None,
+            step_p99_ms=q[1] if q else None,
+            step_max_ms=q[2] if q else None,
+            step_cpu_ms=self.steps.mean_cpu_ms() if final else None,
+            process_cpu_s=process_cpu_s,
+        )
 
 
 async def _refuse_duplicates(bus: Bus, keys: Keys, robots: Sequence[int]) -> None:

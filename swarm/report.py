@@ -160,10 +160,10 @@ def _cpu_totals(
     """
     agents = [st.process_cpu_s for st in tap.status.values() if st.process_cpu_s is not None]
     steps = [st.step_cpu_ms for st in tap.status.values() if st.step_cpu_ms is not None]
-    agents_s = round(sum(agents), 3) if agents else None
-    sim_s = tap.report.cpu_s if tap.report is not None else None
-    sim_s = round(sim_s, 3) if sim_s is not None else None
-    swarm_s = round(swarm_cpu_s, 3) if swarm_cpu_s is not None else None
+    # Rounded before they are added up: a replay has only the rounded swarm figure.
+    agents_s = _round3(sum(agents) if agents else None)
+    sim_s = _round3(tap.report.cpu_s if tap.report is not None else None)
+    swarm_s = _round3(swarm_cpu_s)
     parts = [swarm_s] if transport == "memory" else [swarm_s, sim_s, agents_s]
     known = [x for x in parts if x is not None]
     per_frame = 1e3 * sum(known) / frames if frames and len(known) == len(parts) else None
@@ -171,9 +171,13 @@ def _cpu_totals(
         "agents_cpu_s": agents_s,
         "sim_cpu_s": sim_s,
         "swarm_cpu_s": swarm_s,
-        "cpu_ms_per_frame": round(per_frame, 3) if per_frame is not None else None,
-        "step_cpu_ms": round(float(np.mean(steps)), 3) if steps else None,
+        "cpu_ms_per_frame": _round3(per_frame),
+        "step_cpu_ms": _round3(float(np.mean(steps)) if steps else None),
     }
+
+
+def _round3(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
 
 
 def format_cpu(summary: Summary) -> str | None:

@@ -79,10 +79,12 @@ class Tap:
         self.messages_by_key: collections.Counter[str] = collections.Counter()
         #: every state broadcast counted: (robot, sim time [s], reason), in arrival order
         self.broadcast_log: list[tuple[int, float, str]] = []
-        #: this process's CPU clock [s] (``time.process_time``; None: not measured) and
-        #: its readings at the sim's start event and at its report
+        #: this process's CPU clock [s] (``time.process_time``; None: not measured), its
+        #: reading at the sim's start event, and its CPU time from there to the sim's
+        #: report [s] (None: no clock, or the run did not get that far)
         self._cpu = cpu
-        self._cpu_span: list[float] = []
+        self._cpu_at_start: float | None = None
+        self.cpu_s: float | None = None
         self._decode = decoder(Message).decode
         self._subs: list[Subscription[Sample]] = []
 
@@ -143,7 +145,7 @@ class Tap:
                 self.started_scenario = (msg.scenario, msg.digest)
                 self.started.set()
                 if self._cpu is not None:
-                    self._cpu_span = [self._cpu()]
+                    self._cpu_at_start = self._cpu()
             case SimEvent(kind="lost", robot=r) if r is not None:
                 self.lost[r] = msg.t
                 self.rejoined.pop(r, None)
@@ -154,8 +156,8 @@ class Tap:
                 self._check_finals()
             case SimReport():
                 self.report = msg
-                if self._cpu is not None and len(self._cpu_span) == 1:
-                    self._cpu_span.append(self._cpu())
+                if self._cpu is not None and self._cpu_at_start is not None and self.cpu_s is None:
+                    self.cpu_s = self._cpu() - self._cpu_at_start
                 self._check_finals()
             case _:
                 pass
@@ -164,13 +166,6 @@ class Tap:
         live = [i for i in range(self.n) if i not in self.lost or i in self.rejoined]
         if self.report is not None and all(i in self.status and self.status[i].final for i in live):
             self.finals.set()
-
-    @property
-    def cpu_s(self) -> float | None:
-        """This process's CPU time from the sim's start event to its report [s], or None
-        (no CPU clock given, or the run did not get that far)."""
-        span = self._cpu_span
-        return span[1] - span[0] if len(span) == 2 else None
 
     @property
     def samples(self) -> int:
