@@ -1,20 +1,27 @@
 """``swarm bench bandwidth``: what event triggering saves against periodic broadcasting.
 
-For each swarm size and each trigger rule the same scenario and seed run as real
-processes over zenoh (or in-process with the memory transport, for quick looks), and the
-table compares what the tap counted on the bus (state messages and bytes per robot, and
-bytes per second) and the tracking error (follower RMSE against the reference, and the
-formation RMSE relative to the leader), each as a ratio to the periodic run of the same
-size, all in one run of the command so that the ratios compare like with like.
+For each swarm size, seed and trigger rule the same scenario runs as real processes over
+zenoh (or in-process with the memory transport, for quick looks), and the table compares
+what the tap counted on the bus (state messages and bytes per robot, and bytes per
+second) and the tracking error (follower RMSE against the reference, and the formation
+RMSE relative to the leader), each as a ratio to the periodic run of the same size and
+seed, all in one run of the command so that the ratios compare like with like.
 
-Writes ``DIR/bandwidth.json`` (``{"rows": [...]}``, one row per size and trigger),
-``DIR/bandwidth.png`` (messages and RMSE against N, one line per trigger) and every
-run's ``summary.json`` under ``DIR/<N>-<trigger>/``.
+One seed's RMSE ratio compares two realisations of the noise, and moves by up to 0.3 from
+seed to seed at one size (0.88x to 1.19x at 20 robots, seeds 1-3); with several seeds
+(``seeds``) each size and trigger also gets a row of means, whose ratios are those of the
+means (the goal is judged on them), with the worst seed's ratios beside them.
+
+Writes ``DIR/bandwidth.json`` (``{"rows": [...], "means": [...]}``: one row per size,
+seed and trigger, one mean per size and trigger), ``DIR/bandwidth.png`` (messages and
+RMSE against N, one line per trigger) and every run's ``summary.json`` under
+``DIR/<N>-<trigger>/`` (``DIR/<N>-<trigger>-seed<S>/`` with several seeds).
 """
 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import sys
 import time
@@ -34,7 +41,9 @@ __all__ = [
     "GOAL_MESSAGE_RATIO",
     "GOAL_RMSE_RATIO",
     "check_goals",
+    "format_means",
     "format_table",
+    "mean_rows",
     "plot",
     "run_bandwidth",
     "variant",
@@ -59,15 +68,15 @@ def variant(scenario: Scenario, robots: int, duration_s: float, trigger: str) ->
     )
 
 
-def _row(n: int, trigger: str, s: Summary, base: Summary | None) -> dict[str, Any]:
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return round(a / b, 4) if a is not None and b else None
+
+
+def _row(n: int, trigger: str, seed: int, s: Summary, base: Summary | None) -> dict[str, Any]:
     t = s.totals
     msgs = t.state_messages / n
     rmse, form = t.follower_rmse_m, t.follower_formation_rmse_m
     bt = base.totals if base else None
-
-    def ratio(a: float | None, b: float | None) -> float | None:
-        return round(a / b, 4) if a is not None and b else None
-
     rss = s.process_peak_rss_mb or {}
     agents = [v for k, v in rss.items() if k.startswith("agent")]
     return {
@@ -78,15 +87,83 @@ def _row(n: int, trigger: str, s: Summary, base: Summary | None) -> dict[str, An
         "bytes_per_s_per_robot": round(t.state_bytes / n / s.duration_s, 2),
         "rmse_m": rmse,
         "formation_rmse_m": form,
-        "message_ratio": ratio(t.state_messages, bt.state_messages if bt else None),
-        "rmse_ratio": ratio(rmse, bt.follower_rmse_m if bt else None),
-        "formation_rmse_ratio": ratio(form, bt.follower_formation_rmse_m if bt else None),
+        "message_ratio": _ratio(t.state_messages, bt.state_messages if bt else None),
+        "rmse_ratio": _ratio(rmse, bt.follower_rmse_m if bt else None),
+        "formation_rmse_ratio": _ratio(form, bt.follower_formation_rmse_m if bt else None),
         "wall_s": t.wall_s,
         "rtf": t.rtf,
         "cpu_ms_per_frame": t.cpu_ms_per_frame,
         "agent_processes": len(agents),
         "agent_peak_rss_mb": max(agents) if agents else None,
+        "seed": seed,
     }
+
+
+#: the means' numeric fields and their decimals
+_MEANS = {
+    "messages_per_robot": 2,
+    "bytes_per_robot": 1,
+    "bytes_per_s_per_robot": 2,
+    "rmse_m": 4,
+    "formation_rmse_m": 4,
+    "wall_s": 2,
+    "rtf": 3,
+    "cpu_ms_per_frame": 1,
+}
+
+
+def mean_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per size and trigger, the means over its seeds' rows, with ratios of the means.
+
+    Parameters
+    ----------
+    rows : the per-run rows (:func:`run_bandwidth`), the periodic ones among them.
+
+    Returns
+    -------
+    list of dict
+        One per (robots, trigger) in the rows' order: ``seeds``, the mean of each of
+        ``_MEANS``' fields (None if any run lacks it), ``message_ratio``, ``rmse_ratio``
+        and ``formation_rmse_ratio`` as the mean's ratio to the mean of the periodic runs
+        of the same size and seeds, and ``message_ratio_max``, ``rmse_ratio_max``: the
+        worst seed's own ratios.
+    """
+    groups: dict[tuple[int, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["robots"], r["trigger"]), []).append(r)
+
+    def mean(rs: list[dict[str, Any]], key: str) -> float | None:
+        vals = [r[key] for r in rs]
+        return None if not vals or None in vals else sum(vals) / len(vals)
+
+    out = []
+    for (n, trig), rs in groups.items():
+        seeds = [r["seed"] for r in rs]
+        base = [b for b in groups.get((n, "periodic"), []) if b["seed"] in seeds]
+        row: dict[str, Any] = {"robots": n, "trigger": trig, "seeds": seeds}
+        for key, digits in _MEANS.items():
+            m = mean(rs, key)
+            row[key] = None if m is None else round(m, digits)
+        whole = len(base) == len(rs)  # a ratio of means needs every seed's periodic run
+        for key, of in (
+            ("message_ratio", "messages_per_robot"),
+            ("rmse_ratio", "rmse_m"),
+            ("formation_rmse_ratio", "formation_rmse_m"),
+        ):
+            row[key] = _ratio(mean(rs, of), mean(base, of)) if whole else None
+        for key in ("message_ratio", "rmse_ratio"):
+            worst = [r[key] for r in rs]
+            row[f"{key}_max"] = None if None in worst else max(worst)
+        out.append(row)
+    return out
+
+
+def _run(sc: Scenario, run_dir: Path, transport: str, hosts: int | None) -> Summary:
+    """One run of the benchmark, its summary.json written to ``run_dir``."""
+    opts = RunOptions(transport=transport, out_dir=run_dir, progress=False, hosts_per_process=hosts)
+    summary = asyncio.run(run_swarm(sc, opts))
+    write_summary(summary, run_dir)
+    return summary
 
 
 def run_bandwidth(
@@ -98,65 +175,86 @@ def run_bandwidth(
     *,
     transport: str = "zenoh",
     hosts: int | None = None,
-) -> list[dict[str, Any]]:
-    """Run every size with every trigger (periodic first: the ratios' base); return the rows.
+    seeds: Sequence[int] = (),
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Run every size and seed with every trigger (periodic first: the ratios' base).
 
-    Prints a progress line before each run and the table row after it, then the goals.
+    Parameters
+    ----------
+    seeds : the seeds each size runs with (default: the scenario's alone)
+
+    Returns
+    -------
+    rows, means
+        One row per size, seed and trigger asked for; :func:`mean_rows` of them, with
+        the periodic runs as their base whether asked for or not.
+
+    Prints a progress line before each run and the table row after it.
     """
+    seeds = list(dict.fromkeys(seeds)) or [scenario.seed]
     order = ["periodic", *[t for t in triggers if t != "periodic"]]
-    total = len(sizes) * len(order)
-    rows: list[dict[str, Any]] = []
-    done = 0
-    for n in sizes:
+    total = len(sizes) * len(seeds) * len(order)
+    every: list[dict[str, Any]] = []
+    for n, seed in itertools.product(sizes, seeds):
         base: Summary | None = None
         for trig in order:
-            done += 1
             per = hosts_per_process(n, hosts)
             where = f"{-(-n // per)} agent processes" if transport == "zenoh" else "memory"
             print(
-                f"bench: run {done}/{total}: {n} robots, {trig}, {duration_s:g} s ({where})",
+                f"bench: run {len(every) + 1}/{total}: {n} robots, {trig}, seed {seed}, "
+                f"{duration_s:g} s ({where})",
                 file=sys.stderr,
                 flush=True,
             )
-            sc = variant(scenario, n, duration_s, trig)
-            opts = RunOptions(
-                transport=transport,
-                out_dir=out_dir / f"{n}-{trig}",
-                progress=False,
-                hosts_per_process=hosts,
-            )
-            summary = asyncio.run(run_swarm(sc, opts))
-            write_summary(summary, opts.out_dir)
-            if trig == "periodic":
-                base = summary
+            sc = variant(scenario.with_overrides(seed=seed), n, duration_s, trig)
+            name = f"{n}-{trig}" if len(seeds) == 1 else f"{n}-{trig}-seed{seed}"
+            summary = _run(sc, out_dir / name, transport, hosts)
+            base = summary if trig == "periodic" else base
+            every.append(_row(n, trig, seed, summary, base))
             if trig in triggers:
-                rows.append(_row(n, trig, summary, base))
-                print(format_table(rows[-1:], header=len(rows) == 1), flush=True)
+                shown = sum(r["trigger"] in triggers for r in every)
+                print(format_table(every[-1:], header=shown == 1), flush=True)
+    rows = [r for r in every if r["trigger"] in triggers]
+    means = [m for m in mean_rows(every) if m["trigger"] in triggers]
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {
         "rows": rows,
+        "means": means,
         "scenario": scenario.name,
-        "seed": scenario.seed,
+        "seed": seeds[0] if len(seeds) == 1 else None,
+        "seeds": seeds,
         "duration_s": duration_s,
         "transport": transport,
         "goals": {"message_ratio_max": GOAL_MESSAGE_RATIO, "rmse_ratio_max": GOAL_RMSE_RATIO},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out_dir / "bandwidth.json").write_text(json.dumps(doc, indent=2) + "\n")
-    return rows
+    return rows, means
 
 
 def check_goals(rows: list[dict[str, Any]]) -> list[str]:
-    """One line per event-triggered row: the issue's goal met or missed, and by how much."""
+    """One line per event-triggered row: the issue's goal met or missed, and by how much.
+
+    ``rows`` are per-run rows or :func:`mean_rows`; a mean over several seeds is judged
+    on its ratios of the means, and its line names the worst seed's ratios too.
+    """
     out = []
     for r in rows:
         if r["trigger"] == "periodic" or r["message_ratio"] is None or r["rmse_ratio"] is None:
             continue
         ok = r["message_ratio"] <= GOAL_MESSAGE_RATIO and r["rmse_ratio"] <= GOAL_RMSE_RATIO
+        seeds = r.get("seeds", [])
+        over = f" (mean of {len(seeds)} seeds)" if len(seeds) > 1 else ""
+        worst = (
+            f"; worst seeds: messages {r['message_ratio_max']:.4f}x, "
+            f"RMSE {r['rmse_ratio_max']:.2f}x"
+            if len(seeds) > 1 and r["message_ratio_max"] is not None
+            else ""
+        )
         out.append(
             f"goal {r['robots']:>4} robots {r['trigger']:<8} messages <= {GOAL_MESSAGE_RATIO:g}x "
-            f"at RMSE <= {GOAL_RMSE_RATIO:g}x periodic: {r['message_ratio']:.4f}x at "
-            f"{r['rmse_ratio']:.2f}x, {'met' if ok else 'MISSED'}"
+            f"at RMSE <= {GOAL_RMSE_RATIO:g}x periodic{over}: {r['message_ratio']:.4f}x at "
+            f"{r['rmse_ratio']:.2f}x, {'met' if ok else 'MISSED'}{worst}"
         )
     return out
 
@@ -179,13 +277,40 @@ COLUMNS = (
 )
 
 
+#: the means' table (several seeds)
+MEAN_COLUMNS = (
+    (Column("robots", width=6), "robots"),
+    (Column("trigger", width=8, left=True), "trigger"),
+    (Column("seeds"), "runs"),
+    (Column("msgs/robot", ".1f"), "messages_per_robot"),
+    (Column("msg_ratio", ".4f"), "message_ratio"),
+    (Column("msg_worst", ".4f"), "message_ratio_max"),
+    (Column("rmse_m", ".4f", 7), "rmse_m"),
+    (Column("rmse_ratio", ".2f"), "rmse_ratio"),
+    (Column("rmse_worst", ".2f"), "rmse_ratio_max"),
+    (Column("form_m", ".4f", 7), "formation_rmse_m"),
+    (Column("form_ratio", ".2f"), "formation_rmse_ratio"),
+)
+
+
 def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
-    """The rows as fixed-width text."""
-    return format_records(COLUMNS, rows, header=header)
+    """The per-run rows as fixed-width text (the seed after the trigger)."""
+    cols = (*COLUMNS[:2], (Column("seed", width=4), "seed"), *COLUMNS[2:])
+    return format_records(cols, rows, header=header)
 
 
-def plot(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Messages per robot and follower RMSE against N, one line per trigger (PNG)."""
+def format_means(means: list[dict[str, Any]]) -> str:
+    """:func:`mean_rows` as fixed-width text: means over the seeds, their worst seed's ratios."""
+    return format_records(MEAN_COLUMNS, [{**m, "runs": len(m["seeds"])} for m in means])
+
+
+def plot(rows: list[dict[str, Any]], path: Path, means: list[dict[str, Any]] | None = None) -> Path:
+    """Messages per robot and follower RMSE against N, one line per trigger (PNG).
+
+    With ``means`` over several seeds the lines go through the means and each seed's run
+    is a small dot of the line's colour; with periodic runs, the goal's share of their
+    messages is a dotted line.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -193,14 +318,28 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
     from matplotlib.ticker import NullFormatter
 
     fig, (ax_m, ax_r, ax_f) = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
-    triggers = list(dict.fromkeys(r["trigger"] for r in rows))
-    for trig in triggers:
-        rs = sorted((r for r in rows if r["trigger"] == trig), key=lambda r: r["robots"])
+    lines = means if means is not None else rows
+    several = any(len(m.get("seeds", [])) > 1 for m in lines)
+    keys = ((ax_m, "messages_per_robot"), (ax_r, "rmse_m"), (ax_f, "formation_rmse_m"))
+    for trig in dict.fromkeys(r["trigger"] for r in lines):
+        rs = sorted((r for r in lines if r["trigger"] == trig), key=lambda r: r["robots"])
         n = [r["robots"] for r in rs]
         style = {"marker": "o", "linestyle": "--" if trig == "periodic" else "-", "label": trig}
-        ax_m.plot(n, [r["messages_per_robot"] for r in rs], **style)
-        ax_r.plot(n, [r["rmse_m"] for r in rs], **style)
-        ax_f.plot(n, [r["formation_rmse_m"] for r in rs], **style)
+        for ax, key in keys:
+            (line,) = ax.plot(n, [r[key] for r in rs], **style)
+            if several:
+                runs = [r for r in rows if r["trigger"] == trig]
+                ax.plot(
+                    [r["robots"] for r in runs],
+                    [r[key] for r in runs],
+                    ".",
+                    color=line.get_color(),
+                    alpha=0.5,
+                )
+    periodic = [r["messages_per_robot"] for r in lines if r["trigger"] == "periodic"]
+    if periodic:  # the goal's share of periodic broadcasting (the same at every size)
+        goal = GOAL_MESSAGE_RATIO * max(periodic)
+        ax_m.axhline(goal, color="grey", linestyle=":", label=f"goal: {GOAL_MESSAGE_RATIO:g}x")
     ax_m.set(
         xscale="log",
         yscale="log",
@@ -217,7 +356,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
     ax_r.set_ylim(bottom=0)
     ax_f.set_ylim(bottom=0)
-    ax_m.legend()
+    ax_m.legend(title="lines: means over the seeds; dots: each seed" if several else None)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)

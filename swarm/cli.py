@@ -421,13 +421,18 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         aliases=["comm"],
         help="state traffic and tracking error per swarm size and trigger rule, against "
         "periodic (alias: comm)",
-        description="For each swarm size and trigger rule, run the same scenario and seed as "
+        description="For each swarm size, seed and trigger rule, run the same scenario as "
         "real processes over zenoh (robots hosted several per process beyond 32; see "
         "--hosts-per-process) and print what the tap counted (state messages, bytes and "
         "bytes/s per robot), the follower RMSE and formation RMSE, and their ratios to the "
-        "periodic run of the same size (always run, first), with issue 9's goals. Writes "
-        'DIR/bandwidth.json ({"rows": [...]}), DIR/bandwidth.png and every run\'s '
-        "summary.json under DIR/<N>-<trigger>/.",
+        "periodic run of the same size and seed (always run, first), with issue 9's goals. "
+        "With several --seeds it then prints each size's and trigger's means over the seeds "
+        "(ratios of the means, and the worst seed's), and judges the goals on those: one "
+        "seed's RMSE ratio moves by up to 0.3 from seed to seed (0.88x-1.19x at 20 robots). "
+        "Writes "
+        'DIR/bandwidth.json ({"rows": [...], "means": [...]}), DIR/bandwidth.png and every '
+        "run's summary.json under DIR/<N>-<trigger>/ (DIR/<N>-<trigger>-seed<S>/ with "
+        "several seeds).",
     )
     bench_bw.add_argument(
         "scenario_arg", nargs="?", metavar="SCENARIO", help="same as --scenario (old form)"
@@ -446,6 +451,14 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         default=["guarded", "dynamic", "paper", "periodic"],
         metavar="RULE,...",
         help="trigger rules: guarded, dynamic, paper, periodic (default: all four)",
+    )
+    bench_bw.add_argument(
+        "--seeds",
+        type=_int_list,
+        default=[],
+        metavar="S,S,...",
+        help="random seeds, each run at every size and trigger (default: the scenario's "
+        "seed; e.g. 1,2,3 for means over three)",
     )
     bench_bw.add_argument(
         "--duration",
@@ -842,13 +855,13 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
-    from swarm.bandwidth import check_goals, plot, run_bandwidth
+    from swarm.bandwidth import check_goals, format_means, plot, run_bandwidth
 
     control, trigger = _setting_overrides(args)
     scenario = load_scenario(args.scenario_arg or args.scenario).with_overrides(
         control=control, trigger=trigger
     )
-    rows = run_bandwidth(
+    rows, means = run_bandwidth(
         scenario,
         args.robots,
         args.triggers,
@@ -856,10 +869,15 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
         args.out,
         transport=args.transport,
         hosts=args.hosts_per_process,
+        seeds=args.seeds,
     )
-    for line in check_goals(rows):
+    several = any(len(m["seeds"]) > 1 for m in means)
+    if several:
+        print("\nmeans over the seeds (ratios of the means; *_worst: the worst seed's ratio):")
+        print(format_means(means))
+    for line in check_goals(means if several else rows):
         print(line)
-    png = plot(rows, args.out / "bandwidth.png")
+    png = plot(rows, args.out / "bandwidth.png", means)
     print(f"bench: {args.out / 'bandwidth.json'}, {png} ({len(rows)} rows)")
     return ExitCode.OK
 
