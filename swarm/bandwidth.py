@@ -277,19 +277,16 @@ COLUMNS = (
 )
 
 
-#: the means' table (several seeds)
+_COLUMN = {key: (col, key) for col, key in COLUMNS}
+#: the means' table (several seeds): the per-run columns of the means, the worst seed's
 MEAN_COLUMNS = (
-    (Column("robots", width=6), "robots"),
-    (Column("trigger", width=8, left=True), "trigger"),
+    *(_COLUMN[k] for k in ("robots", "trigger")),
     (Column("seeds"), "runs"),
-    (Column("msgs/robot", ".1f"), "messages_per_robot"),
-    (Column("msg_ratio", ".4f"), "message_ratio"),
+    *(_COLUMN[k] for k in ("messages_per_robot", "message_ratio")),
     (Column("msg_worst", ".4f"), "message_ratio_max"),
-    (Column("rmse_m", ".4f", 7), "rmse_m"),
-    (Column("rmse_ratio", ".2f"), "rmse_ratio"),
+    *(_COLUMN[k] for k in ("rmse_m", "rmse_ratio")),
     (Column("rmse_worst", ".2f"), "rmse_ratio_max"),
-    (Column("form_m", ".4f", 7), "formation_rmse_m"),
-    (Column("form_ratio", ".2f"), "formation_rmse_ratio"),
+    *(_COLUMN[k] for k in ("formation_rmse_m", "formation_rmse_ratio")),
 )
 
 
