@@ -71,6 +71,7 @@ from agents.formation import delayed_feedback, saturate
 from agents.references import FrameReferences
 from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
+    LEADERLESS,
     FixWindow,
     Situation,
     Supervisor,
@@ -644,8 +645,8 @@ class Brain:
         """5. The trigger (eqs. (12)-(14)): the state to broadcast (eq. (15)), or None."""
         inp = self._trigger_input(frame, est, topo, out)
         firing = self.trigger.decide(inp)
-        if firing is None and switch is not None:
-            # Always at once, whatever min_interval_s: neighbours switch on our mode.
+        if firing is None and switch is not None and self._announces(switch):
+            # At once, whatever min_interval_s: neighbours switch on our mode.
             firing = self.trigger.force(inp, "mode")
         if firing is None and self._resync:
             firing = self.trigger.force(inp, "rejoin")
@@ -667,6 +668,30 @@ class Brain:
             heading=float(frame.heading),
             u_bar=None if u_bar is None else (float(u_bar[0]), float(u_bar[1])),
         )
+
+    def _announces(self, switch: Switch) -> bool:
+        """Whether ``switch`` is broadcast at once (``trigger.switch_broadcast``).
+
+        Notes
+        -----
+        §3: neighbours read a robot's mode in three places only: the followers follow the
+        leader's, count their neighbours in a leaderless mode (the supervisor's majority
+        rule), and of two followers that are each other's l-l reference the higher id
+        leaves l-l while the lower one is in it (:meth:`_fix_quality`). With ``"read"``
+        only those switches go out at once; a follower's others (l-φ and l-l otherwise,
+        behaviour-based mode) wait for its next broadcast, which carries the mode. From
+        30 robots up, where followers switch up to three times as often as at 10, the
+        switches' broadcasts are what take the messages above 0.02 of periodic (README,
+        "Bandwidth").
+        """
+        if self.scenario.trigger.switch_broadcast == "all" or self.robot == 0:
+            return True
+        if {switch.old, switch.new} & LEADERLESS:
+            return True
+        if "l-l" not in (switch.old, switch.new):
+            return False
+        k = self._ll_reference(self.robot)
+        return k is not None and self.robot < k and self._ll_reference(k) == self.robot
 
     def _command(self, frame: SensorFrame, ref: Reference, fb: FloatArray) -> Command:
         """6. u_i: the feedback sampled (eq. (11)), delayed by τ, saturated (eq. (8))."""

@@ -473,6 +473,17 @@ class TriggerSpec(_Spec, frozen=True):
             "s",
         ),
     ] = 1.0
+    switch_broadcast: Annotated[
+        Literal["all", "read"],
+        about(
+            "all (the default): every mode switch is broadcast at once; read: only the "
+            "switches a neighbour acts on, i.e. the leader's, a follower's into or out of a "
+            "leaderless mode, and into or out of l-l by the lower id of two followers that are "
+            "each other's l-l reference (l-l's mutual lock); a follower's other switches go "
+            "out with its next broadcast, which carries its mode. A labelled addition to §3 "
+            'of the paper (docs/performance.md, "Bandwidth over three seeds and six sizes")'
+        ),
+    ] = "all"
 
     def __post_init__(self) -> None:
         _check_finite(self)

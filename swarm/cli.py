@@ -224,6 +224,7 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
     )
     _add_setting_flag(run, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
     _add_setting_flag(run, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control")
+    _add_setting_flag(run, "--switch-broadcast", TriggerSpec, "switch_broadcast", "trigger")
     run.add_argument(
         "--clock",
         choices=["lockstep", "realtime"],
@@ -472,6 +473,7 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     )
     _add_setting_flag(bench_bw, "--hold", TriggerSpec, "hold", "trigger")
     _add_setting_flag(bench_bw, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
+    _add_setting_flag(bench_bw, "--switch-broadcast", TriggerSpec, "switch_broadcast", "trigger")
     _add_transport(bench_bw)
     bench_bw.add_argument(
         "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
@@ -759,11 +761,12 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
 
 def _setting_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
     """The ``control`` and ``trigger`` overrides of the setting flags given (`swarm run`,
-    `swarm bench bandwidth`): --neighbour-velocity, --hold, --deadband."""
+    `swarm bench bandwidth`): --neighbour-velocity, --hold, --deadband, --switch-broadcast."""
     flags = (
         ("control", "neighbour_velocity", "neighbour_velocity"),
         ("trigger", "hold", "hold"),
         ("trigger", "deadband", "deadband_sigma"),
+        ("trigger", "switch_broadcast", "switch_broadcast"),
     )
     out: dict[str, dict[str, object]] = {"control": {}, "trigger": {}}
     for section, flag, field in flags:

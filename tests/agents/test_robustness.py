@@ -4,6 +4,7 @@ cannot run are refused when loaded."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from agents.algorithms import BehaviourBased, ConsensusLaw, VirtualStructure
 from agents.brain import Brain
 from agents.estimation import RangeEkf
 from agents.references import FrameReferences
-from agents.supervisor import Situation, Supervisor
+from agents.supervisor import LEADERLESS, Situation, Supervisor
 from agents.trigger import (
     DynamicTrigger,
     Eq14Trigger,
@@ -288,6 +289,37 @@ def test_mode_switch_is_broadcast_despite_min_interval_section_3(loop: Any, scen
         assert st is not None and st.mode == w.new
         reasons.append(st.reason)
     assert "mode" in reasons  # forced inside the minimum interval
+
+
+@pytest.mark.parametrize("setting", ["all", "read"])
+def test_a_switch_no_neighbour_reads_goes_out_with_the_next_broadcast_section_3(
+    loop: Any, scen: Any, setting: str
+) -> None:
+    """trigger.switch_broadcast = "read": only the switches a neighbour acts on are
+    broadcast at once; a follower's others wait for its next broadcast, carrying the mode.
+    "all" (the default): every switch at once."""
+    sc = scen(localisation={"followers": "relative"}, trigger={"switch_broadcast": setting})
+    lp = loop(sc, seed=1)
+    lp.run(60.0)
+    waited = 0
+    for i, brain in enumerate(lp.brains):
+        log = list(brain.supervisor.log)
+        assert len(log) == brain.mode_switches  # the log holds every switch of the run
+        for w, after in itertools.zip_longest(log, log[1:]):
+            k = round(w.t / sc.period_s)
+            st = lp.steps[k][i].broadcast
+            if brain._announces(w):
+                read = i == 0 or "l-l" in (w.old, w.new) or {w.old, w.new} & LEADERLESS
+                assert setting == "all" or read
+                assert st is not None and st.mode == w.new
+                continue
+            waited += 1
+            assert st is None or st.reason != "mode"
+            # The next broadcast says the new mode, unless the robot switched again first.
+            nxt = next((s[i].broadcast for s in lp.steps[k:] if s[i].broadcast), None)
+            if nxt is not None and (after is None or nxt.t < after.t):
+                assert nxt.mode == w.new
+    assert (waited > 0) == (setting == "read")
 
 
 # -- 5.-7. shared code, hot path, bounded state -----------------------------------------

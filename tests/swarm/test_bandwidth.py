@@ -111,27 +111,28 @@ def test_bench_bandwidth_takes_the_neighbours_velocity_setting_to_every_size(
 def test_bench_bandwidth_takes_the_hold_and_deadband_settings_to_every_size(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """`--hold manoeuvre --deadband auto` gives back the zero-order hold's table."""
+    """`--hold manoeuvre --deadband auto` gives back the zero-order hold's table;
+    `--switch-broadcast read` broadcasts only the mode switches neighbours read."""
     import swarm.bandwidth
     from swarm.bandwidth import variant
 
-    seen: list[tuple[str, str]] = []
+    seen: list[tuple[str, str, str]] = []
 
     def fake_run(
         scenario: Scenario, sizes: list[int], *a: object, **k: object
     ) -> tuple[list[object], list[object]]:
         for n in sizes:
             trig = variant(scenario, n, 10.0, "guarded").trigger
-            seen.append((trig.hold, trig.deadband_sigma))
+            seen.append((trig.hold, trig.deadband_sigma, trig.switch_broadcast))
         return [], []
 
     monkeypatch.setattr(swarm.bandwidth, "run_bandwidth", fake_run)
     monkeypatch.setattr(swarm.bandwidth, "plot", lambda rows, path, means: path)
     base = ["bench", "bandwidth", "--robots", "4,40", "--out", str(tmp_path)]
-    for extra in ([], ["--hold", "manoeuvre", "--deadband", "auto"]):
+    for extra in ([], ["--hold", "manoeuvre", "--deadband", "auto", "--switch-broadcast", "read"]):
         args = build_parser().parse_args(base + extra)
         assert args.func(args) == 0
-    assert seen == [("decay", "hold")] * 2 + [("manoeuvre", "auto")] * 2
+    assert seen == [("decay", "hold", "all")] * 2 + [("manoeuvre", "auto", "read")] * 2
 
 
 def test_bandwidth_over_several_seeds_gives_each_seeds_ratio_and_the_means(
