@@ -26,7 +26,9 @@ no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
 5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)), and
    while the leader avoids an obstacle the acceleration ū_i too (held to second order by
    the neighbours, docs/design.md, "Manoeuvres"); a mode switch is broadcast at once
-   (neighbours switch on each other's modes), whatever ``trigger.min_interval_s``.
+   (neighbours switch on each other's modes), whatever ``trigger.min_interval_s``, or
+   with ``trigger.switch_broadcast = "read"`` only a switch a neighbour reads
+   (:meth:`Brain._announces`).
 
 Odd but well-formed input never raises: a sensor frame not newer than the last one
 processed is dropped (:attr:`Brain.stale_frames`), a broadcast from an unknown robot or
@@ -676,10 +678,12 @@ class Brain:
         -----
         §3: neighbours read a robot's mode in three places only: the followers follow the
         leader's, count their neighbours in a leaderless mode (the supervisor's majority
-        rule), and of two followers that are each other's l-l reference the higher id
-        leaves l-l while the lower one is in it (:meth:`_fix_quality`). With ``"read"``
-        only those switches go out at once; a follower's others (l-φ and l-l otherwise,
-        behaviour-based mode) wait for its next broadcast, which carries the mode. From
+        rule), and a follower leaves l-l while its l-l peer is in l-l on it
+        (:meth:`_fix_quality`): robot k reads robot j's l-l only if j < k and k is j's l-l
+        reference (:meth:`_ll_reference`), so a follower whose reference has a higher id
+        announces its l-l switches. With ``"read"`` only those switches go out at once; a
+        follower's others (l-l with a lower-id reference, l-φ, behaviour-based mode) wait
+        for its next broadcast, which carries the mode. From
         30 robots up, where followers switch up to three times as often as at 10, the
         switches' broadcasts are what take the messages above 0.02 of periodic (README,
         "Bandwidth").
@@ -691,7 +695,7 @@ class Brain:
         if "l-l" not in (switch.old, switch.new):
             return False
         k = self._ll_reference(self.robot)
-        return k is not None and self.robot < k and self._ll_reference(k) == self.robot
+        return k is not None and self.robot < k
 
     def _command(self, frame: SensorFrame, ref: Reference, fb: FloatArray) -> Command:
         """6. u_i: the feedback sampled (eq. (11)), delayed by τ, saturated (eq. (8))."""

@@ -478,9 +478,9 @@ class TriggerSpec(_Spec, frozen=True):
         about(
             "all (the default): every mode switch is broadcast at once; read: only the "
             "switches a neighbour acts on, i.e. the leader's, a follower's into or out of a "
-            "leaderless mode, and into or out of l-l by the lower id of two followers that are "
-            "each other's l-l reference (l-l's mutual lock); a follower's other switches go "
-            "out with its next broadcast, which carries its mode. A labelled addition to §3 "
+            "leaderless mode, and into or out of l-l by a follower whose l-l reference has a "
+            "higher id (l-l's mutual lock reads it); a follower's other switches go out with "
+            "its next broadcast, which carries its mode. A labelled addition to §3 "
             'of the paper (docs/performance.md, "Bandwidth over three seeds and six sizes")'
         ),
     ] = "all"
