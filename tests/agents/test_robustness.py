@@ -308,9 +308,12 @@ def test_a_switch_no_neighbour_reads_goes_out_with_the_next_broadcast_section_3(
         for w, after in itertools.zip_longest(log, log[1:]):
             k = round(w.t / sc.period_s)
             st = lp.steps[k][i].broadcast
+            # Read by a neighbour: the leader's, leaderless modes, and l-l when the own
+            # l-l reference has the higher id (it is the one that reads it).
+            ll_read = "l-l" in (w.old, w.new) and (brain._ll_reference(i) or 0) > i
+            read = i == 0 or bool({w.old, w.new} & LEADERLESS) or ll_read
+            assert brain._announces(w) == (setting == "all" or read)
             if brain._announces(w):
-                read = i == 0 or "l-l" in (w.old, w.new) or {w.old, w.new} & LEADERLESS
-                assert setting == "all" or read
                 assert st is not None and st.mode == w.new
                 continue
             waited += 1
