@@ -295,7 +295,8 @@ def multilaterate(
         1-σ range noise, > 0 (per range or common).
     initial : array_like (2,) [m, world], optional
         Initial guess (e.g. the prediction of a filter). Default: the linearised
-        closed-form solution.
+        closed-form solution, which is also tried when the iteration does not converge
+        from the guess.
     iterations : int
         Maximum Gauss-Newton iterations.
 
@@ -304,7 +305,8 @@ def multilaterate(
     PositionFix
         ``ok = False`` (finite position, covariance ``BAD_FIX_VARIANCE · I``) when
         M < 3, the points are collinear, any input value is non-finite, a sigma is not
-        positive, or the iteration did not converge.
+        positive, or the iteration converged neither from the guess nor from the
+        closed-form start.
 
     Raises
     ------
@@ -339,7 +341,14 @@ def multilaterate(
         and np.all(s > 0.0)
     ):
         return _bad_fix(_fallback(p, guess), math.inf)
-    return _solve(p, r, s, guess, iterations)
+    fix = _solve(p, r, s, guess, iterations)
+    if not fix.ok and guess is not None:
+        # A guess next to a point can leave Gauss-Newton stepping across the tip of that
+        # range's cone without converging; the closed-form start does not sit there.
+        retry = _solve(p, r, s, None, iterations)
+        if retry.ok:
+            return retry
+    return fix
 
 
 # --------------------------------------------------------------------------------------

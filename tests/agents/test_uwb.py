@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from paper_equations import (
@@ -419,6 +419,9 @@ def assert_bad(fix: PositionFix) -> None:
     m=st.integers(3, 10),
     with_initial=st.booleans(),
 )
+# Found by hypothesis: a target and a guess 0.9 m from one of three points, where
+# Gauss-Newton from the guess did not converge (now retried from the closed form).
+@example(seed=823, m=3, with_initial=True)
 def test_multilaterate_exact_without_noise(seed: int, m: int, with_initial: bool) -> None:
     rng = np.random.default_rng(seed)
     points = rng.uniform(-10, 10, (m, 2)) + rng.uniform(-100, 100, 2)
@@ -460,8 +463,12 @@ def test_multilaterate_not_ok_cases() -> None:
     assert_bad(multilaterate(bad_p, r, 0.1))
     assert_bad(multilaterate(square, r, np.array([0.1, 0.1, 0.0, 0.1])))
     assert_bad(multilaterate(square, r, math.nan))
-    # Not converged within the iteration budget.
-    assert_bad(multilaterate(square, r, 0.1, initial=[40.0, -30.0], iterations=1))
+    # Not converged within the iteration budget, from the guess nor from the closed form
+    # (noisy ranges: the closed form is not their solution).
+    noisy = r + np.array([0.3, -0.2, 0.1, -0.3])
+    assert_bad(multilaterate(square, noisy, 0.1, initial=[40.0, -30.0], iterations=1))
+    # From the closed form when the guess does not converge: exact ranges, one iteration.
+    assert multilaterate(square, r, 0.1, initial=[40.0, -30.0], iterations=1).ok
     # Shape errors are programming errors.
     with pytest.raises(ValueError):
         multilaterate(square, r[:3], 0.1)
