@@ -197,9 +197,9 @@ def run_bandwidth(
     every: list[dict[str, Any]] = []
     for n, seed in itertools.product(sizes, seeds):
         base: Summary | None = None
+        per = hosts_per_process(n, hosts)
+        where = f"{-(-n // per)} agent processes" if transport == "zenoh" else "memory"
         for trig in order:
-            per = hosts_per_process(n, hosts)
-            where = f"{-(-n // per)} agent processes" if transport == "zenoh" else "memory"
             print(
                 f"bench: run {len(every) + 1}/{total}: {n} robots, {trig}, seed {seed}, "
                 f"{duration_s:g} s ({where})",
