@@ -647,7 +647,7 @@ class Brain:
         """5. The trigger (eqs. (12)-(14)): the state to broadcast (eq. (15)), or None."""
         inp = self._trigger_input(frame, est, topo, out)
         firing = self.trigger.decide(inp)
-        if firing is None and switch is not None and self._announces(switch):
+        if firing is None and switch is not None and self._announces(switch, inp):
             # At once, whatever min_interval_s: neighbours switch on our mode.
             firing = self.trigger.force(inp, "mode")
         if firing is None and self._resync:
@@ -671,8 +671,9 @@ class Brain:
             u_bar=None if u_bar is None else (float(u_bar[0]), float(u_bar[1])),
         )
 
-    def _announces(self, switch: Switch) -> bool:
-        """Whether ``switch`` is broadcast at once (``trigger.switch_broadcast``).
+    def _announces(self, switch: Switch, inp: TriggerInput) -> bool:
+        """Whether ``switch`` is broadcast at once (``trigger.switch_broadcast``), ``inp``
+        the trigger's input of the frame.
 
         Notes
         -----
@@ -681,16 +682,24 @@ class Brain:
         rule), and a follower leaves l-l while its l-l peer is in l-l on it
         (:meth:`_fix_quality`): robot k reads robot j's l-l only if j < k and k is j's l-l
         reference (:meth:`_ll_reference`), so a follower whose reference has a higher id
-        announces its l-l switches. With ``"read"`` only those switches go out at once; a
-        follower's others (l-l with a lower-id reference, l-φ, behaviour-based mode) wait
-        for its next broadcast, which carries the mode. From
-        30 robots up, where followers switch up to three times as often as at 10, the
-        switches' broadcasts are what take the messages above 0.02 of periodic (README,
-        "Bandwidth").
+        announces its l-l switches. And they hold a robot's state to second order while
+        its broadcast announces a manoeuvre ū (:meth:`_manoeuvre`): a switch into or out
+        of behaviour-based mode that starts or ends one is announced, or the neighbours
+        would extrapolate an acceleration it no longer makes (`obstacle`, seeds 1-8:
+        without this clause a formation error of 0.0771 m, with it 0.0759 m, every switch
+        at once 0.0761 m; docs/performance.md, "Announcing a switch"). With ``"read"``
+        only those switches go out at once; a follower's others (l-l with a lower-id
+        reference, l-φ, behaviour-based mode without a manoeuvre) wait for its next
+        broadcast, which carries the mode. From 30 robots up, where followers switch up to
+        three times as often as at 10, the switches' broadcasts are what took the messages
+        above 0.02 of periodic (README, "Bandwidth").
         """
         if self.scenario.trigger.switch_broadcast == "all" or self.robot == 0:
             return True
         if {switch.old, switch.new} & LEADERLESS:
+            return True
+        last = self.trigger.last
+        if last is not None and (last.state_u is None) != (inp.state_u is None):
             return True
         if "l-l" not in (switch.old, switch.new):
             return False

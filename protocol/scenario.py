@@ -476,14 +476,15 @@ class TriggerSpec(_Spec, frozen=True):
     switch_broadcast: Annotated[
         Literal["all", "read"],
         about(
-            "all (the default): every mode switch is broadcast at once; read: only the "
-            "switches a neighbour acts on, i.e. the leader's, a follower's into or out of a "
-            "leaderless mode, and into or out of l-l by a follower whose l-l reference has a "
-            "higher id (l-l's mutual lock reads it); a follower's other switches go out with "
-            "its next broadcast, which carries its mode. A labelled addition to §3 "
-            'of the paper (docs/performance.md, "Bandwidth over three seeds and six sizes")'
+            "read (the default): only the switches a neighbour acts on are broadcast at "
+            "once, i.e. the leader's, a follower's into or out of a leaderless mode, and into "
+            "or out of l-l by a follower whose l-l reference has a higher id (l-l's mutual "
+            "lock reads it); a follower's other switches go out with its next broadcast, "
+            "which carries its mode. all: every mode switch is broadcast at once. A labelled "
+            "addition to §3 of the paper, which does not say when a mode is announced "
+            '(docs/performance.md, "Bandwidth over three seeds and six sizes")'
         ),
-    ] = "all"
+    ] = "read"
 
     def __post_init__(self) -> None:
         _check_finite(self)

@@ -295,12 +295,14 @@ def test_mode_switch_is_broadcast_despite_min_interval_section_3(loop: Any, scen
 def test_a_switch_no_neighbour_reads_goes_out_with_the_next_broadcast_section_3(
     loop: Any, scen: Any, setting: str
 ) -> None:
-    """trigger.switch_broadcast = "read": only the switches a neighbour acts on are
-    broadcast at once; a follower's others wait for its next broadcast, carrying the mode.
-    "all" (the default): every switch at once."""
+    """trigger.switch_broadcast = "read" (the default): only the switches a neighbour acts
+    on are broadcast at once; a follower's others wait for its next broadcast, carrying
+    the mode. "all": every switch at once."""
     sc = scen(localisation={"followers": "relative"}, trigger={"switch_broadcast": setting})
     lp = loop(sc, seed=1)
     lp.run(60.0)
+    # No manoeuvre in circle: the ū clause of _announces is the obstacle test's.
+    assert all(s.broadcast is None or s.broadcast.u_bar is None for f in lp.steps for s in f)
     waited = 0
     for i, brain in enumerate(lp.brains):
         log = list(brain.supervisor.log)
@@ -312,8 +314,7 @@ def test_a_switch_no_neighbour_reads_goes_out_with_the_next_broadcast_section_3(
             # l-l reference has the higher id (it is the one that reads it).
             ll_read = "l-l" in (w.old, w.new) and (brain._ll_reference(i) or 0) > i
             read = i == 0 or bool({w.old, w.new} & LEADERLESS) or ll_read
-            assert brain._announces(w) == (setting == "all" or read)
-            if brain._announces(w):
+            if setting == "all" or read:
                 assert st is not None and st.mode == w.new
                 continue
             waited += 1
@@ -323,6 +324,34 @@ def test_a_switch_no_neighbour_reads_goes_out_with_the_next_broadcast_section_3(
             if nxt is not None and (after is None or nxt.t < after.t):
                 assert nxt.mode == w.new
     assert (waited > 0) == (setting == "read")
+
+
+def test_a_switch_that_starts_or_ends_a_manoeuvre_goes_out_at_once_section_4(
+    loop: Any, scen: Any
+) -> None:
+    """With "read", a follower's switch into or out of behaviour-based mode that starts or
+    ends its manoeuvre broadcast (ū, held to second order) goes out at once: otherwise its
+    neighbours would extrapolate an acceleration it no longer makes."""
+    sc = scen("obstacle", localisation={"followers": "relative"})
+    assert sc.trigger.switch_broadcast == "read"
+    lp = loop(sc, seed=1)
+    lp.run(60.0)
+    started = ended = 0
+    for i, brain in enumerate(lp.brains[1:], start=1):
+        for w in brain.supervisor.log:
+            k = round(w.t / sc.period_s)
+            st = lp.steps[k][i].broadcast
+            sent = [f[i].broadcast for f in lp.steps[:k] if f[i].broadcast is not None]
+            u_sent = bool(sent) and sent[-1].u_bar is not None
+            if u_sent and w.new != "behaviour":  # only behaviour-based mode manoeuvres
+                assert st is not None and st.u_bar is None, w
+                ended += 1
+            elif st is not None and st.u_bar is not None and not u_sent:
+                assert st.mode == w.new == "behaviour", w
+                started += 1
+            elif st is not None and st.reason == "mode":  # announced for another reason
+                assert {w.old, w.new} & LEADERLESS or "l-l" in (w.old, w.new), w
+    assert started > 0 and ended > 0
 
 
 # -- 5.-7. shared code, hot path, bounded state -----------------------------------------
