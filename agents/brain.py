@@ -25,10 +25,9 @@ no bus, no random state. The loop of Fig. 2 of the paper, once per UWB frame:
    the delay τ <= h of eq. (11) if the scenario asks for one;
 5. the trigger (eqs. (12)-(14)) decides whether to broadcast x̄_i, v̄_i (eq. (15)), and
    while the leader avoids an obstacle the acceleration ū_i too (held to second order by
-   the neighbours, docs/design.md, "Manoeuvres"); a mode switch is broadcast at once
-   (neighbours switch on each other's modes), whatever ``trigger.min_interval_s``, or
-   with ``trigger.switch_broadcast = "read"`` only a switch a neighbour reads
-   (:meth:`Brain._announces`).
+   the neighbours, docs/design.md, "Manoeuvres"); a mode switch a neighbour reads is
+   broadcast at once, whatever ``trigger.min_interval_s`` (:meth:`Brain._announces`;
+   with ``trigger.switch_broadcast = "all"`` every switch).
 
 Odd but well-formed input never raises: a sensor frame not newer than the last one
 processed is dropped (:attr:`Brain.stale_frames`), a broadcast from an unknown robot or
@@ -687,7 +686,7 @@ class Brain:
         of behaviour-based mode that starts or ends one is announced, or the neighbours
         would extrapolate an acceleration it no longer makes (`obstacle`, seeds 1-8:
         without this clause a formation error of 0.0771 m, with it 0.0759 m, every switch
-        at once 0.0761 m; docs/performance.md, "Announcing a switch"). With ``"read"``
+        at once 0.0760 m; docs/performance.md, "Announcing a switch"). With ``"read"``
         only those switches go out at once; a follower's others (l-l with a lower-id
         reference, l-φ, behaviour-based mode without a manoeuvre) wait for its next
         broadcast, which carries the mode. From 30 robots up, where followers switch up to

@@ -7,8 +7,9 @@ no process knew whether its last messages had been counted. Now the agents' fina
 statuses and the sim's report are requests the tap answers once it has counted them
 (``protocol.handshake.deliver``, retried), and a process closes only after the answer.
 
-20 short runs in a row, with two busy-looping processes loading both cores, must all
-complete with every robot's final status and the sim's report.
+10 short runs in a row, with two busy-looping processes loading both cores, must all
+complete with every robot's final status and the sim's report (``SWARM_END_OF_RUN_RUNS``
+asks for more: the suite keeps 10 to stay within its time budget; 20 took 79 s).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from protocol.scenario import load_scenario
 from swarm.launcher import RunOptions, run_swarm
 
 #: runs in a row (each 3-6 s on a loaded 2-core machine: tiny, but every process is real)
-RUNS = int(os.environ.get("SWARM_END_OF_RUN_RUNS", "20"))
+RUNS = int(os.environ.get("SWARM_END_OF_RUN_RUNS", "10"))
 
 
 def _busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
@@ -34,7 +35,7 @@ def _busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
     ]
 
 
-def test_twenty_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) -> None:
+def test_ten_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) -> None:
     sc = load_scenario("circle")
     sc = sc.with_overrides(duration_s=0.5, warmup_s=0.2)
     load = _busy_loops(2)

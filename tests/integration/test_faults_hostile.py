@@ -41,11 +41,11 @@ from swarm.summary import read_summary
 
 #: [s] of sim time, long enough that the attack (~10,000 messages, paced, ~5 s of wall
 #: time) ends well before the lockstep run, which on a quiet machine steps 4 robots at
-#: ~16x real time (60 s of sim took under 4 s and ended first)
-DURATION = 240.0
+#: ~16x real time (60 s of sim took under 4 s and ended first): by frame 900 of 1600
+DURATION = 160.0
 ROUNDS = 220
 #: the attack starts at this frame and sends one round every FRAMES_PER_ROUND frames: it
-#: is over by frame 900 of the run's 2400
+#: is over by frame 900 of the run's 1600
 FIRST_FRAME = 20
 FRAMES_PER_ROUND = 4
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]

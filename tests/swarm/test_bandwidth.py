@@ -112,7 +112,8 @@ def test_bench_bandwidth_takes_the_hold_and_deadband_settings_to_every_size(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """`--hold manoeuvre --deadband auto` gives back the zero-order hold's table;
-    `--switch-broadcast read` broadcasts only the mode switches neighbours read."""
+    `--switch-broadcast all` broadcasts every mode switch at once, not only the ones
+    neighbours read."""
     import swarm.bandwidth
     from swarm.bandwidth import variant
 
@@ -129,10 +130,10 @@ def test_bench_bandwidth_takes_the_hold_and_deadband_settings_to_every_size(
     monkeypatch.setattr(swarm.bandwidth, "run_bandwidth", fake_run)
     monkeypatch.setattr(swarm.bandwidth, "plot", lambda rows, path, means: path)
     base = ["bench", "bandwidth", "--robots", "4,40", "--out", str(tmp_path)]
-    for extra in ([], ["--hold", "manoeuvre", "--deadband", "auto", "--switch-broadcast", "read"]):
+    for extra in ([], ["--hold", "manoeuvre", "--deadband", "auto", "--switch-broadcast", "all"]):
         args = build_parser().parse_args(base + extra)
         assert args.func(args) == 0
-    assert seen == [("decay", "hold", "all")] * 2 + [("manoeuvre", "auto", "read")] * 2
+    assert seen == [("decay", "hold", "read")] * 2 + [("manoeuvre", "auto", "all")] * 2
 
 
 def test_bandwidth_over_several_seeds_gives_each_seeds_ratio_and_the_means(
