@@ -477,12 +477,13 @@ class TriggerSpec(_Spec, frozen=True):
         Literal["all", "read"],
         about(
             "read (the default): only the switches a neighbour acts on are broadcast at "
-            "once, i.e. the leader's, a follower's into or out of a leaderless mode, and into "
-            "or out of l-l by a follower whose l-l reference has a higher id (l-l's mutual "
-            "lock reads it); a follower's other switches go out with its next broadcast, "
-            "which carries its mode. all: every mode switch is broadcast at once. A labelled "
-            "addition to §3 of the paper, which does not say when a mode is announced "
-            '(docs/performance.md, "Bandwidth over three seeds and six sizes")'
+            "once, i.e. the leader's, a follower's into or out of a leaderless mode, into or "
+            "out of l-l by a follower whose l-l reference has a higher id (l-l's mutual lock "
+            "reads it), and one that starts or ends a manoeuvre broadcast (ū, which the "
+            "neighbours hold to second order); a follower's other switches go out with its "
+            "next broadcast, which carries its mode. all: every mode switch is broadcast at "
+            "once. A labelled addition to §3 of the paper, which does not say when a mode is "
+            'announced (docs/paper.md and docs/performance.md, "Announcing a switch")'
         ),
     ] = "read"
 
