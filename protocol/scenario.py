@@ -731,7 +731,8 @@ class Scenario(_Spec, frozen=True):
     )
     warmup_s: Annotated[NonNeg, about("frames before this are left out of RMSE [s]", "s")] = 10.0
     seed: Annotated[
-        int, about("seed of the one random generator of the run (same seed, same run)")
+        Annotated[int, msgspec.Meta(ge=0)],
+        about("seed of the one random generator of the run (same seed, same run)"),
     ] = 1
     arena: ArenaSpec = ArenaSpec()
     path: PathSpec = PathSpec()

@@ -63,13 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="sim: %(message)s")
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        if args.clock:
+            scenario = scenario.with_overrides(clock={"mode": args.clock})
+        if args.seed is not None:
+            scenario = scenario.with_overrides(seed=args.seed)
+    except ScenarioError as exc:  # a bad file or override (a negative --seed): one line
         print(f"error: {exc}", file=sys.stderr)
         return ExitCode.SCENARIO
-    if args.clock:
-        scenario = scenario.with_overrides(clock={"mode": args.clock})
-    if args.seed is not None:
-        scenario = scenario.with_overrides(seed=args.seed)
     keys = Keys(args.swarm_id)
     settle_gc()  # start-up is done: what it built is never collected
 

@@ -90,14 +90,19 @@ def _case(text: str) -> tuple[str, int]:
     return name, int(n)
 
 
-def _int_list(text: str) -> list[int]:
+def _int_list(text: str, least: int = 1, like: str = "4,10,30") -> list[int]:
     try:
         out = [int(x) for x in text.replace(" ", ",").split(",") if x]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers like 4,10,30, got {text!r}") from None
-    if not out or min(out) < 1:
-        raise argparse.ArgumentTypeError(f"expected numbers >= 1 like 4,10,30, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected numbers like {like}, got {text!r}") from None
+    if not out or min(out) < least:
+        raise argparse.ArgumentTypeError(f"expected numbers >= {least} like {like}, got {text!r}")
     return out
+
+
+def _seed_list(text: str) -> list[int]:
+    """``--seeds``: random seeds, 0 included (a scenario's seed is any integer >= 0)."""
+    return _int_list(text, least=0, like="1,2,3")
 
 
 TRIGGER_RULES = ("guarded", "dynamic", "paper", "periodic")
@@ -454,7 +459,7 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     )
     bench_bw.add_argument(
         "--seeds",
-        type=_int_list,
+        type=_seed_list,
         default=[],
         metavar="S,S,...",
         help="random seeds, each run at every size and trigger (default: the scenario's "

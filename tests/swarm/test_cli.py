@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -78,6 +80,25 @@ def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     for bad in ("inf", "nan", "-1"):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["run", "--duration", bad])
+    capsys.readouterr()
+    # A negative seed is refused by the scenario's bounds, in one line (numpy's generator
+    # raised a traceback from inside the run); 0 is a seed like any other.
+    assert main(["run", "--seed", "-1", "--transport", "memory"]) == ExitCode.SCENARIO
+    err = capsys.readouterr().err.strip()
+    assert err == "error: override: field seed: Expected `int` >= 0", err
+    assert build_parser().parse_args(["bench", "bandwidth", "--seeds", "0,1"]).seeds == [0, 1]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["bench", "bandwidth", "--seeds", "-1"])
+    # The sim process alike, before it opens a session (nothing listens on the endpoint).
+    argv = ["--scenario", "circle", "--seed", "-1", "--connect", "tcp/127.0.0.1:1"]
+    sim = subprocess.run(
+        [sys.executable, "-m", "sim", *argv],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert sim.returncode == ExitCode.SCENARIO, sim.stderr
+    assert sim.stderr.strip() == "error: override: field seed: Expected `int` >= 0"
 
 
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
