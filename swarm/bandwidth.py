@@ -7,8 +7,8 @@ second) and the tracking error (follower RMSE against the reference, and the for
 RMSE relative to the leader), each as a ratio to the periodic run of the same size and
 seed, all in one run of the command so that the ratios compare like with like.
 
-One seed's RMSE ratio compares two realisations of the noise, and moves by up to 0.3 from
-seed to seed at one size (0.88x to 1.19x at 20 robots, seeds 1-3); with several seeds
+One seed's RMSE ratio compares two realisations of the noise, and moves by up to 0.4 from
+seed to seed at one size (0.88x to 1.26x at 20 robots, seeds 1-3); with several seeds
 (``seeds``) each size and trigger also gets a row of means, whose ratios are those of the
 means (the goal is judged on them), with the worst seed's ratios beside them.
 
@@ -195,6 +195,7 @@ def run_bandwidth(
     order = ["periodic", *[t for t in triggers if t != "periodic"]]
     total = len(sizes) * len(seeds) * len(order)
     every: list[dict[str, Any]] = []
+    header = True  # before the first row asked for
     for n, seed in itertools.product(sizes, seeds):
         base: Summary | None = None
         per = hosts_per_process(n, hosts)
@@ -212,8 +213,8 @@ def run_bandwidth(
             base = summary if trig == "periodic" else base
             every.append(_row(n, trig, seed, summary, base))
             if trig in triggers:
-                shown = sum(r["trigger"] in triggers for r in every)
-                print(format_table(every[-1:], header=shown == 1), flush=True)
+                print(format_table(every[-1:], header=header), flush=True)
+                header = False
     rows = [r for r in every if r["trigger"] in triggers]
     means = [m for m in mean_rows(every) if m["trigger"] in triggers]
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -322,10 +323,10 @@ def plot(rows: list[dict[str, Any]], path: Path, means: list[dict[str, Any]] | N
         rs = sorted((r for r in lines if r["trigger"] == trig), key=lambda r: r["robots"])
         n = [r["robots"] for r in rs]
         style = {"marker": "o", "linestyle": "--" if trig == "periodic" else "-", "label": trig}
+        runs = [r for r in rows if r["trigger"] == trig]
         for ax, key in keys:
             (line,) = ax.plot(n, [r[key] for r in rs], **style)
             if several:
-                runs = [r for r in rows if r["trigger"] == trig]
                 ax.plot(
                     [r["robots"] for r in runs],
                     [r[key] for r in runs],

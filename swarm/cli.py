@@ -434,7 +434,7 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         "periodic run of the same size and seed (always run, first), with issue 9's goals. "
         "With several --seeds it then prints each size's and trigger's means over the seeds "
         "(ratios of the means, and the worst seed's), and judges the goals on those: one "
-        "seed's RMSE ratio moves by up to 0.3 from seed to seed (0.88x-1.19x at 20 robots). "
+        "seed's RMSE ratio moves by up to 0.4 from seed to seed (0.88x-1.26x at 20 robots). "
         'Writes DIR/bandwidth.json ({"rows": [...], "means": [...]}), DIR/bandwidth.png '
         "and every run's summary.json under DIR/<N>-<trigger>/ (DIR/<N>-<trigger>-seed<S>/ "
         "with several seeds).",
