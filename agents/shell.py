@@ -64,10 +64,13 @@ class _Hosted:
     next_status: float = STATUS_PERIOD_S
     #: well-formed messages refused here (robot id not the key's, wrong robot)
     rejected: int = 0
-    #: a lockstep frame waiting for the broadcasts it names (SensorFrame.state_seqs)
-    pending: SensorFrame | None = None
+    #: a lockstep frame waiting for the broadcasts it names (SensorFrame.state_seqs), and
+    #: when it arrived [s, time.monotonic()]
+    pending: tuple[SensorFrame, float] | None = None
     #: the wall and CPU time of each Brain.step, for the final status
     steps: StepTimes = field(default_factory=StepTimes)
+    #: each frame's turnaround: its arrival in this process to its command's publication
+    turnarounds: StepTimes = field(default_factory=StepTimes)
 
     def status(
         self,
@@ -80,6 +83,7 @@ class _Hosted:
         """The robot's status; the final one also says what its steps cost."""
         brain = self.brain
         q = self.steps.quantiles_ms() if final else None
+        turn = self.turnarounds.quantiles_ms() if final else None
         return AgentStatus(
             robot=brain.robot,
             frame=frame,
@@ -99,6 +103,9 @@ class _Hosted:
             step_max_ms=q[2] if q else None,
             step_cpu_ms=self.steps.mean_cpu_ms() if final else None,
             process_cpu_s=process_cpu_s,
+            turnaround_p50_ms=turn[0] if turn else None,
+            turnaround_p99_ms=turn[1] if turn else None,
+            turnaround_max_ms=turn[2] if turn else None,
         )
 
 
@@ -240,7 +247,7 @@ async def run_agents(
                 sub.close()
                 return
 
-    def on_frame(h: _Hosted, msg: SensorFrame) -> None:
+    def on_frame(h: _Hosted, msg: SensorFrame, received: float) -> None:
         start, start_cpu = time.perf_counter(), time.thread_time()
         step = h.brain.step(msg)
         if step is None:
@@ -255,6 +262,8 @@ async def run_agents(
         if h.link is not None:  # the sim names what neighbours can hold: what went out
             command = msgspec.structs.replace(command, state_seq=h.link.sent_seq)
         bus.publish(h.cmd_key, encode(command))
+        if received > 0.0:  # a bus that stamps arrivals
+            h.turnarounds.add(max(time.monotonic() - received, 0.0))
         h.frame, h.t = msg.frame, msg.t
         if h.t >= h.next_status:
             h.next_status = h.t + STATUS_PERIOD_S
@@ -262,9 +271,9 @@ async def run_agents(
 
     def step_ready(force: bool = False) -> None:
         for h in hosted.values():
-            msg = h.pending
-            if msg is None:
+            if h.pending is None:
                 continue
+            msg, received = h.pending
             held = h.brain.holds(msg.state_seqs)
             if held or force:
                 h.pending = None
@@ -274,15 +283,15 @@ async def run_agents(
                         h.brain.robot,
                         msg.frame,
                     )
-                on_frame(h, msg)
+                on_frame(h, msg, received)
 
-    def take_frame(h: _Hosted, msg: SensorFrame) -> None:
+    def take_frame(h: _Hosted, msg: SensorFrame, received: float) -> None:
         if h.pending is not None:  # a newer frame: the old one cannot wait any longer
             step_ready(force=True)
         if h.brain.holds(msg.state_seqs):
-            on_frame(h, msg)
+            on_frame(h, msg, received)
         else:
-            h.pending = msg
+            h.pending = (msg, received)
 
     watcher = asyncio.create_task(watch_sim())
     try:
@@ -305,7 +314,7 @@ async def run_agents(
                 for r, h in hosted.items():
                     if j != r:
                         (h.brain.mark_alive if ev.alive else h.brain.mark_lost)(j)
-            for key, msg in batch:
+            for key, msg, received in batch:
                 match msg:
                     case StateBroadcast():
                         bad = robot_of(key) != msg.robot  # claims another robot than its key
@@ -324,7 +333,7 @@ async def run_agents(
                         if msg.robot != target.brain.robot:
                             target.rejected += 1  # another robot's frame on this robot's key
                         else:
-                            take_frame(target, msg)
+                            take_frame(target, msg, received)
                     case SimEvent(kind="start"):
                         why = digest_mismatch(scenario, msg.scenario, msg.digest)
                         if why is not None:

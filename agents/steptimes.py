@@ -6,7 +6,10 @@ percentile and maximum (``AgentStatus.step_p50_ms`` ...) and the mean CPU time
 (``step_cpu_ms``), so that a run's summary.json says what each robot's own computation
 took per frame, beside the latency ``swarm bench latency`` measures on the bus. The wall
 time counts a step's wait for a core, as the command does; the CPU time does not, so the
-two apart say whether a step was long or waited.
+two apart say whether a step was long or waited. The same record keeps each frame's
+turnaround in the agent's process (``AgentStatus.turnaround_p50_ms`` ...): from the
+frame's arrival to its command's publication, so that the rest of the bench's latency is
+the network's.
 """
 
 from __future__ import annotations

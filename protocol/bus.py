@@ -18,7 +18,7 @@ import contextlib
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 __all__ = [
@@ -45,6 +45,9 @@ class Sample:
 
     key: str
     payload: bytes
+    #: when this process got it [s, ``time.monotonic()``; 0.0: not stamped]: a duration
+    #: measured from here counts the hop into asyncio (:class:`Inbox`); not compared
+    received: float = field(default=0.0, compare=False)
 
 
 @dataclass(frozen=True, slots=True)

@@ -36,7 +36,8 @@ def decoder(type_: Any) -> msgspec.msgpack.Decoder[Any]:
 class TypedSubscription(Generic[M]):
     """Decoded messages from a raw subscription; bad payloads dropped and counted.
 
-    Iterating yields ``(key, message)`` in arrival order.
+    Iterating yields ``(key, message, received)`` in arrival order, ``received`` the
+    sample's arrival in this process (:attr:`protocol.bus.Sample.received`).
     """
 
     def __init__(self, raw: Subscription[Sample], type_: Any) -> None:
@@ -62,7 +63,7 @@ class TypedSubscription(Generic[M]):
             return None
         return msg
 
-    async def batch(self) -> list[tuple[str, M]]:
+    async def batch(self) -> list[tuple[str, M, float]]:
         """The next burst, decoded; empty once the subscription is closed."""
         while True:
             samples = await self.raw.batch()
@@ -72,18 +73,20 @@ class TypedSubscription(Generic[M]):
             for s in samples:
                 m = self.decode(s)
                 if m is not None:
-                    out.append((s.key, m))
+                    out.append((s.key, m, s.received))
             if out:
                 return out
 
-    def poll(self) -> list[tuple[str, M]]:
+    def poll(self) -> list[tuple[str, M, float]]:
         """What has already arrived, decoded, without waiting (bad payloads counted)."""
-        return [(s.key, m) for s in self.raw.poll() if (m := self.decode(s)) is not None]
+        return [
+            (s.key, m, s.received) for s in self.raw.poll() if (m := self.decode(s)) is not None
+        ]
 
-    def __aiter__(self) -> AsyncIterator[tuple[str, M]]:
+    def __aiter__(self) -> AsyncIterator[tuple[str, M, float]]:
         return self._iterate()
 
-    async def _iterate(self) -> AsyncIterator[tuple[str, M]]:
+    async def _iterate(self) -> AsyncIterator[tuple[str, M, float]]:
         while True:
             items = await self.batch()
             if not items:

@@ -8,6 +8,7 @@ in publication order, with the same key-expression semantics as zenoh
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -117,7 +118,7 @@ class MemoryBus(Bus):
 
     def publish(self, key: str, payload: bytes) -> None:
         self._check()
-        sample = Sample(key, bytes(payload))
+        sample = Sample(key, bytes(payload), time.monotonic())  # delivered now
         for r in self._hub.fanout(key):
             r.inbox.push(sample)
 

@@ -207,6 +207,13 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     #: a sum over robots counts each process once), None where the process is shared
     #: (``--transport memory``)
     process_cpu_s: Sigma | None = None
+    #: wall time from each sensor frame's arrival in the agent's process (zenoh's
+    #: callback) to its command's publication [ms]: median, 99th percentile and maximum
+    #: (final status only): the step plus the hop into asyncio, decoding, any wait for
+    #: the broadcasts a lockstep frame names, and encoding
+    turnaround_p50_ms: Duration_ms | None = None
+    turnaround_p99_ms: Duration_ms | None = None
+    turnaround_max_ms: Duration_ms | None = None
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

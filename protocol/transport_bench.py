@@ -117,7 +117,7 @@ async def _child_protocol(endpoint: str, count: int, echo: bool) -> None:
                     break
                 now = time.perf_counter()
                 if echo:
-                    for _, msg in batch:
+                    for _, msg, _ in batch:
                         bus.publish(_ECHO, encode(msg))
                 first = first or now
                 last = now

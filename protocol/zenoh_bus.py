@@ -248,7 +248,7 @@ class ZenohBus(Bus):
         inbox: Inbox[Sample] = self._inbox(capacity)
 
         def on_sample(sample: Any) -> None:
-            inbox.push(Sample(str(sample.key_expr), sample.payload.to_bytes()))
+            inbox.push(Sample(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
 
         subs = []
         try:

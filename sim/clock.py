@@ -228,7 +228,7 @@ class Lockstep:
             remaining = deadline - self.time.now()
             if remaining <= 0 or not waiting:
                 break
-            for _, cmd in await self.time.next_batch(self.cmds, min(remaining, 0.05)):
+            for _, cmd, _ in await self.time.next_batch(self.cmds, min(remaining, 0.05)):
                 i = cmd.robot
                 if i < n and cmd.frame == k and i in waiting:
                     u[i] = cmd.u
@@ -338,7 +338,7 @@ class Realtime:
             at = min(max(now - start, done), h)
             world.step(u, at - done)
             done = at
-            for _, cmd in batch:
+            for _, cmd, _ in batch:
                 if self._take(cmd, k, waiting, u, world, now) and cmd.frame == k and now > deadline:
                     late.add(cmd.robot)
         world.step(u, h - done)

@@ -10,7 +10,11 @@ loopback hop each, ~0.1 ms) are outside it; the sim's own measure,
 from just before it publishes the frames of all robots to each command's arrival
 (``command_delay_max_s`` in summary.json), is reported beside it, and so are the robots'
 own steps (``step_p50_ms``: the median robot's median ``Brain.step``; ``step_p99_ms``: the
-slowest robot's 99th percentile; wall time by the agents' clocks, from summary.json).
+slowest robot's 99th percentile; wall time by the agents' clocks, from summary.json) and
+their turnarounds alike (``turnaround_p50_ms``, ``turnaround_p99_ms``: a frame's arrival in
+its agent's process to its command's publication, the step included). What the latency
+has beyond the turnaround is the network's: the hops router → agent and agent → router,
+with the waits for a core of the threads that carry them.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
-from swarm.summary import Totals
+from swarm.summary import RobotResult, Totals
 from swarm.table import Column, format_records
 
 __all__ = ["GOAL_P99_MS", "format_table", "latencies_ms", "run_latency"]
@@ -112,14 +116,11 @@ def _measure(
     )
     error: str | None = None
     t: Totals | None = None
-    p50s: list[float] = []
-    p99s: list[float] = []
+    robots: list[RobotResult] = []
     try:
         summary = asyncio.run(run_swarm(sc, opts))
         write_summary(summary, opts.out_dir)
-        t = summary.totals
-        p50s = [r.step_p50_ms for r in summary.robots if r.step_p50_ms is not None]
-        p99s = [r.step_p99_ms for r in summary.robots if r.step_p99_ms is not None]
+        t, robots = summary.totals, summary.robots
     except RunError as exc:
         # Seen at 30 robots on the realtime clock through an external router: every final
         # status arrives but the sim's report, its last message before it closes, does not.
@@ -144,9 +145,20 @@ def _measure(
         "deadline_misses": t.deadline_misses if t else None,
         "sim_command_delay_max_ms": ms(t.command_delay_max_s if t else None),
         "sim_behind_max_ms": ms(t.sim_behind_max_s if t else None),
-        "step_p50_ms": round(float(np.median(p50s)), 3) if p50s else None,
-        "step_p99_ms": max(p99s) if p99s else None,
+        **_agent_quantiles(robots, "step"),
+        **_agent_quantiles(robots, "turnaround"),
         "run_error": error,
+    }
+
+
+def _agent_quantiles(robots: list[RobotResult], what: str) -> dict[str, float | None]:
+    """``{what}_p50_ms``: the median robot's median; ``{what}_p99_ms``: the slowest robot's
+    99th percentile (``what``: "step" or "turnaround", from the final statuses)."""
+    p50s = [v for r in robots if (v := getattr(r, f"{what}_p50_ms")) is not None]
+    p99s = [v for r in robots if (v := getattr(r, f"{what}_p99_ms")) is not None]
+    return {
+        f"{what}_p50_ms": round(float(np.median(p50s)), 3) if p50s else None,
+        f"{what}_p99_ms": max(p99s) if p99s else None,
     }
 
 
@@ -161,6 +173,8 @@ COLUMNS = (
     (Column("sim_delay_max_ms", ".3f"), "sim_command_delay_max_ms"),
     (Column("step_p50_ms", ".3f"), "step_p50_ms"),
     (Column("step_p99_ms", ".3f"), "step_p99_ms"),
+    (Column("turn_p50_ms", ".3f"), "turnaround_p50_ms"),
+    (Column("turn_p99_ms", ".3f"), "turnaround_p99_ms"),
 )
 
 

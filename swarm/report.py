@@ -95,6 +95,9 @@ def build_summary(
                 step_p99_ms=st.step_p99_ms if st else None,
                 step_max_ms=st.step_max_ms if st else None,
                 step_cpu_ms=st.step_cpu_ms if st else None,
+                turnaround_p50_ms=st.turnaround_p50_ms if st else None,
+                turnaround_p99_ms=st.turnaround_p99_ms if st else None,
+                turnaround_max_ms=st.turnaround_max_ms if st else None,
             )
         )
     cpu = _cpu_totals(tap, transport, frames, tap.cpu_s if swarm_cpu_s is None else swarm_cpu_s)

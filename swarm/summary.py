@@ -172,6 +172,25 @@ class RobotResult(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
+    turnaround_p50_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms, wall] median time from a sensor frame's arrival in the "
+                "agent's process to its command's publication, by its agent's clock: the step "
+                "and the process's own handling, not the network",
+            ),
+        ]
+        | None
+    ) = None
+    turnaround_p99_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, wall] 99th percentile of the same")] | None
+    ) = None
+    turnaround_max_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, wall] the longest turnaround of the run")]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):

@@ -184,6 +184,12 @@ async def test_a_late_joiner_reports_status_once_a_period(rig: Rig, loop: Any) -
     final = [s for s in rig.statuses if s.final][-1]
     assert final.step_p50_ms is not None and final.step_p99_ms is not None
     assert 0.0 < final.step_p50_ms <= final.step_p99_ms <= final.step_max_ms
+    # A frame's turnaround (arrival to command out) holds its step, frame by frame.
+    assert all(s.turnaround_p50_ms is None for s in periodic)
+    assert final.turnaround_p50_ms is not None and final.turnaround_p99_ms is not None
+    assert final.step_p50_ms <= final.turnaround_p50_ms <= final.turnaround_p99_ms
+    assert final.step_max_ms is not None and final.turnaround_max_ms is not None
+    assert final.step_max_ms <= final.turnaround_max_ms
     assert final.step_cpu_ms is not None and final.step_cpu_ms > 0.0
     assert final.process_cpu_s is None  # run_agent was given no process CPU clock
 

@@ -29,3 +29,6 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
     assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
     # The robots' own steps, from their final statuses (all three reported one).
     assert 0 < row["step_p50_ms"] <= row["step_p99_ms"]
+    # and their turnarounds, which hold the steps
+    assert row["step_p50_ms"] <= row["turnaround_p50_ms"] <= row["turnaround_p99_ms"]
+    assert row["step_p99_ms"] <= row["turnaround_p99_ms"]

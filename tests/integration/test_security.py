@@ -272,8 +272,11 @@ def test_secure_run_gives_the_same_per_robot_results(tmp_path: Path) -> None:
     args = ["circle", "--duration", "10", "--seed", "7", "--clock", "lockstep"]
     plain = run_swarm(tmp_path / "plain", *args)
     secure = run_swarm(tmp_path / "secure", *args, "--secure")
-    # Everything but what the agents' own clocks measured (step_*_ms).
-    wall = dict.fromkeys(["step_p50_ms", "step_p99_ms", "step_max_ms", "step_cpu_ms"])
+    # Everything but what the agents' own clocks measured (step_*_ms, turnaround_*_ms).
+    wall = dict.fromkeys(
+        [f"{what}_{q}_ms" for what in ("step", "turnaround") for q in ("p50", "p99", "max")]
+        + ["step_cpu_ms"]
+    )
     assert [msgspec.structs.replace(r, **wall) for r in secure.robots] == [
         msgspec.structs.replace(r, **wall) for r in plain.robots
     ]

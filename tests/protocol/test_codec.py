@@ -20,7 +20,8 @@ async def test_bad_payloads_are_dropped_counted_and_never_raised() -> None:
     tx.publish("k/a", encode(SimEvent("end", 1, 0.1)).replace(b"end", b"xyz"))
     tx.publish("k/b", encode(good))
     items = await asyncio.wait_for(sub.batch(), 1.0)
-    assert items == [("k/b", good)]
+    assert [(key, msg) for key, msg, _ in items] == [("k/b", good)]
+    assert items[0][2] > 0.0  # stamped on arrival
     assert sub.dropped == 4
     assert sub.drops["invalid"] >= 2 and sum(sub.drops.values()) == 4
     await rx.close()

@@ -63,6 +63,9 @@ ROBOT_KEYS = [
     "step_p99_ms",
     "step_max_ms",
     "step_cpu_ms",  # appended (issue 9, what a frame costs in CPU)
+    "turnaround_p50_ms",  # appended (issue 9, where the latency goes)
+    "turnaround_p99_ms",
+    "turnaround_max_ms",
 ]
 TOTALS_KEYS = [
     "state_messages",
