@@ -204,10 +204,13 @@ class Algorithm(Protocol):
 
     Notes
     -----
-    ``name`` identifies it; :meth:`control` maps a :class:`Context` to an :class:`Output`.
+    ``name`` identifies it; :meth:`control` maps a :class:`Context` to an :class:`Output`;
+    ``reads_neighbours`` says whether it reads :attr:`Context.neighbours` (False: the caller
+    may leave them out).
     """
 
     name: str
+    reads_neighbours: bool
 
     def control(self, ctx: Context) -> Output:
         """Control of robot i at this frame (§3)."""
@@ -257,6 +260,7 @@ class ConsensusLaw:
     """
 
     name = "consensus"
+    reads_neighbours = True
 
     def control(self, ctx: Context) -> Output:
         """Eq. (11) with the reference acceleration fed forward (see formation_input)."""
@@ -277,6 +281,7 @@ class VirtualStructure:
     """
 
     name = "virtual_structure"
+    reads_neighbours = True
 
     def control(self, ctx: Context) -> Output:
         """Track the own slot of the virtual structure (§3)."""
@@ -308,6 +313,7 @@ class LeaderFollowerLPhi:
     """
 
     name = "l-phi"
+    reads_neighbours = False  #: the leader (pinning node) alone
 
     def control(self, ctx: Context) -> Output:
         """l-φ control of robot i (§3)."""
@@ -348,6 +354,7 @@ class LeaderFollowerLL:
     """
 
     name = "l-l"
+    reads_neighbours = True
 
     def control(self, ctx: Context) -> Output:
         """l-l control of robot i (§3)."""
@@ -402,6 +409,7 @@ class BehaviourBased:
     """
 
     name = "behaviour"
+    reads_neighbours = True
 
     def control(self, ctx: Context) -> Output:
         """The blended behaviour-based control of robot i (§3, §4)."""

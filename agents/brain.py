@@ -46,8 +46,9 @@ time").
 from __future__ import annotations
 
 import math
-from collections.abc import KeysView
+from collections.abc import Callable, KeysView
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -149,13 +150,53 @@ class _Estimate:
     sigma_v: float  #: [m/s]
 
 
-@dataclass(frozen=True)
-class _Topology:
-    """This frame's neighbourhood (eqs. (9)-(10))."""
+class _Member(NamedTuple):
+    """A robot of N_i(t) this frame, as the supervisor and the trigger read it."""
 
-    distances: dict[int, float]  #: measured centre distance to each ranged robot [m]
-    neighbours: list[Peer]  #: N_i(t) with a_ij(t), the leader apart
-    leader: Peer | None  #: the pinning node's held state (None: lost or stale)
+    robot: int
+    state: StateBroadcast  #: its fresh held broadcast (:meth:`Brain._fresh`)
+    weight: float  #: a_ij(t) of eq. (9), > 0
+    distance: float  #: measured centre distance [m]
+
+
+class _Topology:
+    """This frame's neighbourhood (eqs. (9)-(10)).
+
+    Parameters
+    ----------
+    distances : dict[int, float]
+        Measured centre distance to each ranged robot [m].
+    members : list of _Member
+        N_i(t) with a_ij(t), the leader apart, by robot id.
+    leader : Peer or None
+        The pinning node's held state (None: lost or stale).
+    peers : callable
+        Builds the :class:`Peer` of each member (:meth:`Brain._peer`).
+
+    Notes
+    -----
+    :attr:`neighbours`, N_i(t)'s held states as the laws take them (small arrays), are
+    built on first read: the supervisor reads the members' ids and modes only, and the
+    l-φ law, the followers' usual one, the leader alone.
+    """
+
+    def __init__(
+        self,
+        distances: dict[int, float],
+        members: list[_Member],
+        leader: Peer | None,
+        peers: Callable[[list[_Member]], list[Peer]],
+    ) -> None:
+        self.distances, self.members, self.leader = distances, members, leader
+        self._peers = peers
+        self._neighbours: list[Peer] | None = None
+
+    @property
+    def neighbours(self) -> list[Peer]:
+        """N_i(t) with a_ij(t) as :class:`Peer` (the leader apart), built once."""
+        if self._neighbours is None:
+            self._neighbours = self._peers(self.members)
+        return self._neighbours
 
 
 class Brain:
@@ -562,8 +603,8 @@ class Brain:
     def _topology(self, frame: SensorFrame) -> _Topology:
         """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
         dist = self._distances(frame)
-        neighbours, leader = self._peers(frame, dist)
-        return _Topology(dist, neighbours, leader)
+        members, leader = self._peers(frame, dist)
+        return _Topology(dist, members, leader, self._neighbour_peers)
 
     def _obstacle(self, frame: SensorFrame) -> Obstacle | None:
         """The nearest obstacle in this frame's lidar scan (lidar carriers, §4)."""
@@ -600,10 +641,10 @@ class Brain:
 
         The broadcasts carry σ_x only: the neighbours' σ_v is taken as the own one.
         """
-        nb = topo.neighbours
-        weights = [p.weight for p in nb]
+        nb = topo.members
+        weights = [m.weight for m in nb]
         # N_i(t) and a pinning leader hold fresh states (_peers): _fresh's, remembered.
-        held_sx = [getattr(self._fresh(p.robot, frame), "sigma_x", 0.0) for p in nb]
+        held_sx = [m.state.sigma_x for m in nb]
         pinned = topo.leader is not None and self.mode != "virtual_structure"
         pin_sx = getattr(self._fresh(0, frame), "sigma_x", 0.0) if pinned else 0.0
         pin = self.scenario.control.pinning
@@ -1067,7 +1108,9 @@ class Brain:
             self._kept_now = set(last)
         return self._kept_now
 
-    def _peers(self, frame: SensorFrame, dist: dict[int, float]) -> tuple[list[Peer], Peer | None]:
+    def _peers(
+        self, frame: SensorFrame, dist: dict[int, float]
+    ) -> tuple[list[_Member], Peer | None]:
         """N_i(t) with a_ij(t), and the leader's held state (the pinning node).
 
         Parameters
@@ -1078,10 +1121,11 @@ class Brain:
 
         Returns
         -------
-        (neighbours, leader)
+        (members, leader)
             Followers ranged this frame within ``control.comm_range_m``, alive (liveliness)
-            and with a fresh held state, weights from :func:`agents.topology.edge_weights`;
-            and robot 0's held state if alive and fresh (ranged or not).
+            and with a fresh held state, with their weights from
+            :func:`agents.topology.edge_weights` (those of weight 0 left out); and robot 0's
+            held state if alive and fresh (ranged or not).
 
         Notes
         -----
@@ -1101,14 +1145,30 @@ class Brain:
                 # Relative mode: its position from the own fixes, not its broadcast.
                 leader = msgspec.structs.replace(leader, x_bar=self._tracked_x_bar(0))
         cands = self._candidates(frame)
-        cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
+        if ctl.max_neighbours:
+            near = nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)
+            cands = [cands[k] for k in near]
         w = cap_total_weight(
             edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
             * ctl.neighbour_weight,
             ctl.max_neighbour_weight,
         )
-        nb = [self._peer(st, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
-        return [p for p in nb if p.weight > 0.0], leader
+        members = [
+            _Member(j, st, wj, d)
+            for (j, st, d), wj in zip(cands, w.tolist(), strict=True)
+            if wj > 0.0
+        ]
+        return members, leader
+
+    def _neighbour_peers(self, members: list[_Member]) -> list[Peer]:
+        """The held state of each member of N_i(t) as the laws take it (:meth:`_peer`).
+
+        Notes
+        -----
+        Read within the frame (:attr:`_Topology.neighbours`): the holds, the tracks and the
+        own estimate it places them with are this frame's.
+        """
+        return [self._peer(m.state, m.weight, m.distance) for m in members]
 
     def _shrunk(self, leader: Peer, sigma: float) -> Peer:
         """The leader's held state, soft-thresholded by its own uncertainty.
@@ -1283,17 +1343,17 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
-        dist, leader, neighbours = topo.distances, topo.leader, topo.neighbours
+        dist, leader, members = topo.distances, topo.leader, topo.members
         held0 = self.held_state(0, frame.frame)
         # Never heard from: count the silence from this robot's first frame.
         since = held0.t if held0 is not None else (self._t0 if self._t0 is not None else t)
         age = t - since
         err = x_bar - leader.x_bar if leader is not None else x_bar
         alive = [d for j, d in dist.items() if j not in self.lost]
-        modes = {p.robot: p.mode for p in neighbours}
+        modes = {m.robot: m.state.mode for m in members}
         if leader is not None:
             modes[0] = leader.mode
-        quality = self._fix_quality(frame, neighbours) if self.robot != 0 else {}
+        quality = self._fix_quality(frame, members) if self.robot != 0 else {}
         return Situation(
             t=t,
             is_leader=self.robot == 0,
@@ -1309,7 +1369,7 @@ class Brain:
             **quality,  # type: ignore[arg-type]
         )
 
-    def _fix_quality(self, frame: SensorFrame, neighbours: list[Peer]) -> dict[str, object]:
+    def _fix_quality(self, frame: SensorFrame, members: list[_Member]) -> dict[str, object]:
         """l-φ's and l-l's errors from this robot's own module ranges (§2-§3).
 
         Notes
@@ -1349,10 +1409,10 @@ class Brain:
         e_ll = math.inf
         blocked = ""
         own = self._ref(self.robot).position
-        ref = self._ll_peer(neighbours) if w0 is not None else None
+        ref = self._ll_peer(members) if w0 is not None else None
         if w0 is not None and ref is not None:
             j = ref.robot
-            if ref.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
+            if ref.state.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
                 # Two robots holding only distances to each other and the leader can
                 # rotate about the leader unobserved; the lower id keeps l-l.
                 blocked = f"robot {j}, its l-l reference, is in l-l on this robot"
@@ -1381,7 +1441,7 @@ class Brain:
             "ll_blocked": blocked,
         }
 
-    def _ll_peer(self, neighbours: list[Peer]) -> Peer | None:
+    def _ll_peer(self, members: list[_Member]) -> _Member | None:
         """The neighbour of N_i(t) with the slot nearest the own slot (l-l's).
 
         Notes
@@ -1390,8 +1450,8 @@ class Brain:
         robots with a fix window (ranged at some frame).
         """
         best: tuple[float, int] | None = None
-        found: Peer | None = None
-        for p in neighbours:
+        found: _Member | None = None
+        for p in members:
             if p.robot not in self._fix_windows:
                 continue
             key = (self._slot_gap(self.robot, p.robot), p.robot)
@@ -1442,7 +1502,9 @@ class Brain:
         pins eq. (11) to the lowest-id robot held (itself: the reference).
         """
         mode = self.mode
-        neighbours = topo.neighbours
+        law = self._law(mode)
+        # N_i(t)'s held states are built only for a law that reads them (not l-φ).
+        neighbours = topo.neighbours if law.reads_neighbours else []
         pin: Peer | None = topo.leader
         nb = neighbours
         if mode == "virtual_structure":
@@ -1464,15 +1526,17 @@ class Brain:
             obstacle=self.obstacle,
             gains=self._gains,
         )
+        return law.control(ctx)
+
+    def _law(self, mode: str) -> Algorithm:
+        """The formation algorithm that runs in ``mode`` (§3; see :meth:`_control`)."""
         if mode == "behaviour":
-            return _BEHAVIOUR.control(ctx)
+            return _BEHAVIOUR
         if self.robot == 0 or mode == "virtual_structure":
-            return _VIRTUAL.control(ctx)
+            return _VIRTUAL
         if mode == "new_leader":
-            return _CONSENSUS.control(ctx)
-        if mode in _FOLLOWER_LAWS:
-            return _FOLLOWER_LAWS[mode].control(ctx)
-        return self.law.control(ctx)
+            return _CONSENSUS
+        return _FOLLOWER_LAWS.get(mode, self.law)
 
 
 def _mean(ranges: list[RobotRange]) -> float:
