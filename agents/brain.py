@@ -870,56 +870,69 @@ class Brain:
         names are fixed and tracked (the others' tracks and fix windows are dropped): at
         100 robots each follower ranges about 30, of which N_i(t) uses 6.
         """
-        sc = self.scenario
-        loc = sc.localisation
         h = 0.0 if self._t_fix is None else frame.t - self._t_fix
         self._t_fix = frame.t
-        own_ref = self._ref(self.robot)
-        v_own = self.ekf.velocity
         groups = self._by_peer(frame)
         kept = self._kept(frame)
         ranged: set[int] | KeysView[int] = groups.keys()
         if kept is not None:
             self._forget(kept)
             ranged = ranged & kept
-        # Held states of the robots tracked or ranged this frame (nothing reads the others').
-        held = {j: self._fresh(j, frame) for j in self.tracks.keys() | ranged}
-        vox, voy = v_own.tolist()
-        for j, tr in self.tracks.items():
-            st = held.get(j)
-            if st is None:
-                tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
-            else:
-                _, _, rvx, rvy = self._ref_floats(j)
-                svx, svy = self._track_v_bar(st)
-                v_rel = (svx + rvx - vox, svy + rvy - voy)
-                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))
+        self._predict_tracks(frame, h)
         self._fixes = {}
-        spread = 2.0 * sc.formation.initial_error_m + 0.1
+        sc = self.scenario
+        # The same for every neighbour: looked up once a frame.
+        l0, sigma, heading = sc.uwb.baseline_m, max(sc.uwb.sigma_m, 1e-3), frame.heading
         for j in sorted(k for k in ranged if k < sc.robots):
             ranges = range_row(groups[j])
             if ranges is None:
                 continue
             track = self.tracks.get(j)
             if track is None:
-                slot = self._ref(j).position - own_ref.position
-                track = self.tracks[j] = RelativeTrack(
-                    slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas
-                )
-            st = held.get(j)
+                track = self.tracks[j] = self._new_track(j)
+            st = self._fresh(j, frame)
             fix = measure_fix(
                 ranges,
-                sc.uwb.baseline_m,
-                max(sc.uwb.sigma_m, 1e-3),
-                prior=track.in_body(frame.heading),
+                l0,
+                sigma,
+                prior=track.in_body(heading),
                 prior_sigma=track.sigma_position,
-                peer_heading=None if st is None else st.heading - frame.heading,
+                peer_heading=None if st is None else st.heading - heading,
             )
             if fix is None:
                 continue
             self._fixes[j] = fix
-            if track.update(fix, frame.heading) and self.relative:
+            if track.update(fix, heading) and self.relative:
                 self._used.add("robots")
+
+    def _predict_tracks(self, frame: SensorFrame, h: float) -> None:
+        """Move every track over the ``h`` [s] since the last frame (section 2).
+
+        Notes
+        -----
+        With ``v_j - v_i``: the neighbour's held velocity (:meth:`_track_v_bar`) plus its
+        reference velocity, minus the own estimate, at the held velocity's σ for its age
+        (:func:`agents.relative.held_velocity_sigma`); a neighbour without a fresh held
+        state with the own velocity, at ten times the velocity σ.
+        """
+        sigma_v = self.scenario.localisation.velocity_sigma_m_s
+        vox, voy = self.ekf.velocity.tolist()
+        for j, tr in self.tracks.items():
+            st = self._fresh(j, frame)
+            if st is None:
+                tr.predict((0.0, 0.0), h, 10.0 * sigma_v)
+            else:
+                _, _, rvx, rvy = self._ref_floats(j)
+                svx, svy = self._track_v_bar(st)
+                v_rel = (svx + rvx - vox, svy + rvy - voy)
+                tr.predict(v_rel, h, held_velocity_sigma(sigma_v, self._age(st)))
+
+    def _new_track(self, j: int) -> RelativeTrack:
+        """A track of neighbour j from the formation slots' difference (section 2)."""
+        loc = self.scenario.localisation
+        slot = self._ref(j).position - self._ref(self.robot).position
+        spread = 2.0 * self.scenario.formation.initial_error_m + 0.1
+        return RelativeTrack(slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas)
 
     def _age(self, st: StateBroadcast) -> float:
         """How stale the velocity a track predicts neighbour ``st.robot`` with is [s].
@@ -1388,18 +1401,17 @@ class Brain:
         kept = self._kept(frame)
         ranged: set[int] | KeysView[int] = groups.keys() if kept is None else groups.keys() & kept
         q0 = None
-        for j in sorted(ranged | self._fix_windows.keys()):
-            window = self._fix_windows.get(j)
+        windows, fixes, sigma = self._fix_windows, self._fixes, sc.uwb.sigma_m
+        for j in sorted(ranged | windows.keys()):
+            window = windows.get(j)
             if window is None:
-                window = self._fix_windows[j] = FixWindow(self._fix_frames)
+                window = windows[j] = FixWindow(self._fix_frames)
             if j == 0:
-                fix = self._fixes.get(j)
-                q0 = fix_quality(
-                    None if fix is None else fix.fix, groups.get(j, []), j, sc.uwb.sigma_m
-                )
+                fix = fixes.get(j)
+                q0 = fix_quality(None if fix is None else fix.fix, groups.get(j, []), j, sigma)
                 window.add(q0)
             else:  # scored only if read: the window of the l-l reference below
-                window.add_unscored(self._fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+                window.add_unscored(fixes.get(j), groups.get(j, []), j, sigma)
         if q0 is not None and q0.ranges > 0:
             self._leader_seen_t = t
         seen = self._leader_seen_t if self._leader_seen_t is not None else self._t0

@@ -275,9 +275,13 @@ class FixWindow:
     def __init__(self, frames: int) -> None:
         #: per frame its FixQuality, or the arguments of fix_quality until it is read
         self._q: deque[FixQuality | _Unscored] = deque(maxlen=max(frames, 1))
+        #: how many of the newest frames are not scored yet (the others are)
+        self._unscored = 0
 
     def add(self, q: FixQuality) -> None:
         """Add one frame's fix quality (eqs. (1)-(7) information, §3)."""
+        if self._unscored:  # the unscored frames stay the newest ones
+            self._scored()
         self._q.append(q)
 
     def add_unscored(
@@ -286,14 +290,15 @@ class FixWindow:
         """Add one frame's fix (eqs. (1)-(7)), resolved and scored by :func:`fix_quality`
         once the window is read (§3)."""
         self._q.append((fix, ranges, peer, sigma))
+        self._unscored += 1
 
     def _scored(self) -> deque[FixQuality]:
         """The window's qualities, oldest first, scoring the frames not scored yet."""
         q = self._q
-        for k, item in enumerate(q):
-            if isinstance(item, tuple):
-                fix, ranges, peer, sigma = item
-                q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
+        for k in range(len(q) - min(self._unscored, len(q)), len(q)):
+            fix, ranges, peer, sigma = cast("_Unscored", q[k])
+            q[k] = fix_quality(None if fix is None else fix.fix, ranges, peer, sigma)
+        self._unscored = 0
         return cast("deque[FixQuality]", q)
 
     @property
