@@ -299,6 +299,8 @@ class Brain:
         self._refs: dict[int, Reference] = {}
         #: every robot's reference by frame time, shared with the robots hosted beside it
         self._references = FrameReferences(scenario) if references is None else references
+        #: :meth:`_every_ref` of this frame
+        self._every: Reference | None = None
         #: :meth:`_ref_floats` of this frame, by robot
         self._ref_f: dict[int, tuple[float, float, float, float]] = {}
         #: this frame's robot ranges by ranged robot (grouped once per frame)
@@ -516,8 +518,10 @@ class Brain:
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
-        assert self._t is not None
-        return self._references.at(self._t)  # kept there for the frame's t
+        if self._every is None:
+            assert self._t is not None
+            self._every = self._references.at(self._t)
+        return self._every
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
         """This frame's robot ranges by ranged robot (grouped once for the frame)."""
@@ -578,6 +582,7 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
+        self._every = None
         self._holds = {}
         self._ref_f = {}
         self._groups = None
@@ -1151,8 +1156,9 @@ class Brain:
         leader: Peer | None = None
         st0 = self._fresh(0, frame)
         if st0 is not None:
-            leader = self._shrunk(
-                self._peer(st0, 0.0, dist.get(0, math.inf), relative=False), st0.sigma_x
+            # The tracks' and the placement's (_leader_shrunk), at the measured distance.
+            leader = msgspec.structs.replace(
+                self._leader_shrunk(st0), distance=dist.get(0, math.inf)
             )
             if self._tracked(0):
                 # Relative mode: its position from the own fixes, not its broadcast.
