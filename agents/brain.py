@@ -70,7 +70,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.references import FrameReferences
+from agents.references import FrameReferences, RowFloats
 from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     LEADERLESS,
@@ -301,8 +301,8 @@ class Brain:
         self._references = FrameReferences(scenario) if references is None else references
         #: :meth:`_every_ref` of this frame
         self._every: Reference | None = None
-        #: :meth:`_ref_floats` of this frame, by robot
-        self._ref_f: dict[int, tuple[float, float, float, float]] = {}
+        #: every robot's reference of this frame as floats (:meth:`_ref_floats`)
+        self._ref_f: RowFloats | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -507,14 +507,14 @@ class Brain:
 
     def _ref_floats(self, robot: int) -> tuple[float, float, float, float]:
         """Robot ``robot``'s reference position and velocity at this frame as floats,
-        ``(x, y, vx, vy)`` (cached for the frame; per robot, not the whole array: at
-        1,000 robots converting every row would cost more than the rest)."""
-        f = self._ref_f.get(robot)
-        if f is None:
-            every = self._every_ref()
-            (x, y), (vx, vy) = every.position[robot].tolist(), every.velocity[robot].tolist()
-            f = self._ref_f[robot] = (x, y, vx, vy)
-        return f
+        ``(x, y, vx, vy)`` (:meth:`agents.references.FrameReferences.floats_at`, converted
+        once a frame for the robots of the process)."""
+        if self._ref_f is None:
+            assert self._t is not None
+            self._ref_f = self._references.floats_at(self._t)
+        pos, vel = self._ref_f
+        (x, y), (vx, vy) = pos[robot], vel[robot]
+        return x, y, vx, vy
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
@@ -584,7 +584,7 @@ class Brain:
         self._refs = {}
         self._every = None
         self._holds = {}
-        self._ref_f = {}
+        self._ref_f = None
         self._groups = None
         self._dist = None
         self._cands = None

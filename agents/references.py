@@ -13,7 +13,10 @@ from __future__ import annotations
 from protocol.paths import Reference, formation_references, offset_array
 from protocol.scenario import Scenario
 
-__all__ = ["FrameReferences"]
+__all__ = ["FrameReferences", "RowFloats"]
+
+RowFloats = tuple[list[list[float]], list[list[float]]]
+"""Every robot's reference position and velocity as floats, ``[robot][axis]``."""
 
 
 class FrameReferences:
@@ -34,6 +37,7 @@ class FrameReferences:
         self.offsets = offset_array(scenario)
         self.offsets.setflags(write=False)
         self._last: tuple[float, Reference] | None = None
+        self._last_floats: tuple[float, RowFloats] | None = None
 
     def at(self, t: float) -> Reference:
         """Every robot's reference at ``t`` [s]: position, velocity, acceleration (N, 2)
@@ -44,4 +48,20 @@ class FrameReferences:
             for a in refs[:3]:
                 a.setflags(write=False)
             last = self._last = (t, refs)
+        return last[1]
+
+    def floats_at(self, t: float) -> RowFloats:
+        """:meth:`at`'s positions and velocities at ``t`` as Python floats, ``(position,
+        velocity)``, each [robot][axis] [m, m/s, world].
+
+        Notes
+        -----
+        Converted once per ``t`` for every robot of the process: a brain reads the rows of
+        every neighbour it tracks (section 2), and one conversion of the (N, 2) arrays
+        costs less than a conversion per row read, even for one robot's neighbours.
+        """
+        last = self._last_floats
+        if last is None or last[0] != t:
+            refs = self.at(t)
+            last = self._last_floats = (t, (refs.position.tolist(), refs.velocity.tolist()))
         return last[1]
