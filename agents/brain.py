@@ -900,8 +900,7 @@ class Brain:
                 ranges,
                 l0,
                 sigma,
-                prior=track.in_body(heading),
-                prior_sigma=track.sigma_position,
+                prior=track.prior(heading),  # resolved only if the fix is read
                 peer_heading=None if st is None else st.heading - heading,
             )
             if fix is None:

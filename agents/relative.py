@@ -23,12 +23,13 @@ Pure numpy; no clock, no I/O.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.uwb import PendingFix, RelativeFix
+from agents.uwb import LazyPrior, PendingFix, RelativeFix
 from protocol.messages import RobotRange
 
 __all__ = [
@@ -191,16 +192,24 @@ class RelativeTrack:
 
     def in_body(self, heading: float) -> tuple[float, float]:
         """``R(-heading) r``: the relative position in the own body frame [m]."""
-        c, s = math.cos(heading), math.sin(heading)
-        rx, ry = self._r
-        return c * rx + s * ry, -s * rx + c * ry
+        return _in_body(self._r, heading)
 
     @property
     def sigma_position(self) -> float:
         """1-σ of the relative position [m]: the root of P's largest eigenvalue."""
-        pxx, pxy, pyy = self._p
-        half = 0.5 * (pxx - pyy)
-        return math.sqrt(max(0.5 * (pxx + pyy) + math.hypot(half, pxy), 0.0))
+        return _sigma(self._p)
+
+    def prior(self, heading: float) -> LazyPrior:
+        """The track as it is now as a fix's mirror prior (:func:`agents.uwb.measure_fix`):
+        ``(in_body(heading), sigma_position)``, computed when called.
+
+        Notes
+        -----
+        A follower fixes every ranged neighbour each frame, but only the fixes read (the
+        leader's, the l-l reference's, §3) resolve their mirror (section 2); the track's
+        state is immutable tuples, so the prior keeps them, not a copy.
+        """
+        return functools.partial(_prior, self._r, self._p, heading)
 
     def predict(
         self, v_rel: FloatArray | tuple[float, float], h: float, velocity_sigma: float | None = None
@@ -309,6 +318,27 @@ class RelativeTrack:
         self.updates += 1
         self.since_update = 0.0
         return True
+
+
+def _in_body(r: tuple[float, float], heading: float) -> tuple[float, float]:
+    """``R(-heading) r`` for a relative position ``r`` [m, world axes]."""
+    c, s = math.cos(heading), math.sin(heading)
+    rx, ry = r
+    return c * rx + s * ry, -s * rx + c * ry
+
+
+def _sigma(p: tuple[float, float, float]) -> float:
+    """The root of the largest eigenvalue of the covariance ``(xx, xy, yy)`` [m]."""
+    pxx, pxy, pyy = p
+    half = 0.5 * (pxx - pyy)
+    return math.sqrt(max(0.5 * (pxx + pyy) + math.hypot(half, pxy), 0.0))
+
+
+def _prior(
+    r: tuple[float, float], p: tuple[float, float, float], heading: float
+) -> tuple[tuple[float, float], float]:
+    """:meth:`RelativeTrack.prior`'s value: the relative position in the body frame, its σ."""
+    return _in_body(r, heading), _sigma(p)
 
 
 def rotate_cov(cov: FloatArray, angle: float) -> FloatArray:

@@ -68,7 +68,7 @@ time"), or anchors (:func:`multilaterate`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import msgspec
@@ -77,6 +77,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "BAD_FIX_VARIANCE",
+    "LazyPrior",
     "PendingFix",
     "PositionFix",
     "RelativeFix",
@@ -599,12 +600,16 @@ def relative_fix(
     return None if pending is None else pending.fix
 
 
+#: a prior of :func:`measure_fix` given as what makes it when the fix is resolved:
+#: ``() -> (prior, prior σ)`` (a track's, :meth:`agents.relative.RelativeTrack.prior`)
+LazyPrior = Callable[[], tuple[tuple[float, float], float]]
+
 #: :class:`PendingFix`'s arguments of :func:`measure_fix`: (l0, σ, prior, prior σ, ψ_j - ψ_i,
 #: l0', ranged modules, their range pairs)
 _FixArgs = tuple[
     float,
     float,
-    tuple[float, float] | None,
+    tuple[float, float] | LazyPrior | None,
     float,
     float | None,
     float,
@@ -674,6 +679,8 @@ class PendingFix:
         Section 2 of the paper, eqs. (1)-(7): see :func:`relative_fix`.
         """
         l0, sigma, prior, prior_sigma, peer_heading, lp, usable, pairs = self._args
+        if callable(prior):
+            prior, prior_sigma = prior()
         rho, lat = self.rho_y
         m00, m01, m11 = self.rho_y_cov
         ox, oy = self.offset_xy
@@ -756,7 +763,7 @@ def measure_fix(
     ranges: Sequence[float],
     l0: float,
     sigma: float,
-    prior: tuple[float, float] | None = None,
+    prior: tuple[float, float] | LazyPrior | None = None,
     prior_sigma: float = 1.0,
     peer_heading: float | None = None,
     peer_l0: float | None = None,
@@ -770,7 +777,9 @@ def measure_fix(
         the (2, 2) matrix of :func:`relative_fix` row by row; NaN where not measured.
     l0, sigma, prior_sigma, peer_heading, peer_l0
         As for :func:`relative_fix` (sigma finite and >= 0 is not checked here).
-    prior : (float, float) [m, own body frame], optional
+    prior : (float, float) [m, own body frame] or callable, optional
+        Or what makes ``(prior, prior_sigma)`` when the mirror is resolved (then
+        ``prior_sigma`` is not read): only the fixes read resolve it (:class:`PendingFix`).
 
     Returns
     -------
