@@ -46,8 +46,9 @@ time").
 from __future__ import annotations
 
 import math
-from collections.abc import KeysView
+from collections.abc import Callable, KeysView
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -69,7 +70,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.references import FrameReferences
+from agents.references import FrameReferences, RowFloats
 from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     LEADERLESS,
@@ -149,13 +150,53 @@ class _Estimate:
     sigma_v: float  #: [m/s]
 
 
-@dataclass(frozen=True)
-class _Topology:
-    """This frame's neighbourhood (eqs. (9)-(10))."""
+class _Member(NamedTuple):
+    """A robot of N_i(t) this frame, as the supervisor and the trigger read it."""
 
-    distances: dict[int, float]  #: measured centre distance to each ranged robot [m]
-    neighbours: list[Peer]  #: N_i(t) with a_ij(t), the leader apart
-    leader: Peer | None  #: the pinning node's held state (None: lost or stale)
+    robot: int
+    state: StateBroadcast  #: its fresh held broadcast (:meth:`Brain._fresh`)
+    weight: float  #: a_ij(t) of eq. (9), > 0
+    distance: float  #: measured centre distance [m]
+
+
+class _Topology:
+    """This frame's neighbourhood (eqs. (9)-(10)).
+
+    Parameters
+    ----------
+    distances : dict[int, float]
+        Measured centre distance to each ranged robot [m].
+    members : list of _Member
+        N_i(t) with a_ij(t), the leader apart, by robot id.
+    leader : Peer or None
+        The pinning node's held state (None: lost or stale).
+    peers : callable
+        Builds the :class:`Peer` of each member (:meth:`Brain._peer`).
+
+    Notes
+    -----
+    :attr:`neighbours`, N_i(t)'s held states as the laws take them (small arrays), are
+    built on first read: the supervisor reads the members' ids and modes only, and the
+    l-φ law, the followers' usual one, the leader alone.
+    """
+
+    def __init__(
+        self,
+        distances: dict[int, float],
+        members: list[_Member],
+        leader: Peer | None,
+        peers: Callable[[list[_Member]], list[Peer]],
+    ) -> None:
+        self.distances, self.members, self.leader = distances, members, leader
+        self._peers = peers
+        self._neighbours: list[Peer] | None = None
+
+    @property
+    def neighbours(self) -> list[Peer]:
+        """N_i(t) with a_ij(t) as :class:`Peer` (the leader apart), built once."""
+        if self._neighbours is None:
+            self._neighbours = self._peers(self.members)
+        return self._neighbours
 
 
 class Brain:
@@ -258,8 +299,10 @@ class Brain:
         self._refs: dict[int, Reference] = {}
         #: every robot's reference by frame time, shared with the robots hosted beside it
         self._references = FrameReferences(scenario) if references is None else references
-        #: :meth:`_ref_floats` of this frame, by robot
-        self._ref_f: dict[int, tuple[float, float, float, float]] = {}
+        #: :meth:`_every_ref` of this frame
+        self._every: Reference | None = None
+        #: every robot's reference of this frame as floats (:meth:`_ref_floats`)
+        self._ref_f: RowFloats | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -464,19 +507,21 @@ class Brain:
 
     def _ref_floats(self, robot: int) -> tuple[float, float, float, float]:
         """Robot ``robot``'s reference position and velocity at this frame as floats,
-        ``(x, y, vx, vy)`` (cached for the frame; per robot, not the whole array: at
-        1,000 robots converting every row would cost more than the rest)."""
-        f = self._ref_f.get(robot)
-        if f is None:
-            every = self._every_ref()
-            (x, y), (vx, vy) = every.position[robot].tolist(), every.velocity[robot].tolist()
-            f = self._ref_f[robot] = (x, y, vx, vy)
-        return f
+        ``(x, y, vx, vy)`` (:meth:`agents.references.FrameReferences.floats_at`, converted
+        once a frame for the robots of the process)."""
+        if self._ref_f is None:
+            assert self._t is not None
+            self._ref_f = self._references.floats_at(self._t)
+        pos, vel = self._ref_f
+        (x, y), (vx, vy) = pos[robot], vel[robot]
+        return x, y, vx, vy
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
-        assert self._t is not None
-        return self._references.at(self._t)  # kept there for the frame's t
+        if self._every is None:
+            assert self._t is not None
+            self._every = self._references.at(self._t)
+        return self._every
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
         """This frame's robot ranges by ranged robot (grouped once for the frame)."""
@@ -537,8 +582,9 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
+        self._every = None
         self._holds = {}
-        self._ref_f = {}
+        self._ref_f = None
         self._groups = None
         self._dist = None
         self._cands = None
@@ -562,8 +608,8 @@ class Brain:
     def _topology(self, frame: SensorFrame) -> _Topology:
         """2. Topology (eqs. (9)-(10)): measured distances, N_i(t) and the pinning node."""
         dist = self._distances(frame)
-        neighbours, leader = self._peers(frame, dist)
-        return _Topology(dist, neighbours, leader)
+        members, leader = self._peers(frame, dist)
+        return _Topology(dist, members, leader, self._neighbour_peers)
 
     def _obstacle(self, frame: SensorFrame) -> Obstacle | None:
         """The nearest obstacle in this frame's lidar scan (lidar carriers, §4)."""
@@ -600,10 +646,10 @@ class Brain:
 
         The broadcasts carry σ_x only: the neighbours' σ_v is taken as the own one.
         """
-        nb = topo.neighbours
-        weights = [p.weight for p in nb]
+        nb = topo.members
+        weights = [m.weight for m in nb]
         # N_i(t) and a pinning leader hold fresh states (_peers): _fresh's, remembered.
-        held_sx = [getattr(self._fresh(p.robot, frame), "sigma_x", 0.0) for p in nb]
+        held_sx = [m.state.sigma_x for m in nb]
         pinned = topo.leader is not None and self.mode != "virtual_structure"
         pin_sx = getattr(self._fresh(0, frame), "sigma_x", 0.0) if pinned else 0.0
         pin = self.scenario.control.pinning
@@ -829,56 +875,68 @@ class Brain:
         names are fixed and tracked (the others' tracks and fix windows are dropped): at
         100 robots each follower ranges about 30, of which N_i(t) uses 6.
         """
-        sc = self.scenario
-        loc = sc.localisation
         h = 0.0 if self._t_fix is None else frame.t - self._t_fix
         self._t_fix = frame.t
-        own_ref = self._ref(self.robot)
-        v_own = self.ekf.velocity
         groups = self._by_peer(frame)
         kept = self._kept(frame)
         ranged: set[int] | KeysView[int] = groups.keys()
         if kept is not None:
             self._forget(kept)
             ranged = ranged & kept
-        # Held states of the robots tracked or ranged this frame (nothing reads the others').
-        held = {j: self._fresh(j, frame) for j in self.tracks.keys() | ranged}
-        vox, voy = v_own.tolist()
-        for j, tr in self.tracks.items():
-            st = held.get(j)
-            if st is None:
-                tr.predict((0.0, 0.0), h, 10.0 * loc.velocity_sigma_m_s)
-            else:
-                _, _, rvx, rvy = self._ref_floats(j)
-                svx, svy = self._track_v_bar(st)
-                v_rel = (svx + rvx - vox, svy + rvy - voy)
-                tr.predict(v_rel, h, held_velocity_sigma(loc.velocity_sigma_m_s, self._age(st)))
+        self._predict_tracks(frame, h)
         self._fixes = {}
-        spread = 2.0 * sc.formation.initial_error_m + 0.1
+        sc = self.scenario
+        # The same for every neighbour: looked up once a frame.
+        l0, sigma, heading = sc.uwb.baseline_m, max(sc.uwb.sigma_m, 1e-3), frame.heading
         for j in sorted(k for k in ranged if k < sc.robots):
             ranges = range_row(groups[j])
             if ranges is None:
                 continue
             track = self.tracks.get(j)
             if track is None:
-                slot = self._ref(j).position - own_ref.position
-                track = self.tracks[j] = RelativeTrack(
-                    slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas
-                )
-            st = held.get(j)
+                track = self.tracks[j] = self._new_track(j)
+            st = self._fresh(j, frame)
             fix = measure_fix(
                 ranges,
-                sc.uwb.baseline_m,
-                max(sc.uwb.sigma_m, 1e-3),
-                prior=track.in_body(frame.heading),
-                prior_sigma=track.sigma_position,
-                peer_heading=None if st is None else st.heading - frame.heading,
+                l0,
+                sigma,
+                prior=track.prior(heading),  # resolved only if the fix is read
+                peer_heading=None if st is None else st.heading - heading,
             )
             if fix is None:
                 continue
             self._fixes[j] = fix
-            if track.update(fix, frame.heading) and self.relative:
+            if track.update(fix, heading) and self.relative:
                 self._used.add("robots")
+
+    def _predict_tracks(self, frame: SensorFrame, h: float) -> None:
+        """Move every track over the ``h`` [s] since the last frame (section 2).
+
+        Notes
+        -----
+        With ``v_j - v_i``: the neighbour's held velocity (:meth:`_track_v_bar`) plus its
+        reference velocity, minus the own estimate, at the held velocity's σ for its age
+        (:func:`agents.relative.held_velocity_sigma`); a neighbour without a fresh held
+        state with the own velocity, at ten times the velocity σ.
+        """
+        sigma_v = self.scenario.localisation.velocity_sigma_m_s
+        vox, voy = self.ekf.velocity.tolist()
+        for j, tr in self.tracks.items():
+            st = self._fresh(j, frame)
+            if st is None:
+                tr.predict((0.0, 0.0), h, 10.0 * sigma_v)
+            else:
+                _, _, rvx, rvy = self._ref_floats(j)
+                svx, svy = self._track_v_bar(st)
+                v_rel = (svx + rvx - vox, svy + rvy - voy)
+                tr.predict(v_rel, h, held_velocity_sigma(sigma_v, self._age(st)))
+
+    def _new_track(self, j: int) -> RelativeTrack:
+        """A track of neighbour j from the formation slots' difference (section 2)."""
+        loc = self.scenario.localisation
+        slot = self._ref(j).position - self._ref(self.robot).position
+        spread = 2.0 * self.scenario.formation.initial_error_m + 0.1
+        return RelativeTrack(slot, spread, loc.velocity_sigma_m_s, loc.gate_sigmas)
 
     def _age(self, st: StateBroadcast) -> float:
         """How stale the velocity a track predicts neighbour ``st.robot`` with is [s].
@@ -1067,7 +1125,9 @@ class Brain:
             self._kept_now = set(last)
         return self._kept_now
 
-    def _peers(self, frame: SensorFrame, dist: dict[int, float]) -> tuple[list[Peer], Peer | None]:
+    def _peers(
+        self, frame: SensorFrame, dist: dict[int, float]
+    ) -> tuple[list[_Member], Peer | None]:
         """N_i(t) with a_ij(t), and the leader's held state (the pinning node).
 
         Parameters
@@ -1078,10 +1138,11 @@ class Brain:
 
         Returns
         -------
-        (neighbours, leader)
+        (members, leader)
             Followers ranged this frame within ``control.comm_range_m``, alive (liveliness)
-            and with a fresh held state, weights from :func:`agents.topology.edge_weights`;
-            and robot 0's held state if alive and fresh (ranged or not).
+            and with a fresh held state, with their weights from
+            :func:`agents.topology.edge_weights` (those of weight 0 left out); and robot 0's
+            held state if alive and fresh (ranged or not).
 
         Notes
         -----
@@ -1094,21 +1155,38 @@ class Brain:
         leader: Peer | None = None
         st0 = self._fresh(0, frame)
         if st0 is not None:
-            leader = self._shrunk(
-                self._peer(st0, 0.0, dist.get(0, math.inf), relative=False), st0.sigma_x
+            # The tracks' and the placement's (_leader_shrunk), at the measured distance.
+            leader = msgspec.structs.replace(
+                self._leader_shrunk(st0), distance=dist.get(0, math.inf)
             )
             if self._tracked(0):
                 # Relative mode: its position from the own fixes, not its broadcast.
                 leader = msgspec.structs.replace(leader, x_bar=self._tracked_x_bar(0))
         cands = self._candidates(frame)
-        cands = [cands[k] for k in nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)]
+        if ctl.max_neighbours:
+            near = nearest_neighbours([c[2] for c in cands], ctl.max_neighbours)
+            cands = [cands[k] for k in near]
         w = cap_total_weight(
             edge_weights(np.array([d for _, _, d in cands]), ctl.comm_range_m, ctl.weighting)
             * ctl.neighbour_weight,
             ctl.max_neighbour_weight,
         )
-        nb = [self._peer(st, float(wj), d) for (_, st, d), wj in zip(cands, w, strict=True)]
-        return [p for p in nb if p.weight > 0.0], leader
+        members = [
+            _Member(j, st, wj, d)
+            for (j, st, d), wj in zip(cands, w.tolist(), strict=True)
+            if wj > 0.0
+        ]
+        return members, leader
+
+    def _neighbour_peers(self, members: list[_Member]) -> list[Peer]:
+        """The held state of each member of N_i(t) as the laws take it (:meth:`_peer`).
+
+        Notes
+        -----
+        Read within the frame (:attr:`_Topology.neighbours`): the holds, the tracks and the
+        own estimate it places them with are this frame's.
+        """
+        return [self._peer(m.state, m.weight, m.distance) for m in members]
 
     def _shrunk(self, leader: Peer, sigma: float) -> Peer:
         """The leader's held state, soft-thresholded by its own uncertainty.
@@ -1283,17 +1361,17 @@ class Brain:
         """
         sc = self.scenario
         t = frame.t
-        dist, leader, neighbours = topo.distances, topo.leader, topo.neighbours
+        dist, leader, members = topo.distances, topo.leader, topo.members
         held0 = self.held_state(0, frame.frame)
         # Never heard from: count the silence from this robot's first frame.
         since = held0.t if held0 is not None else (self._t0 if self._t0 is not None else t)
         age = t - since
         err = x_bar - leader.x_bar if leader is not None else x_bar
         alive = [d for j, d in dist.items() if j not in self.lost]
-        modes = {p.robot: p.mode for p in neighbours}
+        modes = {m.robot: m.state.mode for m in members}
         if leader is not None:
             modes[0] = leader.mode
-        quality = self._fix_quality(frame, neighbours) if self.robot != 0 else {}
+        quality = self._fix_quality(frame, members) if self.robot != 0 else {}
         return Situation(
             t=t,
             is_leader=self.robot == 0,
@@ -1309,7 +1387,7 @@ class Brain:
             **quality,  # type: ignore[arg-type]
         )
 
-    def _fix_quality(self, frame: SensorFrame, neighbours: list[Peer]) -> dict[str, object]:
+    def _fix_quality(self, frame: SensorFrame, members: list[_Member]) -> dict[str, object]:
         """l-φ's and l-l's errors from this robot's own module ranges (§2-§3).
 
         Notes
@@ -1328,18 +1406,17 @@ class Brain:
         kept = self._kept(frame)
         ranged: set[int] | KeysView[int] = groups.keys() if kept is None else groups.keys() & kept
         q0 = None
-        for j in sorted(ranged | self._fix_windows.keys()):
-            window = self._fix_windows.get(j)
+        windows, fixes, sigma = self._fix_windows, self._fixes, sc.uwb.sigma_m
+        for j in sorted(ranged | windows.keys()):
+            window = windows.get(j)
             if window is None:
-                window = self._fix_windows[j] = FixWindow(self._fix_frames)
+                window = windows[j] = FixWindow(self._fix_frames)
             if j == 0:
-                fix = self._fixes.get(j)
-                q0 = fix_quality(
-                    None if fix is None else fix.fix, groups.get(j, []), j, sc.uwb.sigma_m
-                )
+                fix = fixes.get(j)
+                q0 = fix_quality(None if fix is None else fix.fix, groups.get(j, []), j, sigma)
                 window.add(q0)
             else:  # scored only if read: the window of the l-l reference below
-                window.add_unscored(self._fixes.get(j), groups.get(j, []), j, sc.uwb.sigma_m)
+                window.add_unscored(fixes.get(j), groups.get(j, []), j, sigma)
         if q0 is not None and q0.ranges > 0:
             self._leader_seen_t = t
         seen = self._leader_seen_t if self._leader_seen_t is not None else self._t0
@@ -1349,10 +1426,10 @@ class Brain:
         e_ll = math.inf
         blocked = ""
         own = self._ref(self.robot).position
-        ref = self._ll_peer(neighbours) if w0 is not None else None
+        ref = self._ll_peer(members) if w0 is not None else None
         if w0 is not None and ref is not None:
             j = ref.robot
-            if ref.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
+            if ref.state.mode == "l-l" and j < self.robot and self._ll_reference(j) == self.robot:
                 # Two robots holding only distances to each other and the leader can
                 # rotate about the leader unobserved; the lower id keeps l-l.
                 blocked = f"robot {j}, its l-l reference, is in l-l on this robot"
@@ -1381,7 +1458,7 @@ class Brain:
             "ll_blocked": blocked,
         }
 
-    def _ll_peer(self, neighbours: list[Peer]) -> Peer | None:
+    def _ll_peer(self, members: list[_Member]) -> _Member | None:
         """The neighbour of N_i(t) with the slot nearest the own slot (l-l's).
 
         Notes
@@ -1390,8 +1467,8 @@ class Brain:
         robots with a fix window (ranged at some frame).
         """
         best: tuple[float, int] | None = None
-        found: Peer | None = None
-        for p in neighbours:
+        found: _Member | None = None
+        for p in members:
             if p.robot not in self._fix_windows:
                 continue
             key = (self._slot_gap(self.robot, p.robot), p.robot)
@@ -1442,7 +1519,9 @@ class Brain:
         pins eq. (11) to the lowest-id robot held (itself: the reference).
         """
         mode = self.mode
-        neighbours = topo.neighbours
+        law = self._law(mode)
+        # N_i(t)'s held states are built only for a law that reads them (not l-φ).
+        neighbours = topo.neighbours if law.reads_neighbours else []
         pin: Peer | None = topo.leader
         nb = neighbours
         if mode == "virtual_structure":
@@ -1464,15 +1543,17 @@ class Brain:
             obstacle=self.obstacle,
             gains=self._gains,
         )
+        return law.control(ctx)
+
+    def _law(self, mode: str) -> Algorithm:
+        """The formation algorithm that runs in ``mode`` (§3; see :meth:`_control`)."""
         if mode == "behaviour":
-            return _BEHAVIOUR.control(ctx)
+            return _BEHAVIOUR
         if self.robot == 0 or mode == "virtual_structure":
-            return _VIRTUAL.control(ctx)
+            return _VIRTUAL
         if mode == "new_leader":
-            return _CONSENSUS.control(ctx)
-        if mode in _FOLLOWER_LAWS:
-            return _FOLLOWER_LAWS[mode].control(ctx)
-        return self.law.control(ctx)
+            return _CONSENSUS
+        return _FOLLOWER_LAWS.get(mode, self.law)
 
 
 def _mean(ranges: list[RobotRange]) -> float:
