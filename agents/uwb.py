@@ -151,6 +151,12 @@ def _rms(points: FloatArray, ranges: FloatArray, x: FloatArray) -> float:
     return float(np.sqrt(np.mean((ranges - d) ** 2)))
 
 
+def _cost(points: FloatArray, ranges: FloatArray, sigma: FloatArray, x: FloatArray) -> float:
+    """The least-squares cost at ``x``: ``Σ (r_i - |x - p_i|)² / σ_i²``."""
+    e = (ranges - np.hypot(points[:, 0] - x[0], points[:, 1] - x[1])) / sigma
+    return float(e @ e)
+
+
 def _fallback(points: FloatArray, initial: FloatArray | None) -> FloatArray:
     if initial is not None and np.all(np.isfinite(initial)):
         return initial.copy()
@@ -296,8 +302,8 @@ def multilaterate(
         1-σ range noise, > 0 (per range or common).
     initial : array_like (2,) [m, world], optional
         Initial guess (e.g. the prediction of a filter). Default: the linearised
-        closed-form solution, which is also tried when the iteration does not converge
-        from the guess.
+        closed-form solution, from which the iteration is run too when a guess is given:
+        of the two, the converged one of lower cost is returned.
     iterations : int
         Maximum Gauss-Newton iterations.
 
@@ -343,12 +349,15 @@ def multilaterate(
     ):
         return _bad_fix(_fallback(p, guess), math.inf)
     fix = _solve(p, r, s, guess, iterations)
-    if not fix.ok and guess is not None:
-        # A guess next to a point can leave Gauss-Newton stepping across the tip of that
-        # range's cone without converging; the closed-form start does not sit there.
-        retry = _solve(p, r, s, None, iterations)
-        if retry.ok:
-            return retry
+    if guess is None:
+        return fix
+    # From a guess next to a point, Gauss-Newton can step across the tip of that range's
+    # cone without converging, or converge into a local minimum of the cost beside it (a
+    # 0.14 m residual 1 m from the target, three points: hypothesis, seed=379); the
+    # closed-form start does not sit there. The lower cost of the two is the answer.
+    other = _solve(p, r, s, None, iterations)
+    if other.ok and (not fix.ok or _cost(p, r, s, other.position) < _cost(p, r, s, fix.position)):
+        return other
     return fix
 
 

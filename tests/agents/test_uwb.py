@@ -422,6 +422,9 @@ def assert_bad(fix: PositionFix) -> None:
 # Found by hypothesis: a target and a guess 0.9 m from one of three points, where
 # Gauss-Newton from the guess did not converge (now retried from the closed form).
 @example(seed=823, m=3, with_initial=True)
+# And one where it converged from the guess into a local minimum 1 m from the target
+# (residual 0.14 m): now the closed-form start's, of lower cost, is taken.
+@example(seed=379, m=3, with_initial=True)
 def test_multilaterate_exact_without_noise(seed: int, m: int, with_initial: bool) -> None:
     rng = np.random.default_rng(seed)
     points = rng.uniform(-10, 10, (m, 2)) + rng.uniform(-100, 100, 2)
