@@ -518,8 +518,10 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
         description="Run the scenario on the realtime clock for each size, as real processes "
         "joined to a router in this process that timestamps every sensor frame and command "
         "passing it; prints p50/p99/max of sensor frame -> its command per robot and frame "
-        "(and the sim's own maximum), the robots' Brain.step times (median robot's median, "
-        "slowest robot's p99) and writes DIR/latency.json.",
+        "(and the sim's own maximum), the robots' Brain.step times and their turnarounds "
+        "(a frame's arrival in the agent's process to its command's publication: the rest of "
+        "the latency is the network's; median robot's median, slowest robot's p99) and "
+        "writes DIR/latency.json.",
     )
     bench_lat.add_argument("--scenario", default="circle", help="scenario (default: circle)")
     bench_lat.add_argument(
