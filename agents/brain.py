@@ -70,7 +70,7 @@ from agents.algorithms import (
 from agents.avoidance import Obstacle, lidar_obstacle
 from agents.estimation import RangeEkf
 from agents.formation import delayed_feedback, saturate
-from agents.references import FrameReferences, RowFloats
+from agents.references import FrameReferences
 from agents.relative import RelativeTrack, held_velocity_sigma, range_row, ranges_by_peer
 from agents.supervisor import (
     LEADERLESS,
@@ -299,10 +299,6 @@ class Brain:
         self._refs: dict[int, Reference] = {}
         #: every robot's reference by frame time, shared with the robots hosted beside it
         self._references = FrameReferences(scenario) if references is None else references
-        #: :meth:`_every_ref` of this frame
-        self._every: Reference | None = None
-        #: every robot's reference of this frame as floats (:meth:`_ref_floats`)
-        self._ref_f: RowFloats | None = None
         #: this frame's robot ranges by ranged robot (grouped once per frame)
         self._groups: dict[int, list[RobotRange]] | None = None
         #: this frame's measured distances and N_i(t) candidates (once per frame)
@@ -509,19 +505,15 @@ class Brain:
         """Robot ``robot``'s reference position and velocity at this frame as floats,
         ``(x, y, vx, vy)`` (:meth:`agents.references.FrameReferences.floats_at`, converted
         once a frame for the robots of the process)."""
-        if self._ref_f is None:
-            assert self._t is not None
-            self._ref_f = self._references.floats_at(self._t)
-        pos, vel = self._ref_f
+        assert self._t is not None
+        pos, vel = self._references.floats_at(self._t)  # kept there for the frame's t
         (x, y), (vx, vy) = pos[robot], vel[robot]
         return x, y, vx, vy
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
-        if self._every is None:
-            assert self._t is not None
-            self._every = self._references.at(self._t)
-        return self._every
+        assert self._t is not None
+        return self._references.at(self._t)  # kept there for the frame's t
 
     def _by_peer(self, frame: SensorFrame) -> dict[int, list[RobotRange]]:
         """This frame's robot ranges by ranged robot (grouped once for the frame)."""
@@ -582,9 +574,7 @@ class Brain:
             self.ekf.predict(self._u, t - self._t)
         self._t, self._frame = t, frame.frame
         self._refs = {}
-        self._every = None
         self._holds = {}
-        self._ref_f = None
         self._groups = None
         self._dist = None
         self._cands = None
