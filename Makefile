@@ -3,6 +3,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The compiled core (agents/accel.py), rebuilt when a source it is built from changes.
+ACCEL := $(VENV)/.accel
 
 .PHONY: run test lint bench docs clean
 
@@ -11,7 +13,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
-run: $(STAMP)
+$(ACCEL): $(STAMP) $(wildcard agents/*.py protocol/*.py)
+	$(BIN)/python -c 'import agents.accel; agents.accel.main()'
+	touch $(ACCEL)
+
+run: $(ACCEL)
 	$(BIN)/swarm run circle --out runs/circle
 
 lint: $(STAMP)
@@ -19,10 +25,10 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-test: lint
+test: lint $(ACCEL)
 	$(BIN)/python -m pytest
 
-bench: $(STAMP)
+bench: $(ACCEL)
 	$(BIN)/swarm bench sim --out runs/bench
 	$(BIN)/swarm bench bandwidth --robots 4,10,30 --triggers guarded,periodic --out runs/bench-bandwidth
 

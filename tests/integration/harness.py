@@ -58,15 +58,18 @@ def wait_until(pred: Any, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
-def run_swarm(out: Path, *args: str, timeout: float = 180) -> Summary:
-    """Run ``swarm run ... --out out`` to completion; return summary.json (checked against
-    its schema on the way in)."""
+def run_swarm(
+    out: Path, *args: str, timeout: float = 180, env: dict[str, str] | None = None
+) -> Summary:
+    """Run ``swarm run ... --out out`` to completion (in ``env`` if given); return
+    summary.json (checked against its schema on the way in)."""
     proc = subprocess.run(
         [*SWARM, "run", *args, "--quiet", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=timeout,
         stdin=subprocess.DEVNULL,
+        env=env,
     )
     assert proc.returncode == 0, f"swarm run failed ({proc.returncode}):\n{proc.stderr}"
     assert "state messages" in proc.stdout  # the table was printed
