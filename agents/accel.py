@@ -6,7 +6,7 @@ extension modules that do the same IEEE double arithmetic in the same order and 
 the same ``math`` and numpy functions (built with ``-ffp-contract=off``: no fused
 multiply-add), so every result is the same to the bit
 (tests/integration/test_accel.py runs lockstep scenarios both ways and compares them)
-while a step takes 20-36 % less CPU (docs/performance.md, "The compiled core").
+while a step takes 15-31 % less CPU (docs/performance.md, "The compiled core").
 
 The sources stay the truth. The build (:func:`main`, run by ``make``)
 writes the extension modules into ``<venv>/swarm-accel/<digest>/``, the digest taken
@@ -66,6 +66,7 @@ def _digest() -> str:
 
 
 def _store() -> Path:
+    """Where builds are kept: in the environment they were built for."""
     return Path(sys.prefix) / "swarm-accel"
 
 
@@ -108,6 +109,8 @@ def build() -> Path:
     ------
     RuntimeError
         mypyc or the C compiler failed (the message's last line says why).
+    OSError
+        The sources or the store could not be read or written.
     """
     dest = _store() / _digest()
     with tempfile.TemporaryDirectory(prefix="swarm-accel-") as tmp:
@@ -116,7 +119,9 @@ def build() -> Path:
             (work / pkg).mkdir()
             for src in (_ROOT / pkg).glob("*.py"):
                 shutil.copy2(src, work / pkg / src.name)
-        shutil.copy2(_ROOT / "pyproject.toml", work / "pyproject.toml")  # mypy's settings
+        settings = _ROOT / "pyproject.toml"  # mypy's (a source tree has it, a wheel not)
+        if settings.is_file():
+            shutil.copy2(settings, work / "pyproject.toml")
         files = [f"agents/{m}.py" for m in COMPILED]
         # No fused multiply-add: x86-64's baseline has none, but -march=native or an ARM
         # target would let the compiler fuse a*b + c and round once where Python rounds
@@ -162,7 +167,7 @@ def main() -> None:
     start = time.monotonic()
     try:
         d = build()
-    except RuntimeError as exc:
+    except (RuntimeError, OSError) as exc:
         print(f"swarm: compiled core not built ({exc}); the robots run as pure Python")
         return
     print(f"swarm: compiled core built in {time.monotonic() - start:.0f} s: {d}")
