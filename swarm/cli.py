@@ -15,6 +15,7 @@ from typing import TypeAlias, get_args, get_type_hints
 
 import msgspec
 
+from agents.accel import PURE_ENV
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode, exit_code_table
 from protocol.runtime import endpoint, loss_percent, run_participant, single_thread_blas
@@ -126,7 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
             "swarm (one process per robot) and measure what it sends.",
             88,
         ),
-        epilog="exit codes (also of python -m sim and python -m agents):\n" + exit_code_table(),
+        epilog="exit codes (also of python -m sim and python -m agents):\n"
+        + exit_code_table()
+        + f"\n\nenvironment:\n  {PURE_ENV}=1  run the robots' per-frame code as pure Python, not"
+        " the\n                compiled core `make` builds (the same results to the bit;"
+        '\n                README, "How it is built")',
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
