@@ -1,7 +1,8 @@
 """The compiled core (agents/accel.py) against the Python it is built from.
 
 The agent processes a run starts import the build ``make`` made; with ``SWARM_PURE=1``
-they run the sources. Lockstep runs of both must agree to the bit: every command and
+they run the sources (so does ``swarm run --transport memory``, whose robots run in the
+``swarm`` process). Lockstep runs of both must agree to the bit: every command and
 state broadcast the robots sent (recorded in run.mcap, whose JSON keeps a float's every
 bit), and so every sensor frame and truth frame the sim made of them, and the summary's
 results. The summary alone would not show it: its errors are rounded.
@@ -88,8 +89,19 @@ def test_a_new_process_imports_the_build_unless_told_to_run_pure() -> None:
     [
         ("circle", "--duration", "20"),
         ("obstacle", "--duration", "20", "--seed", "3"),
-        ("circle", "--robots", "12", "--duration", "10", "--localisation", "anchors"),
-        ("circle", "--robots", "10", "--duration", "10", "--rule", "eq14"),
+        # In the swarm process (compiled there too): as exact, and a third of the time.
+        (
+            "circle",
+            "--robots",
+            "12",
+            "--duration",
+            "10",
+            "--localisation",
+            "anchors",
+            "--transport",
+            "memory",
+        ),
+        ("circle", "--robots", "10", "--duration", "10", "--rule", "eq14", "--transport", "memory"),
     ],
     ids=["circle", "obstacle", "anchors-12", "eq14-10"],
 )
