@@ -89,7 +89,7 @@ def test_a_new_process_imports_the_build_unless_told_to_run_pure() -> None:
     [
         ("circle", "--duration", "20"),
         ("obstacle", "--duration", "20", "--seed", "3"),
-        # In the swarm process (compiled there too): as exact, and a third of the time.
+        # Robots in the swarm process, which imports the build too: as exact, and faster.
         (
             "circle",
             "--robots",
