@@ -3,21 +3,20 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The compiled core (agents/accel.py), rebuilt when a source it is built from changes.
-ACCEL := $(VENV)/.accel
 
-.PHONY: run test lint bench docs clean
+.PHONY: run test lint bench docs clean accel
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
-$(ACCEL): $(STAMP) $(wildcard agents/*.py protocol/*.py)
+# The compiled core (agents/accel.py): built unless the build of these sources exists,
+# which accel decides (a digest of the sources), never a failing step.
+accel: $(STAMP)
 	$(BIN)/python -c 'import agents.accel; agents.accel.main()'
-	touch $(ACCEL)
 
-run: $(ACCEL)
+run: accel
 	$(BIN)/swarm run circle --out runs/circle
 
 lint: $(STAMP)
@@ -25,10 +24,10 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-test: lint $(ACCEL)
+test: lint accel
 	$(BIN)/python -m pytest
 
-bench: $(ACCEL)
+bench: accel
 	$(BIN)/swarm bench sim --out runs/bench
 	$(BIN)/swarm bench bandwidth --robots 4,10,30 --triggers guarded,periodic --out runs/bench-bandwidth
 

@@ -3,10 +3,10 @@
 The brain and what it calls per neighbour (the fixes of eqs. (1)-(7), the tracks, the
 supervisor's windows, the EKF, the laws) are typed Python; mypyc compiles them to C
 extension modules that do the same IEEE double arithmetic in the same order and call
-the same ``math`` and numpy functions (built with ``-ffp-contract=off``: no fused
-multiply-add), so every result is the same to the bit
-(tests/integration/test_accel.py runs lockstep scenarios both ways and compares them)
-while a step takes 15-31 % less CPU (docs/performance.md, "The compiled core").
+the same ``math`` and numpy functions. The build sets its own ``CFLAGS``
+(``-ffp-contract=off``, no ``-march``: no fused multiply-add), so that every result is
+the same to the bit, as tests/integration/test_accel.py checks on lockstep runs; what it
+saves is in docs/performance.md, "The compiled core".
 
 The sources stay the truth. The build (:func:`main`, run by ``make``)
 writes the extension modules into ``<venv>/swarm-accel/<digest>/``, the digest taken
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.machinery
 import importlib.metadata
 import os
 import shutil
@@ -32,7 +33,16 @@ import time
 from collections.abc import MutableSequence
 from pathlib import Path
 
-__all__ = ["COMPILED", "PURE_ENV", "activate", "build", "compiled_dir", "deactivate", "main"]
+__all__ = [
+    "COMPILED",
+    "PURE_ENV",
+    "activate",
+    "build",
+    "compiled_dir",
+    "deactivate",
+    "main",
+    "running_compiled",
+]
 
 #: the modules compiled, in the package ``agents`` (``trigger`` is not: mypyc refuses its
 #: rules' class-level ``_reasons`` overrides, and a trigger decides once per frame)
@@ -50,16 +60,23 @@ PURE_ENV = "SWARM_PURE"
 
 _ROOT = Path(__file__).resolve().parent.parent
 _PACKAGES = ("agents", "protocol")
+#: the compiler flags of every build, whatever the environment's ``CFLAGS``: no fused
+#: multiply-add (x86-64's baseline has none, but -march=native or an ARM target would let
+#: the compiler fuse a*b + c and round once where Python rounds twice; test_accel caught
+#: it with -march=native: the truth moved at frame 2)
+CFLAGS = "-ffp-contract=off"
 
 
-def _digest() -> str:
-    """What a build is of: the packages' sources, Python's version and mypyc's."""
+def _digest(root: Path | None = None) -> str:
+    """What a build is of: the packages' sources (under ``root``, default the installed
+    ones), Python's version, mypyc's and the compiler flags."""
     h = hashlib.sha256()
     for pkg in _PACKAGES:
-        for src in sorted((_ROOT / pkg).glob("*.py")):
+        for src in sorted(((root or _ROOT) / pkg).glob("*.py")):
             h.update(f"{pkg}/{src.name}\0".encode())
             h.update(src.read_bytes())
     h.update(sys.version.encode())
+    h.update(CFLAGS.encode())
     with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # no mypyc: no build
         h.update(importlib.metadata.version("mypy").encode())
     return h.hexdigest()[:20]
@@ -70,10 +87,29 @@ def _store() -> Path:
     return Path(sys.prefix) / "swarm-accel"
 
 
+def _complete(d: Path) -> bool:
+    """``d`` holds an extension module of every :data:`COMPILED` module and mypyc's
+    shared runtime beside them."""
+    suffixes = importlib.machinery.EXTENSION_SUFFIXES
+
+    def has(folder: Path, stem: str) -> bool:
+        return any((folder / f"{stem}{sfx}").is_file() for sfx in suffixes)
+
+    shared = any(p.name.endswith(tuple(suffixes)) for p in d.glob("*__mypyc.*"))
+    return shared and all(has(d / "agents", m) for m in COMPILED)
+
+
 def compiled_dir() -> Path | None:
-    """The build of the sources as they are now, or None (none built, or sources edited)."""
+    """The build of the sources as they are now, or None (none built, sources edited)."""
     d = _store() / _digest()
-    return d if (d / "agents").is_dir() else None
+    return d if _complete(d) else None
+
+
+def running_compiled() -> bool:
+    """Whether this process's ``agents.brain`` is the compiled one (False: not imported)."""
+    brain = sys.modules.get("agents.brain")
+    file = getattr(brain, "__file__", None) or ""
+    return file.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES))
 
 
 def activate(path: MutableSequence[str]) -> bool:
@@ -97,13 +133,17 @@ def deactivate(path: MutableSequence[str]) -> None:
     """Undo :func:`activate` on ``agents.__path__`` (``path``) before any compiled module
     is imported: this process runs pure Python; the processes it starts do not inherit it.
     """
-    store = str(_store())
-    path[:] = [p for p in path if not p.startswith(store)]
-    sys.path[:] = [p for p in sys.path if not p.startswith(store)]
+    store = _store()
+    path[:] = [p for p in path if not Path(p).is_relative_to(store)]
+    sys.path[:] = [p for p in sys.path if not Path(p).is_relative_to(store)]
 
 
 def build() -> Path:
     """Compile :data:`COMPILED` into the store; returns the build's directory.
+
+    The sources are copied first and the build is filed under the copy's digest; it is
+    staged in a directory of its own and renamed into place only when complete, so a
+    concurrent build or an interrupted one never leaves a partial build to be imported.
 
     Raises
     ------
@@ -112,62 +152,75 @@ def build() -> Path:
     OSError
         The sources or the store could not be read or written.
     """
-    dest = _store() / _digest()
-    with tempfile.TemporaryDirectory(prefix="swarm-accel-") as tmp:
-        work = Path(tmp)
-        for pkg in _PACKAGES:
-            (work / pkg).mkdir()
-            for src in (_ROOT / pkg).glob("*.py"):
-                shutil.copy2(src, work / pkg / src.name)
-        settings = _ROOT / "pyproject.toml"  # mypy's (a source tree has it, a wheel not)
-        if settings.is_file():
-            shutil.copy2(settings, work / "pyproject.toml")
-        files = [f"agents/{m}.py" for m in COMPILED]
-        # No fused multiply-add: x86-64's baseline has none, but -march=native or an ARM
-        # target would let the compiler fuse a*b + c and round once where Python rounds
-        # twice (test_accel caught it with -march=native: the truth moved at frame 2).
-        cflags = f"{os.environ.get('CFLAGS', '')} -ffp-contract=off".strip()
+    store = _store()
+    store.mkdir(parents=True, exist_ok=True)
+    staged = Path(tempfile.mkdtemp(prefix=".staging-", dir=store))  # unwritable: fails now
+    try:
+        with tempfile.TemporaryDirectory(prefix="swarm-accel-") as tmp:
+            work = Path(tmp)
+            for pkg in _PACKAGES:
+                (work / pkg).mkdir()
+                for src in (_ROOT / pkg).glob("*.py"):
+                    shutil.copy2(src, work / pkg / src.name)
+            settings = _ROOT / "pyproject.toml"  # mypy's (a source tree has it, a wheel not)
+            if settings.is_file():
+                shutil.copy2(settings, work / "pyproject.toml")
+            dest = store / _digest(work)
+            _compile(work)
+            (staged / "agents").mkdir()
+            for so in (work / "agents").iterdir():
+                if so.name.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES)):
+                    shutil.move(so, staged / "agents" / so.name)
+            for so in work.glob("*__mypyc.*"):  # mypyc's shared runtime of the group
+                shutil.move(so, staged / so.name)
+        if not _complete(staged):
+            raise RuntimeError("mypyc built no extension module of some of the sources")
         try:
-            done = subprocess.run(
-                [sys.executable, "-m", "mypyc", *files],
-                cwd=work,
-                env={**os.environ, "CFLAGS": cflags},
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-        except OSError as exc:
-            raise RuntimeError(f"mypyc did not start: {exc}") from exc
-        if done.returncode != 0:
-            lines = (done.stderr or done.stdout).strip().splitlines() or ["no output"]
-            raise RuntimeError(f"mypyc failed: {lines[-1]}")
-        staged = dest.with_name(dest.name + ".tmp")
+            staged.rename(dest)
+        except OSError:
+            if not _complete(dest):  # another build got there first: theirs is the same
+                raise
+    finally:
         shutil.rmtree(staged, ignore_errors=True)
-        (staged / "agents").mkdir(parents=True)
-        for so in (work / "agents").glob("*.so"):
-            shutil.move(so, staged / "agents" / so.name)
-        for so in work.glob("*.so"):  # mypyc's shared runtime of the group
-            shutil.move(so, staged / so.name)
-    for old in _store().iterdir():  # builds of earlier sources
-        if old != staged:
+    for old in store.iterdir():  # builds of earlier sources (a process running one keeps
+        if old != dest and not old.name.startswith(".staging-"):  # its mapped modules)
             shutil.rmtree(old, ignore_errors=True)
-    staged.rename(dest)
     return dest
+
+
+def _compile(work: Path) -> None:
+    """Run mypyc on :data:`COMPILED` in ``work``, a copy of the packages' sources."""
+    files = [f"agents/{m}.py" for m in COMPILED]
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "mypyc", *files],
+            cwd=work,
+            env={**os.environ, "CFLAGS": CFLAGS},
+            capture_output=True,
+            text=True,
+            errors="replace",
+            check=False,
+        )
+    except OSError as exc:
+        raise RuntimeError(f"mypyc did not start: {exc}") from exc
+    if done.returncode != 0:
+        lines = (done.stderr or done.stdout).strip().splitlines() or ["no output"]
+        raise RuntimeError(f"mypyc failed: {lines[-1]}")
 
 
 def main() -> None:
     """Build the compiled core unless it is fresh (``make`` runs this after installing).
 
-    Never fails: without a compiler or mypyc the robots run as pure Python, and the one
-    line printed says so.
+    Never fails: without a compiler or mypyc, or with anything else in the way, the
+    robots run as pure Python, and the one line printed says so.
     """
-    if compiled_dir() is not None:
-        print("swarm: compiled core up to date")
-        return
     start = time.monotonic()
     try:
+        if compiled_dir() is not None:
+            print("swarm: compiled core up to date")
+            return
         d = build()
-    except (RuntimeError, OSError) as exc:
+    except Exception as exc:  # whatever it is, make goes on with pure Python
         print(f"swarm: compiled core not built ({exc}); the robots run as pure Python")
         return
     print(f"swarm: compiled core built in {time.monotonic() - start:.0f} s: {d}")

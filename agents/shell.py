@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import msgspec
 
+from agents.accel import running_compiled
 from agents.brain import Brain
 from agents.lossy import LossyLink
 from agents.references import FrameReferences
@@ -106,6 +107,7 @@ class _Hosted:
             turnaround_p50_ms=turn[0] if turn else None,
             turnaround_p99_ms=turn[1] if turn else None,
             turnaround_max_ms=turn[2] if turn else None,
+            compiled_core=running_compiled() if final else None,
         )
 
 

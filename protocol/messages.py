@@ -214,6 +214,9 @@ class AgentStatus(_Wire, frozen=True, tag="status"):
     turnaround_p50_ms: Duration_ms | None = None
     turnaround_p99_ms: Duration_ms | None = None
     turnaround_max_ms: Duration_ms | None = None
+    #: whether the robot's Brain ran as the compiled core (``agents.accel``) or as Python
+    #: (final status only)
+    compiled_core: bool | None = None
 
 
 #: What an agent's single subscription carries (sensors for it, neighbours' states, clock).

@@ -98,6 +98,7 @@ def build_summary(
                 turnaround_p50_ms=st.turnaround_p50_ms if st else None,
                 turnaround_p99_ms=st.turnaround_p99_ms if st else None,
                 turnaround_max_ms=st.turnaround_max_ms if st else None,
+                compiled_core=st.compiled_core if st else None,
             )
         )
     cpu = _cpu_totals(tap, transport, frames, tap.cpu_s if swarm_cpu_s is None else swarm_cpu_s)

@@ -191,6 +191,16 @@ class RobotResult(msgspec.Struct, frozen=True):
         Annotated[float, Meta(ge=0, description="[ms, wall] the longest turnaround of the run")]
         | None
     ) = None
+    compiled_core: (
+        Annotated[
+            bool,
+            Meta(
+                description="the robot's Brain ran as the compiled core `make` builds "
+                "(agents/accel.py), not as Python; the results are the same, the timing not"
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Totals(msgspec.Struct, frozen=True):

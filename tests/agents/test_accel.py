@@ -6,6 +6,7 @@ the store and the sources are temporary copies.
 
 from __future__ import annotations
 
+import importlib.machinery
 import shutil
 import subprocess
 from pathlib import Path
@@ -28,10 +29,21 @@ def tree(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return src
 
 
-def _fake_build(digest: str, store: Path) -> Path:
-    d = store / digest
-    (d / "agents").mkdir(parents=True)
+SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
+
+
+def _fake_modules(d: Path) -> Path:
+    """What mypyc leaves in ``d``: an extension module per compiled module and its shared
+    runtime (empty files: nothing imports them here)."""
+    (d / "agents").mkdir(parents=True, exist_ok=True)
+    for m in accel.COMPILED:
+        (d / "agents" / f"{m}{SUFFIX}").touch()
+    (d / f"0123456789abcdef__mypyc{SUFFIX}").touch()
     return d
+
+
+def _fake_build(digest: str, store: Path) -> Path:
+    return _fake_modules(store / digest)
 
 
 def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> None:
@@ -43,12 +55,16 @@ def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> N
         before = accel._digest()
 
 
-def test_only_the_build_of_the_sources_as_they_are_is_used(tree: Path) -> None:
+def test_only_a_complete_build_of_the_sources_as_they_are_is_used(tree: Path) -> None:
     store = accel._store()
     _fake_build("0" * 20, store)  # of other sources
+    partial = store / accel._digest() / "agents"
+    partial.mkdir(parents=True)
+    (partial / f"brain{SUFFIX}").touch()  # an interrupted build's
     path = [str(tree / "agents")]
     assert accel.compiled_dir() is None
     assert not accel.activate(path) and path == [str(tree / "agents")]
+    shutil.rmtree(partial.parent)
     fresh = _fake_build(accel._digest(), store)
     assert accel.compiled_dir() == fresh
     assert accel.activate(path) and path[0] == str(fresh / "agents")
@@ -72,7 +88,7 @@ def test_a_failed_build_says_why_in_one_line_and_leaves_python(
     tree: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     def no_compiler(cmd: list[str], **kwargs: Any) -> subprocess.CompletedProcess[str]:
-        assert "-ffp-contract=off" in kwargs["env"]["CFLAGS"]  # no fused multiply-add
+        assert kwargs["env"]["CFLAGS"] == "-ffp-contract=off"  # none of the user's: no FMA
         return subprocess.CompletedProcess(
             cmd, 1, "", "building 'agents.brain' extension\nerror: command 'gcc' failed"
         )
@@ -85,3 +101,29 @@ def test_a_failed_build_says_why_in_one_line_and_leaves_python(
         "the robots run as pure Python\n"
     )
     assert accel.compiled_dir() is None
+
+
+def test_a_build_is_renamed_into_place_whole_and_clears_older_ones(
+    tree: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    older = _fake_build("0" * 20, accel._store())
+    monkeypatch.setattr(accel, "_compile", _fake_modules)
+    accel.main()
+    built = accel.compiled_dir()
+    assert built is not None and not older.exists()
+    assert capsys.readouterr().out.startswith("swarm: compiled core built in ")
+    assert [p.name for p in accel._store().iterdir()] == [built.name]  # no staging left
+    accel.main()
+    assert capsys.readouterr().out == "swarm: compiled core up to date\n"
+
+
+def test_a_store_that_cannot_be_written_is_one_line_too(
+    tree: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocker = tree / "a-file"
+    blocker.write_text("")
+    monkeypatch.setattr(accel, "_store", lambda: blocker / "store")  # under a file
+    accel.main()
+    out = capsys.readouterr().out
+    assert out.startswith("swarm: compiled core not built (") and out.count("\n") == 1
+    assert out.endswith("; the robots run as pure Python\n")

@@ -1,8 +1,8 @@
 """The compiled core (agents/accel.py) against the Python it is built from.
 
 The agent processes a run starts import the build ``make`` made; with ``SWARM_PURE=1``
-they run the sources (so does ``swarm run --transport memory``, whose robots run in the
-``swarm`` process). Lockstep runs of both must agree to the bit: every command and
+they run the sources; the same goes for the ``swarm`` process, where ``--transport
+memory`` runs the robots. Lockstep runs of both must agree to the bit: every command and
 state broadcast the robots sent (recorded in run.mcap, whose JSON keeps a float's every
 bit), and so every sensor frame and truth frame the sim made of them, and the summary's
 results. The summary alone would not show it: its errors are rounded.
@@ -24,13 +24,24 @@ from harness import run_swarm
 from agents.accel import COMPILED, PURE_ENV, compiled_dir
 from swarm.recording import read_recording
 
-pytestmark = [
-    pytest.mark.integration,
-    pytest.mark.skipif(
-        compiled_dir() is None,
-        reason="no compiled core for these sources (make builds it; it needs a C compiler)",
-    ),
-]
+pytestmark = pytest.mark.integration
+
+#: set (as .ci/run does), a missing build fails these tests instead of skipping them
+REQUIRE_ENV = "SWARM_REQUIRE_COMPILED"
+
+
+@pytest.fixture(autouse=True)
+def _built() -> None:
+    if compiled_dir() is None:
+        why = "no compiled core for these sources (make builds it; it needs a C compiler)"
+        if os.environ.get(REQUIRE_ENV):
+            pytest.fail(f"{REQUIRE_ENV} is set and there is {why}")
+        pytest.skip(why)
+
+
+def _env(pure: bool) -> dict[str, str]:
+    return {**os.environ, PURE_ENV: "1" if pure else ""}
+
 
 #: summary fields that time the run rather than say what it did
 _TIMING = re.compile(r"(_ms|_cpu_s|_wall_s|^wall_s|^rtf|_ms_per_frame|_max_s|_rss_mb)$")
@@ -40,12 +51,12 @@ _OUTPUTS = ("/cmd", "/state", "/sensors", "/sim/truth")
 
 
 def _results(x: Any) -> Any:
-    """A summary without its timing fields and run id."""
+    """A summary without its timing fields, run id and which core ran."""
     if isinstance(x, dict):
         return {
             _RUN_ID.sub("run-X", k): _results(v)
             for k, v in x.items()
-            if not _TIMING.search(k) and k != "swarm_id"
+            if not _TIMING.search(k) and k not in ("swarm_id", "compiled_core")
         }
     if isinstance(x, list):
         return [_results(v) for v in x]
@@ -55,21 +66,22 @@ def _results(x: Any) -> Any:
 _WHERE = "import importlib, sys\nfor m in sys.argv[1:]: print(importlib.import_module(m).__file__)"
 
 
-def _outputs(out: Path) -> dict[str, list[Any]]:
-    """Every recorded command, broadcast, sensor and truth frame, per key in order."""
-    by_key: dict[str, list[Any]] = {}
+def _outputs(out: Path) -> dict[str, list[bytes]]:
+    """Every recorded command, broadcast, sensor and truth frame, per key in order, as
+    JSON bytes (equal bytes: equal bits; ``==`` on floats takes -0.0 for 0.0)."""
+    by_key: dict[str, list[bytes]] = {}
     for m in read_recording(out / "run.mcap").messages():
         if m.key.endswith(_OUTPUTS):
-            by_key.setdefault(_RUN_ID.sub("run-X", m.key), []).append(m.message)
+            key = _RUN_ID.sub("run-X", m.key)
+            by_key.setdefault(key, []).append(msgspec.json.encode(m.message))
     return by_key
 
 
 def _imported_from(pure: bool) -> list[str]:
     """Where a new process imports each compiled module from."""
-    env = {**os.environ, PURE_ENV: "1" if pure else ""}
     out = subprocess.run(
         [sys.executable, "-c", _WHERE, *(f"agents.{m}" for m in COMPILED)],
-        env=env,
+        env=_env(pure),
         capture_output=True,
         text=True,
         check=True,
@@ -108,8 +120,9 @@ def test_a_new_process_imports_the_build_unless_told_to_run_pure() -> None:
 def test_compiled_and_pure_runs_agree_to_the_bit(tmp_path: Path, args: tuple[str, ...]) -> None:
     runs, outputs = {}, {}
     for pure in (False, True):
-        env = {**os.environ, PURE_ENV: "1" if pure else ""}
-        s = run_swarm(tmp_path / str(pure), *args, env=env)
+        s = run_swarm(tmp_path / str(pure), *args, env=_env(pure))
+        # Each robot says which it ran: both sides running Python would agree too.
+        assert [r.compiled_core for r in s.robots] == [not pure] * len(s.robots)
         runs[pure] = _results(msgspec.to_builtins(s))
         outputs[pure] = _outputs(tmp_path / str(pure))
     assert outputs[False].keys() == outputs[True].keys()

@@ -66,6 +66,7 @@ ROBOT_KEYS = [
     "turnaround_p50_ms",  # appended (issue 9, where the latency goes)
     "turnaround_p99_ms",
     "turnaround_max_ms",
+    "compiled_core",  # appended (issue 9, the compiled core)
 ]
 TOTALS_KEYS = [
     "state_messages",
