@@ -65,6 +65,8 @@ _PACKAGES = ("agents", "protocol")
 #: the compiler fuse a*b + c and round once where Python rounds twice; test_accel caught
 #: it with -march=native: the truth moved at frame 2)
 CFLAGS = "-ffp-contract=off"
+#: how this Python names an extension module's file (``.cpython-311-x86_64-linux-gnu.so``)
+_SUFFIXES = tuple(importlib.machinery.EXTENSION_SUFFIXES)
 
 
 def _digest(root: Path | None = None) -> str:
@@ -90,12 +92,11 @@ def _store() -> Path:
 def _complete(d: Path) -> bool:
     """``d`` holds an extension module of every :data:`COMPILED` module and mypyc's
     shared runtime beside them."""
-    suffixes = importlib.machinery.EXTENSION_SUFFIXES
 
     def has(folder: Path, stem: str) -> bool:
-        return any((folder / f"{stem}{sfx}").is_file() for sfx in suffixes)
+        return any((folder / f"{stem}{sfx}").is_file() for sfx in _SUFFIXES)
 
-    shared = any(p.name.endswith(tuple(suffixes)) for p in d.glob("*__mypyc.*"))
+    shared = any(p.name.endswith(_SUFFIXES) for p in d.glob("*__mypyc.*"))
     return shared and all(has(d / "agents", m) for m in COMPILED)
 
 
@@ -109,7 +110,7 @@ def running_compiled() -> bool:
     """Whether this process's ``agents.brain`` is the compiled one (False: not imported)."""
     brain = sys.modules.get("agents.brain")
     file = getattr(brain, "__file__", None) or ""
-    return file.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES))
+    return file.endswith(_SUFFIXES)
 
 
 def activate(path: MutableSequence[str]) -> bool:
@@ -169,7 +170,7 @@ def build() -> Path:
             _compile(work)
             (staged / "agents").mkdir()
             for so in (work / "agents").iterdir():
-                if so.name.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES)):
+                if so.name.endswith(_SUFFIXES):
                     shutil.move(so, staged / "agents" / so.name)
             for so in work.glob("*__mypyc.*"):  # mypyc's shared runtime of the group
                 shutil.move(so, staged / so.name)

@@ -42,10 +42,6 @@ def _fake_modules(d: Path) -> Path:
     return d
 
 
-def _fake_build(digest: str, store: Path) -> Path:
-    return _fake_modules(store / digest)
-
-
 def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> None:
     before = accel._digest()
     for edited in ("agents/brain.py", "protocol/messages.py"):
@@ -57,7 +53,7 @@ def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> N
 
 def test_only_a_complete_build_of_the_sources_as_they_are_is_used(tree: Path) -> None:
     store = accel._store()
-    _fake_build("0" * 20, store)  # of other sources
+    _fake_modules(store / ("0" * 20))  # of other sources
     partial = store / accel._digest() / "agents"
     partial.mkdir(parents=True)
     (partial / f"brain{SUFFIX}").touch()  # an interrupted build's
@@ -65,7 +61,7 @@ def test_only_a_complete_build_of_the_sources_as_they_are_is_used(tree: Path) ->
     assert accel.compiled_dir() is None
     assert not accel.activate(path) and path == [str(tree / "agents")]
     shutil.rmtree(partial.parent)
-    fresh = _fake_build(accel._digest(), store)
+    fresh = _fake_modules(store / accel._digest())
     assert accel.compiled_dir() == fresh
     assert accel.activate(path) and path[0] == str(fresh / "agents")
     accel.deactivate(path)
@@ -78,7 +74,7 @@ def test_only_a_complete_build_of_the_sources_as_they_are_is_used(tree: Path) ->
 def test_swarm_pure_runs_python_even_with_a_fresh_build(
     tree: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    _fake_build(accel._digest(), accel._store())
+    _fake_modules(accel._store() / accel._digest())
     monkeypatch.setenv(accel.PURE_ENV, "1")
     path = [str(tree / "agents")]
     assert not accel.activate(path) and len(path) == 1
@@ -106,7 +102,7 @@ def test_a_failed_build_says_why_in_one_line_and_leaves_python(
 def test_a_build_is_renamed_into_place_whole_and_clears_older_ones(
     tree: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    older = _fake_build("0" * 20, accel._store())
+    older = _fake_modules(accel._store() / ("0" * 20))
     monkeypatch.setattr(accel, "_compile", _fake_modules)
     accel.main()
     built = accel.compiled_dir()
