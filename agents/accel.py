@@ -1,21 +1,21 @@
 """The compiled core: the robot's per-frame modules built with mypyc, used when fresh.
 
-The brain and what it calls per neighbour (the fixes of eqs. (1)-(7), the tracks, the
-supervisor's windows, the EKF, the laws) are typed Python; mypyc compiles them to C
-extension modules that do the same IEEE double arithmetic in the same order and call
-the same ``math`` and numpy functions. The build sets its own ``CFLAGS``
-(``-ffp-contract=off``, no ``-march``: no fused multiply-add), so that every result is
-the same to the bit, as tests/integration/test_accel.py checks on lockstep runs; what it
-saves is in docs/performance.md, "The compiled core".
+The brain and every module it calls each frame (the fixes of eqs. (1)-(7), the tracks,
+the supervisor's windows, the EKF, the laws, the neighbour weights, the trigger) are
+typed Python; mypyc compiles them to C extension modules that do the same IEEE double
+arithmetic in the same order and call the same ``math`` and numpy functions. The build
+sets its own ``CFLAGS`` (``-ffp-contract=off``, no ``-march``: no fused multiply-add), so
+that every result is the same to the bit, as tests/integration/test_accel.py checks on
+lockstep runs; what it saves is in docs/performance.md, "The compiled core".
 
-The sources stay the truth. The build (:func:`main`, run by ``make``)
-writes the extension modules into ``<venv>/swarm-accel/<digest>/``, the digest taken
-over every source of ``agents`` and ``protocol`` (what mypyc type-checks them against),
-the Python version and mypyc's. :func:`activate`, called when ``agents`` is imported,
-puts that directory first on the package's path only if the digest still matches: an
-edited source runs as Python until the next build, never as a stale build of it.
-``SWARM_PURE=1`` runs pure Python regardless. No compiler, or no mypyc (installed with
-the ``test`` extra): the build says so in one line and everything runs as Python.
+The sources stay the truth. The build (:func:`main`, run by ``make``) writes the
+extension modules into ``<venv>/swarm-accel/<digest>/``, the digest taken over every
+source of ``agents`` and ``protocol`` (what mypyc type-checks them against), mypy's
+settings, the Python version and mypyc's. :func:`activate`, called when ``agents`` is
+imported, puts that directory first on the package's path only if the digest still
+matches: an edited source runs as Python until the next build, never as a stale build of
+it. ``SWARM_PURE=1`` runs pure Python regardless. No compiler, or no mypyc (installed
+with the ``test`` extra): the build says so in one line and everything runs as Python.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import MutableSequence
 from pathlib import Path
 
@@ -44,15 +45,20 @@ __all__ = [
     "running_compiled",
 ]
 
-#: the modules compiled, in the package ``agents`` (``trigger`` is not: mypyc refuses its
-#: rules' class-level ``_reasons`` overrides, and a trigger decides once per frame)
+#: the modules compiled, in the package ``agents``: the brain and every module it calls
+#: each frame
 COMPILED = (
     "algorithms",
+    "avoidance",
     "brain",
     "estimation",
+    "formation",
+    "linalg",
     "references",
     "relative",
     "supervisor",
+    "topology",
+    "trigger",
     "uwb",
 )
 #: the environment variable that runs pure Python even with a fresh build
@@ -71,12 +77,21 @@ _SUFFIXES = tuple(importlib.machinery.EXTENSION_SUFFIXES)
 
 def _digest(root: Path | None = None) -> str:
     """What a build is of: the packages' sources (under ``root``, default the installed
-    ones), Python's version, mypyc's and the compiler flags."""
+    ones), pyproject.toml where there is one (mypy's settings), Python's version, mypyc's
+    and the compiler flags.
+
+    numpy and msgspec are not in it: compiled code calls them as any Python object, as
+    the sources do.
+    """
     h = hashlib.sha256()
+    base = root or _ROOT
     for pkg in _PACKAGES:
-        for src in sorted(((root or _ROOT) / pkg).glob("*.py")):
+        for src in sorted((base / pkg).glob("*.py")):
             h.update(f"{pkg}/{src.name}\0".encode())
             h.update(src.read_bytes())
+    settings = base / "pyproject.toml"
+    if settings.is_file():
+        h.update(b"pyproject.toml\0" + settings.read_bytes())
     h.update(sys.version.encode())
     h.update(CFLAGS.encode())
     with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # no mypyc: no build
@@ -120,6 +135,7 @@ def activate(path: MutableSequence[str]) -> bool:
     sits at the build's top level, so that directory goes on ``sys.path`` too (last: it
     holds nothing else).
     """
+    _warn_in_place()
     if os.environ.get(PURE_ENV, "") not in ("", "0"):
         return False
     d = compiled_dir()
@@ -128,6 +144,20 @@ def activate(path: MutableSequence[str]) -> bool:
     path.insert(0, str(d / "agents"))
     sys.path.append(str(d))
     return True
+
+
+def _warn_in_place() -> None:
+    """Warn of extension modules beside the sources (``mypyc agents/brain.py`` run in the
+    tree): Python imports them before the ``.py`` files, whatever the store or
+    :data:`PURE_ENV` say."""
+    stray = sorted(p.name for p in (_ROOT / "agents").iterdir() if p.name.endswith(_SUFFIXES))
+    if stray:
+        warnings.warn(
+            f"{', '.join(stray)} in {_ROOT / 'agents'} shadow the sources: remove them "
+            "(make builds the compiled core in .venv/swarm-accel)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
 
 
 def deactivate(path: MutableSequence[str]) -> None:

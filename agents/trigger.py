@@ -342,7 +342,10 @@ Vector = Sequence[float] | NDArray[np.float64]
 
 
 def _norm(v: NDArray[np.float64]) -> float:
-    return float(np.linalg.norm(v))
+    """‖v‖₂ as ``np.linalg.norm`` computes it, the root of ``v·v``, without its Python-level
+    argument handling (a trigger takes eight a frame)."""
+    x = v.ravel()
+    return math.sqrt(float(x.dot(x)))
 
 
 def hold(
@@ -535,7 +538,7 @@ class PaperTrigger(_Base):
     never broadcasts again.
     """
 
-    _reasons = ("first", "threshold")
+    _reasons: tuple[FiringReason, ...] = ("first", "threshold")
 
     def __init__(self, spec: TriggerSpec) -> None:
         super().__init__()
@@ -689,7 +692,7 @@ class Eq14Trigger(_Base):
     whatever the follower law; for l-φ, which ignores the neighbours, that overstates σ_δ.
     """
 
-    _reasons = ("first", "threshold", "heartbeat")
+    _reasons: tuple[FiringReason, ...] = ("first", "threshold", "heartbeat")
 
     reads_delta_sigma = True
 
@@ -809,7 +812,7 @@ class GuardedTrigger(_Guarded):
     bounds the silence, and frame sampling bounds the inter-event time below by ``h``.
     """
 
-    _reasons = ("first", "threshold", "heartbeat")
+    _reasons: tuple[FiringReason, ...] = ("first", "threshold", "heartbeat")
 
     def margins(self, inp: TriggerInput) -> tuple[float, float] | None:
         """Hold errors minus their thresholds, without recording anything.
@@ -892,7 +895,7 @@ class DynamicTrigger(_Guarded):
     ``h(λ + 1/θ) > 1``, so η is projected back onto ``η >= 0`` after each step.
     """
 
-    _reasons = ("first", "threshold", "heartbeat")
+    _reasons: tuple[FiringReason, ...] = ("first", "threshold", "heartbeat")
 
     def __init__(
         self, spec: TriggerSpec, period_s: float, decay_s: float, eta0: float = 0.0
@@ -968,7 +971,7 @@ class PeriodicTrigger(_Base):
     ``"periodic"``; ``sum(counts.values()) == frames``.
     """
 
-    _reasons = ("first", "periodic")
+    _reasons: tuple[FiringReason, ...] = ("first", "periodic")
 
     def decide(self, inp: TriggerInput) -> Firing | None:
         """Always fire.

@@ -51,6 +51,21 @@ def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> N
         before = accel._digest()
 
 
+def test_the_digest_follows_mypys_settings_in_pyproject(tree: Path) -> None:
+    before = accel._digest()
+    settings = tree / "pyproject.toml"
+    settings.write_text("[tool.mypy]\nstrict = true\n")
+    with_settings = accel._digest()
+    settings.write_text("[tool.mypy]\nstrict = false\n")
+    assert len({before, with_settings, accel._digest()}) == 3
+
+
+def test_a_build_beside_the_sources_is_warned_of(tree: Path) -> None:
+    (tree / "agents" / f"brain{SUFFIX}").touch()
+    with pytest.warns(RuntimeWarning, match=f"brain{SUFFIX} in .* shadow the sources"):
+        accel.activate([str(tree / "agents")])
+
+
 def test_only_a_complete_build_of_the_sources_as_they_are_is_used(tree: Path) -> None:
     store = accel._store()
     _fake_modules(store / ("0" * 20))  # of other sources
