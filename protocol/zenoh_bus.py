@@ -223,14 +223,16 @@ class ZenohBus(Bus):
         if self._closed:
             raise BusError("bus is closed")
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, *, burst: bool = False) -> None:
         self._check()
         pub = self._publishers.get(key)
         try:
             if pub is None:
                 # BLOCK: lockstep must not lose a frame; on loopback queues never fill.
+                # express: each message its own network batch, at once (state broadcasts,
+                # commands); a burst is batched, and only while the link is busy.
                 pub = self._session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=not burst
                 )
                 self._publishers[key] = pub
             pub.put(payload)

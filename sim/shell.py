@@ -342,8 +342,11 @@ def _publish_frame(
         [tuple(r) for r in world.v.tolist()],
         world.heading.tolist(),
     )
-    bus.publish(keys.truth, encode(truth))
+    # A burst of N + 1 messages on the sim's one link: batched, they cost the sim and the
+    # router a quarter less CPU at 30 robots, at the same latency (docs/performance.md,
+    # "The sim's burst, batched").
+    bus.publish(keys.truth, encode(truth), burst=True)
     sent = time.now()
     for i, msg in each_sensor_frame(batch, k, live, state_seqs):
-        bus.publish(keys.sensors(i), encode(msg))
+        bus.publish(keys.sensors(i), encode(msg), burst=True)
     return sent

@@ -5,9 +5,10 @@ from collections.abc import AsyncIterator
 
 import pytest
 import pytest_asyncio
+import zenoh
 
 from protocol.bus import BusError, LivelinessEvent
-from protocol.zenoh_bus import ZenohBus, free_endpoint
+from protocol.zenoh_bus import ZenohBus, free_endpoint, make_config
 
 
 @pytest_asyncio.fixture
@@ -51,6 +52,31 @@ async def test_publish_subscribe_in_order_across_sessions(router: str) -> None:
     finally:
         await a.close()
         await b.close()
+
+
+@pytest.mark.asyncio
+async def test_a_burst_is_batched_and_the_rest_sent_at_once(router: str) -> None:
+    # What the wire says: zenoh's express flag, as a plain zenoh subscriber receives it.
+    seen: list[tuple[str, bool]] = []
+    raw = zenoh.open(make_config("client", connect=[router]))
+    bus = await ZenohBus.open("client", connect=[router])
+    try:
+        sub = raw.declare_subscriber("t/*", lambda s: seen.append((str(s.key_expr), s.express)))
+        token = raw.liveliness().declare_token("t/ready")
+        await _events(bus.watch_liveliness("t/ready"), 1)
+        for _ in range(3):
+            bus.publish("t/burst", b"b", burst=True)
+            bus.publish("t/once", b"o")
+        async with asyncio.timeout(5.0):
+            while len(seen) < 6:
+                await asyncio.sleep(0.01)
+        # Each key in order; across keys an express message may overtake a batched one.
+        assert sorted(seen) == [("t/burst", False)] * 3 + [("t/once", True)] * 3
+        token.undeclare()
+        sub.undeclare()
+    finally:
+        await bus.close()
+        raw.close()
 
 
 @pytest.mark.asyncio
