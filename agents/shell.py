@@ -263,7 +263,7 @@ async def run_agents(
             bus.publish(h.state_key, encode(b))
         if h.link is not None:  # the sim names what neighbours can hold: what went out
             command = msgspec.structs.replace(command, state_seq=h.link.sent_seq)
-        bus.publish(h.cmd_key, encode(command))
+        bus.publish(h.cmd_key, encode(command), batched=True)  # converging on the sim's link
         if received > 0.0:  # a bus that stamps arrivals
             h.turnarounds.add(max(time.monotonic() - received, 0.0))
         h.frame, h.t = msg.frame, msg.t

@@ -208,13 +208,14 @@ class Bus(ABC):
     """Publish bytes on keys, subscribe to key expressions, hold liveliness tokens."""
 
     @abstractmethod
-    def publish(self, key: str, payload: bytes, *, burst: bool = False) -> None:
+    def publish(self, key: str, payload: bytes, *, batched: bool = False) -> None:
         """Send ``payload`` on ``key``. Never blocks the loop for long.
 
-        ``burst``: one of many messages published together (a frame's sensor frames),
-        which the backend may carry in fewer network batches instead of sending each on
-        its own at once; the order on each key is kept either way. A key keeps what its
-        first publication said.
+        ``batched``: the backend may carry it in one network batch with other messages
+        that travel the same link at the same moment (a frame's sensor frames leaving the
+        sim, the robots' commands converging on it) instead of sending it on its own at
+        once; the order on each key is kept either way. A key keeps what its first
+        publication said.
         """
 
     @abstractmethod

@@ -116,8 +116,8 @@ class MemoryBus(Bus):
         if self._closed:
             raise BusError("bus is closed")
 
-    def publish(self, key: str, payload: bytes, *, burst: bool = False) -> None:
-        self._check()  # every sample is delivered at once: a burst is no different
+    def publish(self, key: str, payload: bytes, *, batched: bool = False) -> None:
+        self._check()  # every sample is delivered at once, batched or not
         sample = Sample(key, bytes(payload), time.monotonic())  # delivered now
         for r in self._hub.fanout(key):
             r.inbox.push(sample)

@@ -223,16 +223,17 @@ class ZenohBus(Bus):
         if self._closed:
             raise BusError("bus is closed")
 
-    def publish(self, key: str, payload: bytes, *, burst: bool = False) -> None:
+    def publish(self, key: str, payload: bytes, *, batched: bool = False) -> None:
         self._check()
         pub = self._publishers.get(key)
         try:
             if pub is None:
                 # BLOCK: lockstep must not lose a frame; on loopback queues never fill.
-                # express: each message its own network batch, at once (state broadcasts,
-                # commands); a burst is batched, and only while the link is busy.
+                # express: each message its own network batch, at once. Batched, zenoh
+                # joins messages only while the link is busy, holding one 1 ms at most
+                # (transport/link/tx/queue/batching).
                 pub = self._session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=not burst
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=not batched
                 )
                 self._publishers[key] = pub
             pub.put(payload)

@@ -342,11 +342,11 @@ def _publish_frame(
         [tuple(r) for r in world.v.tolist()],
         world.heading.tolist(),
     )
-    # A burst of N + 1 messages on the sim's one link: batched, they cost the sim and the
-    # router a quarter less CPU at 30 robots, at the same latency (docs/performance.md,
-    # "The sim's burst, batched").
-    bus.publish(keys.truth, encode(truth), burst=True)
+    # N + 1 messages at once on the sim's one link: batched, they and the commands cost
+    # the sim and the router a fifth less CPU at 30 robots, at the same latency
+    # (docs/performance.md, "Sensor frames and commands batched").
+    bus.publish(keys.truth, encode(truth), batched=True)
     sent = time.now()
     for i, msg in each_sensor_frame(batch, k, live, state_seqs):
-        bus.publish(keys.sensors(i), encode(msg), burst=True)
+        bus.publish(keys.sensors(i), encode(msg), batched=True)
     return sent

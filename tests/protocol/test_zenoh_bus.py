@@ -55,7 +55,7 @@ async def test_publish_subscribe_in_order_across_sessions(router: str) -> None:
 
 
 @pytest.mark.asyncio
-async def test_a_burst_is_batched_and_the_rest_sent_at_once(router: str) -> None:
+async def test_batched_messages_go_without_express_and_the_rest_with(router: str) -> None:
     # What the wire says: zenoh's express flag, as a plain zenoh subscriber receives it.
     seen: list[tuple[str, bool]] = []
     raw = zenoh.open(make_config("client", connect=[router]))
@@ -65,13 +65,13 @@ async def test_a_burst_is_batched_and_the_rest_sent_at_once(router: str) -> None
         token = raw.liveliness().declare_token("t/ready")
         await _events(bus.watch_liveliness("t/ready"), 1)
         for _ in range(3):
-            bus.publish("t/burst", b"b", burst=True)
+            bus.publish("t/batched", b"b", batched=True)
             bus.publish("t/once", b"o")
         async with asyncio.timeout(5.0):
             while len(seen) < 6:
                 await asyncio.sleep(0.01)
         # Each key in order; across keys an express message may overtake a batched one.
-        assert sorted(seen) == [("t/burst", False)] * 3 + [("t/once", True)] * 3
+        assert sorted(seen) == [("t/batched", False)] * 3 + [("t/once", True)] * 3
         token.undeclare()
         sub.undeclare()
     finally:
