@@ -230,7 +230,7 @@ class ZenohBus(Bus):
             if pub is None:
                 # BLOCK: lockstep must not lose a frame; on loopback queues never fill.
                 # express: each message its own network batch, at once. Batched, zenoh
-                # joins messages only while the link is busy, holding one 1 ms at most
+                # joins messages only while the link is busy, holding a message 1 ms at most
                 # (transport/link/tx/queue/batching).
                 pub = self._session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK, express=not batched

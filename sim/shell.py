@@ -344,7 +344,8 @@ def _publish_frame(
     )
     # N + 1 messages at once on the sim's one link: batched, they and the commands cost
     # the sim and the router a fifth less CPU at 30 robots, at the same latency
-    # (docs/performance.md, "Sensor frames and commands batched").
+    # (docs/performance.md, "Every per-frame module compiled, sensor frames and commands
+    # batched").
     bus.publish(keys.truth, encode(truth), batched=True)
     sent = time.now()
     for i, msg in each_sensor_frame(batch, k, live, state_seqs):
