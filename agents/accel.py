@@ -1,21 +1,24 @@
 """The compiled core: the robot's per-frame modules built with mypyc, used when fresh.
 
-The brain and every module it calls each frame (the fixes of eqs. (1)-(7), the tracks,
-the supervisor's windows, the EKF, the laws, the neighbour weights, the trigger) are
-typed Python; mypyc compiles them to C extension modules that do the same IEEE double
-arithmetic in the same order and call the same ``math`` and numpy functions. The build
-sets its own ``CFLAGS`` (``-ffp-contract=off``, no ``-march``: no fused multiply-add), so
-that every result is the same to the bit, as tests/integration/test_accel.py checks on
-lockstep runs; what it saves is in docs/performance.md, "The compiled core".
+The brain and every ``agents`` module it calls each frame (the fixes of eqs. (1)-(7), the
+tracks, the supervisor's windows, the EKF, the laws, the neighbour weights, the trigger)
+are typed Python; mypyc compiles them to C extension modules that do the same IEEE
+double arithmetic in the same order and call the same ``math`` and numpy functions. The
+build sets its own ``CFLAGS`` (``-ffp-contract=off``, no ``-march``: no fused
+multiply-add), so that every result is the same to the bit, as
+tests/integration/test_accel.py checks on lockstep runs; what it saves is in
+docs/performance.md, "The compiled core" and "Every per-frame module compiled, sensor
+frames and commands batched".
 
 The sources stay the truth. The build (:func:`main`, run by ``make``) writes the
 extension modules into ``<venv>/swarm-accel/<digest>/``, the digest taken over every
 source of ``agents`` and ``protocol`` (what mypyc type-checks them against), mypy's
-settings, the Python version and mypyc's. :func:`activate`, called when ``agents`` is
-imported, puts that directory first on the package's path only if the digest still
-matches: an edited source runs as Python until the next build, never as a stale build of
-it. ``SWARM_PURE=1`` runs pure Python regardless. No compiler, or no mypyc (installed
-with the ``test`` extra): the build says so in one line and everything runs as Python.
+settings, the Python version, mypyc's and the compiler flags. :func:`activate`, called
+when ``agents`` is imported, puts that directory first on the package's path only if the
+digest still matches: an edited source runs as Python until the next build, never as a
+stale build of it. ``SWARM_PURE=1`` runs pure Python regardless. No compiler, or no mypyc
+(installed with the ``test`` extra): the build says so in one line and everything runs as
+Python.
 """
 
 from __future__ import annotations
@@ -24,12 +27,14 @@ import contextlib
 import hashlib
 import importlib.machinery
 import importlib.metadata
+import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 import warnings
 from collections.abc import MutableSequence
 from pathlib import Path
@@ -45,8 +50,8 @@ __all__ = [
     "running_compiled",
 ]
 
-#: the modules compiled, in the package ``agents``: the brain and every module it calls
-#: each frame
+#: the modules compiled, in the package ``agents``: the brain and every module of the
+#: package it calls each frame
 COMPILED = (
     "algorithms",
     "avoidance",
@@ -77,8 +82,8 @@ _SUFFIXES = tuple(importlib.machinery.EXTENSION_SUFFIXES)
 
 def _digest(root: Path | None = None) -> str:
     """What a build is of: the packages' sources (under ``root``, default the installed
-    ones), pyproject.toml where there is one (mypy's settings), Python's version, mypyc's
-    and the compiler flags.
+    ones), mypy's settings (``[tool.mypy]`` of pyproject.toml, where there is one),
+    Python's version, mypyc's and the compiler flags.
 
     numpy and msgspec are not in it: compiled code calls them as any Python object, as
     the sources do.
@@ -91,7 +96,8 @@ def _digest(root: Path | None = None) -> str:
             h.update(src.read_bytes())
     settings = base / "pyproject.toml"
     if settings.is_file():
-        h.update(b"pyproject.toml\0" + settings.read_bytes())
+        mypy = tomllib.loads(settings.read_text()).get("tool", {}).get("mypy")
+        h.update(b"[tool.mypy]\0" + json.dumps(mypy, sort_keys=True).encode())
     h.update(sys.version.encode())
     h.update(CFLAGS.encode())
     with contextlib.suppress(importlib.metadata.PackageNotFoundError):  # no mypyc: no build
@@ -150,13 +156,17 @@ def _warn_in_place() -> None:
     """Warn of extension modules beside the sources (``mypyc agents/brain.py`` run in the
     tree): Python imports them before the ``.py`` files, whatever the store or
     :data:`PURE_ENV` say."""
-    stray = sorted(p.name for p in (_ROOT / "agents").iterdir() if p.name.endswith(_SUFFIXES))
+    try:  # sources that cannot be listed (a zip) cannot hold a stray build either
+        names = [p.name for p in (_ROOT / "agents").iterdir()]
+    except OSError:
+        return
+    stray = sorted(n for n in names if n.endswith(_SUFFIXES))
     if stray:
         warnings.warn(
             f"{', '.join(stray)} in {_ROOT / 'agents'} shadow the sources: remove them "
-            "(make builds the compiled core in .venv/swarm-accel)",
+            f"(make builds the compiled core in {_store()})",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,  # at the import of agents
         )
 
 

@@ -343,7 +343,7 @@ Vector = Sequence[float] | NDArray[np.float64]
 
 def _norm(v: NDArray[np.float64]) -> float:
     """‖v‖₂ as ``np.linalg.norm`` computes it, the root of ``v·v``, without its Python-level
-    argument handling (a trigger takes eight a frame)."""
+    argument handling (a rule takes up to eight a frame)."""
     x = v.ravel()
     return math.sqrt(float(x.dot(x)))
 

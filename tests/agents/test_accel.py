@@ -51,13 +51,16 @@ def test_the_digest_follows_every_source_of_agents_and_protocol(tree: Path) -> N
         before = accel._digest()
 
 
-def test_the_digest_follows_mypys_settings_in_pyproject(tree: Path) -> None:
+def test_the_digest_follows_mypys_settings_and_no_other(tree: Path) -> None:
     before = accel._digest()
     settings = tree / "pyproject.toml"
     settings.write_text("[tool.mypy]\nstrict = true\n")
-    with_settings = accel._digest()
+    strict = accel._digest()
     settings.write_text("[tool.mypy]\nstrict = false\n")
-    assert len({before, with_settings, accel._digest()}) == 3
+    lax = accel._digest()
+    assert len({before, strict, lax}) == 3
+    settings.write_text("[tool.ruff]\nline-length = 100\n\n[tool.mypy]\nstrict = false\n")
+    assert accel._digest() == lax  # another tool's settings: no rebuild
 
 
 def test_a_build_beside_the_sources_is_warned_of(tree: Path) -> None:

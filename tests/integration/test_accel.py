@@ -114,8 +114,12 @@ def test_a_new_process_imports_the_build_unless_told_to_run_pure() -> None:
             "memory",
         ),
         ("circle", "--robots", "10", "--duration", "10", "--rule", "eq14", "--transport", "memory"),
+        # Every other rule of the compiled trigger, and the periodic baseline.
+        ("circle", "--duration", "20", "--rule", "paper", "--transport", "memory"),
+        ("circle", "--duration", "20", "--rule", "dynamic", "--transport", "memory"),
+        ("circle", "--duration", "20", "--trigger", "periodic", "--transport", "memory"),
     ],
-    ids=["circle", "obstacle", "anchors-12", "eq14-10"],
+    ids=["circle", "obstacle", "anchors-12", "eq14-10", "paper", "dynamic", "periodic"],
 )
 def test_compiled_and_pure_runs_agree_to_the_bit(tmp_path: Path, args: tuple[str, ...]) -> None:
     runs, outputs = {}, {}

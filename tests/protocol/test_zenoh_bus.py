@@ -57,26 +57,32 @@ async def test_publish_subscribe_in_order_across_sessions(router: str) -> None:
 @pytest.mark.asyncio
 async def test_batched_messages_go_without_express_and_the_rest_with(router: str) -> None:
     # What the wire says: zenoh's express flag, as a plain zenoh subscriber receives it.
-    seen: list[tuple[str, bool]] = []
-    raw = zenoh.open(make_config("client", connect=[router]))
+    seen: list[tuple[str, bytes, bool]] = []
+
+    def on_sample(s: zenoh.Sample) -> None:
+        seen.append((str(s.key_expr), s.payload.to_bytes(), s.express))
+
+    raw = await asyncio.to_thread(zenoh.open, make_config("client", connect=[router]))
     bus = await ZenohBus.open("client", connect=[router])
     try:
-        sub = raw.declare_subscriber("t/*", lambda s: seen.append((str(s.key_expr), s.express)))
+        sub = raw.declare_subscriber("t/*", on_sample)
         token = raw.liveliness().declare_token("t/ready")
         await _events(bus.watch_liveliness("t/ready"), 1)
-        for _ in range(3):
-            bus.publish("t/batched", b"b", batched=True)
-            bus.publish("t/once", b"o")
+        for i in range(3):
+            bus.publish("t/batched", b"b%d" % i, batched=True)
+            bus.publish("t/once", b"o%d" % i)
         async with asyncio.timeout(5.0):
             while len(seen) < 6:
                 await asyncio.sleep(0.01)
-        # Each key in order; across keys an express message may overtake a batched one.
-        assert sorted(seen) == [("t/batched", False)] * 3 + [("t/once", True)] * 3
+        for key, flag, tag in (("t/batched", False, b"b"), ("t/once", True, b"o")):
+            assert [(p, e) for k, p, e in seen if k == key] == [
+                (tag + b"%d" % i, flag) for i in range(3)
+            ]
         token.undeclare()
         sub.undeclare()
     finally:
         await bus.close()
-        raw.close()
+        await asyncio.to_thread(raw.close)
 
 
 @pytest.mark.asyncio
