@@ -214,8 +214,7 @@ class Bus(ABC):
         ``batched``: the backend may carry it in one network batch with other messages
         that travel the same link at the same moment (a frame's sensor frames leaving the
         sim, the robots' commands converging on it) instead of sending it on its own at
-        once; the order on each key is kept either way. A key keeps what its first
-        publication said.
+        once; the order on each key is kept either way.
         """
 
     @abstractmethod

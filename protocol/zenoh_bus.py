@@ -162,7 +162,7 @@ class ZenohBus(Bus):
     def __init__(self, session: Any, loop: asyncio.AbstractEventLoop) -> None:
         self._session = session
         self._loop = loop
-        self._publishers: dict[str, Any] = {}
+        self._publishers: dict[tuple[str, bool], Any] = {}  #: by (key, batched)
         self._subscribers: list[Any] = []
         self._tokens: list[_ZenohToken] = []
         self._inboxes: list[Inbox[Any]] = []
@@ -225,7 +225,7 @@ class ZenohBus(Bus):
 
     def publish(self, key: str, payload: bytes, *, batched: bool = False) -> None:
         self._check()
-        pub = self._publishers.get(key)
+        pub = self._publishers.get((key, batched))
         try:
             if pub is None:
                 # BLOCK: lockstep must not lose a frame; on loopback queues never fill.
@@ -235,7 +235,7 @@ class ZenohBus(Bus):
                 pub = self._session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK, express=not batched
                 )
-                self._publishers[key] = pub
+                self._publishers[key, batched] = pub
             pub.put(payload)
             self._last_put = time.monotonic()
         except zenoh.ZError as exc:
