@@ -32,6 +32,7 @@ from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
+from swarm.step_bench import DEFAULT_REPEATS
 from swarm.table import Column, format_rows
 from swarm.trigger_bench import (
     CONFIGS,
@@ -388,6 +389,7 @@ def _add_bench(sub: _Commands) -> None:
         _add_bench_bandwidth,
         _add_bench_transport,
         _add_bench_latency,
+        _add_bench_step,
         _add_bench_trigger,
         _add_bench_ablation,
         _add_bench_loss,
@@ -540,6 +542,42 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
     )
     _add_out(bench_lat, "runs/bench-latency")
     bench_lat.set_defaults(func=cmd_bench_latency)
+
+
+def _add_bench_step(bench_sub: _Commands) -> None:
+    bench_step = bench_sub.add_parser(
+        "step",
+        help="the robots' controller (Brain.step) timed hot on a run's recording, compiled "
+        "against pure Python",
+        description="Replay a recording's sensor frames and state broadcasts, in the order "
+        "the tap consumed them, into fresh brains in one process: first once to check that "
+        "every step gives the recorded command and broadcast (a nominal lockstep run "
+        "reproduces to the bit; a run with faults does not, liveliness is not recorded), "
+        "then --repeat times timed. The compiled core (if `make` built it) and pure Python "
+        "each replay in a child process, one after the other. Without --recording, first "
+        "runs the scenario on the memory transport, recording into DIR/run. Prints mean, "
+        "p50 and p99 of a step per build and the ratio, and writes DIR/step.json. A live "
+        "run's Brain.step (summary.json step_cpu_ms) costs more: there the caches are cold.",
+    )
+    bench_step.add_argument(
+        "--recording", type=Path, metavar="MCAP", help="a run.mcap of `swarm run` to replay"
+    )
+    bench_step.add_argument("--scenario", default="circle", help="scenario (default: circle)")
+    bench_step.add_argument(
+        "--robots", type=_positive_int, default=30, metavar="N", help="default: 30"
+    )
+    bench_step.add_argument(
+        "--duration", type=_positive_float, default=10.0, metavar="S", help="run length [s]"
+    )
+    bench_step.add_argument(
+        "--repeat",
+        type=_positive_int,
+        default=DEFAULT_REPEATS,
+        metavar="K",
+        help=f"timed passes per build (default: {DEFAULT_REPEATS})",
+    )
+    _add_out(bench_step, "runs/bench-step")
+    bench_step.set_defaults(func=cmd_bench_step)
 
 
 def _add_bench_trigger(bench_sub: _Commands) -> None:
@@ -950,6 +988,38 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
                 f"{r['p99_ms']:.3f} ms, {ok}"
             )
     print(f"bench: {args.out / 'latency.json'}")
+    return ExitCode.OK
+
+
+def cmd_bench_step(args: argparse.Namespace) -> int:
+    from swarm.bandwidth import variant
+    from swarm.step_bench import format_table as format_steps
+    from swarm.step_bench import run_step_bench
+
+    recording = args.recording
+    if recording is None:
+        base = load_scenario(args.scenario)
+        scenario = variant(base, args.robots, args.duration, base.trigger.rule)
+        run_dir = args.out / "run"
+        print(
+            f"bench: step, recording {scenario.name} ({scenario.robots} robots, "
+            f"{scenario.duration_s:g} s) on the memory transport into {run_dir}",
+            file=sys.stderr,
+            flush=True,
+        )
+        opts = RunOptions(transport="memory", out_dir=run_dir, progress=False)
+        write_summary(asyncio.run(run_swarm(scenario, opts)), run_dir)
+        recording = run_dir / RECORDING
+    report = run_step_bench(recording, args.repeat, args.out)
+    print(format_steps(report))
+    if any(r.commands_differing or r.broadcasts_differing for r in report.rows):
+        print(
+            "bench: step: the replay differs from the recording (a run with faults, or "
+            "recorded by other sources?)",
+            file=sys.stderr,
+        )
+        return ExitCode.FAILED
+    print(f"bench: {args.out / 'step.json'}")
     return ExitCode.OK
 
 

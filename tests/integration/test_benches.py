@@ -4,6 +4,7 @@ timings belong in benchmarks, not tests; what is checked is that they measure an
 import json
 from pathlib import Path
 
+from agents.accel import compiled_dir
 from swarm.cli import main
 
 
@@ -32,3 +33,20 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
     # and their turnarounds, which hold the steps
     assert row["step_p50_ms"] <= row["turnaround_p50_ms"] <= row["turnaround_p99_ms"]
     assert row["step_p99_ms"] <= row["turnaround_p99_ms"]
+
+
+def test_bench_step_replays_both_builds_and_both_reproduce_the_run(tmp_path: Path) -> None:
+    assert main(["bench", "step", "--robots", "3", "--duration", "2", "--repeat", "1",
+                 "--out", str(tmp_path)]) == 0  # fmt: skip
+    report = json.loads((tmp_path / "step.json").read_text())
+    assert report["recording"] == str(tmp_path / "run" / "run.mcap")
+    assert (report["robots"], report["frames"]) == (3, 3 * 20)
+    builds = [r["build"] for r in report["rows"]]
+    # the compiled child only where `make` built the core (CI: SWARM_REQUIRE_COMPILED)
+    built = compiled_dir() is not None
+    assert builds == (["compiled", "pure"] if built else ["pure"])
+    assert (report["compiled_over_pure"] is not None) == built
+    for r in report["rows"]:
+        assert r["steps"] == r["commands"] == 3 * 20
+        assert r["commands_differing"] == r["broadcasts_differing"] == 0
+        assert r["broadcasts"] > 0

@@ -134,6 +134,7 @@ def test_every_command_has_its_function() -> None:
         ["scenarios"],
         ["bench", "sim"],
         ["bench", "comm"],
+        ["bench", "step"],
         ["schema", "summary"],
     ):
         assert callable(parser.parse_args(argv).func), argv

@@ -1,0 +1,72 @@
+"""`swarm bench step`'s replay: it reproduces a recorded run's every command and broadcast,
+and counts what does not (the timings are the benchmark's, not checked here)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from protocol.messages import SensorFrame
+from protocol.scenario import load_scenario
+from swarm.cli import main
+from swarm.recording import Recorder, RecordingError
+from swarm.step_bench import Inputs, load_inputs, replay_steps
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    args = ["run", "circle", "--duration", "2", "--transport", "memory", "--quiet"]
+    assert main([*args, "--out", str(out)]) == 0
+    return out / "run.mcap"
+
+
+def test_a_replay_reproduces_every_recorded_command_and_broadcast(recording: Path) -> None:
+    inputs = load_inputs(recording)
+    frames = [m for m in inputs.messages if isinstance(m, SensorFrame)]
+    robots = inputs.scenario.robots
+    assert len(frames) == len(inputs.commands) == robots * inputs.scenario.frames
+    assert inputs.broadcasts  # every robot broadcasts at its first frame at least
+    row = replay_steps(inputs, repeats=2)
+    assert row.build == "pure"  # the test process runs pure Python (tests/conftest.py)
+    assert row.commands_differing == 0 and row.broadcasts_differing == 0
+    assert row.steps == 2 * len(frames)
+    assert 0 < row.p50_ms <= row.p99_ms
+
+
+def test_a_command_or_broadcast_unlike_the_recorded_one_is_counted(recording: Path) -> None:
+    inputs = load_inputs(recording)
+    (rkey, cmd), *_ = inputs.commands.items()
+    (bkey, st), *_ = inputs.broadcasts.items()
+    moved = (cmd.u[0] + 1e-12, cmd.u[1])
+    changed = Inputs(
+        inputs.scenario,
+        inputs.messages,
+        {**inputs.commands, rkey: msgspec.structs.replace(cmd, u=moved)},
+        {**inputs.broadcasts, bkey: msgspec.structs.replace(st, sigma_x=st.sigma_x * 2)},
+    )
+    row = replay_steps(changed, repeats=1)
+    assert (row.commands_differing, row.broadcasts_differing) == (1, 1)
+    # and a recorded command missing counts as differing too
+    fewer = Inputs(inputs.scenario, inputs.messages, dict(list(inputs.commands.items())[1:]), {})
+    row = replay_steps(fewer, repeats=1)
+    assert row.commands_differing == 1
+    assert row.broadcasts_differing == len(inputs.broadcasts)
+
+
+def test_a_recording_without_sensor_frames_or_unreadable_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "bad.mcap").write_text("hello")
+    with pytest.raises(RecordingError):
+        load_inputs(tmp_path / "bad.mcap")
+    Recorder(tmp_path / "empty.mcap", load_scenario("circle")).close()
+    with pytest.raises(RecordingError, match="holds no sensor frame"):
+        load_inputs(tmp_path / "empty.mcap")
+    code = main(["bench", "step", "--recording", str(tmp_path / "none.mcap"),
+                 "--out", str(tmp_path / "out")])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: cannot read") and err.count("\n") == 1
