@@ -576,6 +576,14 @@ def _add_bench_step(bench_sub: _Commands) -> None:
         metavar="K",
         help=f"timed passes per build (default: {DEFAULT_REPEATS})",
     )
+    bench_step.add_argument(
+        "--profile",
+        type=_positive_int,
+        default=0,
+        metavar="N",
+        help="also replay once in pure Python under cProfile and print the N functions with "
+        "the largest share of the step's time",
+    )
     _add_out(bench_step, "runs/bench-step")
     bench_step.set_defaults(func=cmd_bench_step)
 
@@ -1010,7 +1018,7 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
         opts = RunOptions(transport="memory", out_dir=run_dir, progress=False)
         write_summary(asyncio.run(run_swarm(scenario, opts)), run_dir)
         recording = run_dir / RECORDING
-    report = run_step_bench(recording, args.repeat, args.out)
+    report = run_step_bench(recording, args.repeat, args.out, args.profile)
     print(format_steps(report))
     if any(r.commands_differing or r.broadcasts_differing for r in report.rows):
         print(

@@ -10,16 +10,19 @@ live run cannot: there, one process per robot shares two cores with thirty other
 step finds its data gone from the caches, and summary.json's ``step_cpu_ms`` is that cold
 cost (README, "What one process per robot costs").
 
-Each build replays in a child process of its own (``python -m swarm.step_bench``), the
-compiled core if ``make`` built it and then pure Python (``SWARM_PURE=1``), one after the
-other in one run, so the ratio compares like with like. A recording of a run with faults
-does not reproduce: liveliness (a robot lost, back) is not in it.
+Each pass replays in a child process of its own (``python -m swarm.step_bench``), the
+compiled core if ``make`` built it and pure Python (``SWARM_PURE=1``) alternating, pass
+by pass, in one run: the machine's speed drifts within minutes, so the ratio compares
+like with like only so. A recording of a run with faults does not reproduce: liveliness
+(a robot lost, back) is not in it.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import os
+import pstats
 import subprocess
 import sys
 import time
@@ -39,16 +42,31 @@ from swarm.table import Column, format_rows
 
 __all__ = [
     "DEFAULT_REPEATS",
+    "FunctionShare",
+    "Replayed",
     "StepReport",
     "StepTimes",
     "format_table",
     "load_inputs",
+    "replay",
     "replay_steps",
     "run_step_bench",
+    "summarise",
 ]
 
 #: what ``--repeat`` defaults to: timed passes over the recording after the checking one
 DEFAULT_REPEATS = 3
+
+
+class FunctionShare(msgspec.Struct, frozen=True):
+    """One function's share of the time of pure Python steps, under cProfile."""
+
+    function: Annotated[str, Meta(description="file:line(name), or a built-in's name")]
+    calls: Annotated[int, Meta(ge=0, description="calls within the profiled steps")]
+    inclusive: Annotated[
+        float, Meta(ge=0, description="share of Brain.step's time in it and what it calls")
+    ]
+    own: Annotated[float, Meta(ge=0, description="share of Brain.step's time in its own code")]
 
 
 class StepTimes(msgspec.Struct, frozen=True, tag="swarm.step/1"):
@@ -70,6 +88,10 @@ class StepTimes(msgspec.Struct, frozen=True, tag="swarm.step/1"):
     broadcasts_differing: Annotated[
         int, Meta(ge=0, description="steps whose broadcast is not the recorded one")
     ]
+    profile: Annotated[
+        list[FunctionShare],
+        Meta(description="pure Python with --profile: the functions with most of the time"),
+    ] = []
 
 
 class StepReport(msgspec.Struct, frozen=True, tag="swarm.step-report/1"):
@@ -126,8 +148,11 @@ def load_inputs(path: Path) -> Inputs:
     return Inputs(rec.scenario, messages, commands, broadcasts)
 
 
-def _replay_once(inputs: Inputs, times: list[float] | None) -> tuple[int, int]:
-    """Feed every input into fresh brains once; append each step's time [s] to ``times``.
+def _replay_once(
+    inputs: Inputs, times: list[float] | None, profiler: cProfile.Profile | None = None
+) -> tuple[int, int]:
+    """Feed every input into fresh brains once; append each step's time [s] to ``times``;
+    profile the steps (only) with ``profiler``.
 
     Returns the commands and broadcasts that differ from the recorded ones.
     """
@@ -146,9 +171,13 @@ def _replay_once(inputs: Inputs, times: list[float] | None) -> tuple[int, int]:
             continue
         if not 0 <= m.robot < sc.robots:
             continue
+        if profiler is not None:
+            profiler.enable()
         start = clock()
         step = brains[m.robot].step(m)
         took = clock() - start
+        if profiler is not None:
+            profiler.disable()
         if step is None:
             continue
         if times is not None:
@@ -163,8 +192,56 @@ def _replay_once(inputs: Inputs, times: list[float] | None) -> tuple[int, int]:
     return cmd_diff, st_diff
 
 
-def replay_steps(inputs: Inputs, repeats: int) -> StepTimes:
-    """This process's build replaying ``inputs``: one checking pass, ``repeats`` timed.
+def profile_steps(inputs: Inputs, top: int) -> list[FunctionShare]:
+    """The ``top`` functions with the largest share of the steps' time in one replay
+    under cProfile, by inclusive share (Brain.step itself left out).
+
+    Notes
+    -----
+    Only pure Python shows its functions to cProfile, and the profiler's cost per call
+    inflates the share of functions called often: read the shares as an order.
+    """
+    prof = cProfile.Profile()
+    _replay_once(inputs, None, prof)
+    stats: dict[tuple[str, int, str], tuple[int, int, float, float, object]]
+    stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    step = [v for (f, _, name), v in stats.items() if name == "step" and f.endswith("brain.py")]
+    total = step[0][3] if step else 0.0
+    if total <= 0.0:
+        return []
+    ranked = sorted(
+        ((k, v) for k, v in stats.items() if not (k[2] == "step" and k[0].endswith("brain.py"))),
+        key=lambda kv: kv[1][3],
+        reverse=True,
+    )
+    return [
+        FunctionShare(_where(k), v[1], round(v[3] / total, 4), round(v[2] / total, 4))
+        for k, v in ranked[:top]
+    ]
+
+
+def _where(func: tuple[str, int, str]) -> str:
+    """``package/module.py:line(name)``, or a built-in's name as cProfile gives it."""
+    file, line, name = func
+    if file == "~":
+        return name
+    path = Path(file)
+    return f"{path.parent.name}/{path.name}:{line}({name})"
+
+
+class Replayed(msgspec.Struct, frozen=True):
+    """What a child's replay returns: its build, every timed step, what differed."""
+
+    build: Literal["compiled", "pure"]
+    times_ms: list[float]
+    commands_differing: int
+    broadcasts_differing: int
+    profile: list[FunctionShare] = []
+
+
+def replay(inputs: Inputs, repeats: int, profile: int = 0) -> Replayed:
+    """This process's build replaying ``inputs``: one checking pass, ``repeats`` timed,
+    and with ``profile`` > 0 one more under cProfile (:func:`profile_steps`).
 
     The checking pass warms the caches and counts what differs from the recording; the
     timed passes, with the collector as the agents run it (:func:`settle_gc`), give the
@@ -177,53 +254,83 @@ def replay_steps(inputs: Inputs, repeats: int) -> StepTimes:
     times: list[float] = []
     for _ in range(repeats):
         _replay_once(inputs, times)
-    ms = np.array(times) * 1e3
-    return StepTimes(
+    return Replayed(
         build="compiled" if running_compiled() else "pure",
-        steps=len(times),
-        mean_ms=round(float(ms.mean()), 4) if len(ms) else 0.0,
-        p50_ms=round(float(np.percentile(ms, 50)), 4) if len(ms) else 0.0,
-        p99_ms=round(float(np.percentile(ms, 99)), 4) if len(ms) else 0.0,
-        commands=len(inputs.commands),
+        times_ms=[t * 1e3 for t in times],
         commands_differing=cmd_diff,
-        broadcasts=len(inputs.broadcasts),
         broadcasts_differing=st_diff,
+        profile=profile_steps(inputs, profile) if profile else [],
     )
 
 
-def _child_replay(recording: Path, repeats: int, pure: bool) -> StepTimes:
-    """:func:`replay_steps` in a child process: pure Python, or the compiled core if
-    built (else pure, which the row's ``build`` says)."""
+def summarise(inputs: Inputs, replays: Sequence[Replayed]) -> StepTimes:
+    """One build's row from its replays (every one of the same build and inputs)."""
+    ms = np.array([t for r in replays for t in r.times_ms])
+    mean, p50, p99 = (
+        (round(float(v), 4) for v in (ms.mean(), *np.percentile(ms, [50, 99])))
+        if len(ms)
+        else (0.0, 0.0, 0.0)
+    )
+    return StepTimes(
+        build=replays[0].build,
+        steps=len(ms),
+        mean_ms=mean,
+        p50_ms=p50,
+        p99_ms=p99,
+        commands=len(inputs.commands),
+        commands_differing=max(r.commands_differing for r in replays),
+        broadcasts=len(inputs.broadcasts),
+        broadcasts_differing=max(r.broadcasts_differing for r in replays),
+        profile=next((r.profile for r in replays if r.profile), []),
+    )
+
+
+def replay_steps(inputs: Inputs, repeats: int, profile: int = 0) -> StepTimes:
+    """:func:`replay` in this process, as its row."""
+    return summarise(inputs, [replay(inputs, repeats, profile)])
+
+
+def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
+    """One timed pass (:func:`replay`) in a child process: pure Python, or the compiled
+    core if built (else pure, which ``build`` says)."""
     from agents.accel import PURE_ENV
     from swarm.launcher import RunError
 
     env = {**os.environ, PURE_ENV: "1" if pure else "0"}
-    args = [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), str(repeats)]
+    args = [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
+    args += ["--profile", str(profile)] if profile else []
     done = subprocess.run(args, env=env, capture_output=True, check=False)
     if done.returncode != 0:
         why = done.stderr.decode(errors="replace").strip().splitlines()
         raise RunError(f"the replay of {recording} failed: {why[-1] if why else '?'}")
-    return msgspec.json.decode(done.stdout, type=StepTimes)
+    return msgspec.json.decode(done.stdout, type=Replayed)
 
 
-def run_step_bench(recording: Path, repeats: int, out: Path) -> StepReport:
-    """Replay ``recording`` with the compiled core (if built) and pure Python, each in a
-    child process; write ``out``/step.json."""
+def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -> StepReport:
+    """Replay ``recording`` ``repeats`` times with the compiled core (if built) and with
+    pure Python, alternating, each pass in a child process of its own (the machine's speed
+    drifts); profile the last pure pass if ``profile`` > 0. Write ``out``/step.json."""
     inputs = load_inputs(recording)  # here: a clear error before any child starts
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
-    rows = []
-    for pure in (False, True):
-        print(
-            f"bench: step, replaying {recording} ({inputs.scenario.robots} robots, {frames} "
-            f"sensor frames) {'in pure Python' if pure else 'compiled'}, {repeats} passes",
-            file=sys.stderr,
-            flush=True,
-        )
-        row = _child_replay(recording, repeats, pure)
-        if not pure and row.build == "pure":
-            print("bench: step: no compiled core is built (`make accel`)", file=sys.stderr)
-            continue
-        rows.append(row)
+    print(
+        f"bench: step, replaying {recording} ({inputs.scenario.robots} robots, {frames} "
+        f"sensor frames), compiled and pure Python alternating, {repeats} passes each",
+        file=sys.stderr,
+        flush=True,
+    )
+    builds: dict[str, list[Replayed]] = {}
+    compiled = True
+    for k in range(repeats):
+        for pure in (False, True) if compiled else (True,):
+            last = pure and k == repeats - 1
+            r = _child_replay(recording, pure, profile if last else 0)
+            if not pure and r.build == "pure":
+                print("bench: step: no compiled core is built (`make accel`)", file=sys.stderr)
+                compiled = False
+                continue
+            builds.setdefault(r.build, []).append(r)
+        print(f"bench: step, pass {k + 1} of {repeats} done", file=sys.stderr, flush=True)
+    rows = [summarise(inputs, builds[b]) for b in ("compiled", "pure") if b in builds]
     by = {r.build: r for r in rows}
     ratio = None
     if "compiled" in by and by["pure"].mean_ms > 0:
@@ -242,6 +349,14 @@ COLUMNS = (
     Column("p99_ms", ".3f"),
     Column("commands_differing"),
     Column("broadcasts_differing"),
+)
+
+
+PROFILE_COLUMNS = (
+    Column("function", width=48, left=True),
+    Column("calls", width=8),
+    Column("inclusive_%", ".1f"),
+    Column("own_%", ".1f"),
 )
 
 
@@ -264,18 +379,30 @@ def format_table(report: StepReport) -> str:
     )
     if report.compiled_over_pure is not None:
         table += f"\ncompiled / pure, mean step: {report.compiled_over_pure:.2f}"
+    for r in report.rows:
+        if r.profile:
+            table += (
+                "\n\nwhere a pure Python step's time goes (cProfile of one pass, which "
+                "inflates the share of small, frequent calls):\n"
+            )
+            table += format_rows(
+                PROFILE_COLUMNS,
+                [(f.function, f.calls, 100 * f.inclusive, 100 * f.own) for f in r.profile],
+            )
     return table
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """The child: replay a recording with this process's build; print the row as JSON."""
+    """The child: replay a recording with this process's build; print what it timed and
+    found (:class:`Replayed`) as JSON."""
     parser = argparse.ArgumentParser(prog="python -m swarm.step_bench")
     parser.add_argument("recording", type=Path)
     parser.add_argument("repeats", type=int)
+    parser.add_argument("--profile", type=int, default=0)
     args = parser.parse_args(argv)
     single_thread_blas()
-    row = replay_steps(load_inputs(args.recording), args.repeats)
-    sys.stdout.buffer.write(msgspec.json.encode(row))
+    done = replay(load_inputs(args.recording), args.repeats, args.profile)
+    sys.stdout.buffer.write(msgspec.json.encode(done))
 
 
 if __name__ == "__main__":

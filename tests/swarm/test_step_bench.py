@@ -70,3 +70,16 @@ def test_a_recording_without_sensor_frames_or_unreadable_is_refused(
     assert code == 2
     err = capsys.readouterr().err
     assert err.startswith("error: cannot read") and err.count("\n") == 1
+
+
+def test_a_profiled_replay_names_where_the_pure_step_spends_its_time(recording: Path) -> None:
+    row = replay_steps(load_inputs(recording), repeats=1, profile=5)
+    assert len(row.profile) == 5
+    shares = [f.inclusive for f in row.profile]
+    assert shares == sorted(shares, reverse=True)
+    assert all(0 <= f.own <= f.inclusive <= 1 for f in row.profile)
+    assert all(f.calls > 0 for f in row.profile)
+    # the step's phases, not the step itself, lead (Brain.step is left out)
+    assert row.profile[0].function.startswith("agents/brain.py:")
+    assert not any(f.function.endswith("(step)") for f in row.profile)
+    assert replay_steps(load_inputs(recording), repeats=1).profile == []
