@@ -30,6 +30,7 @@ test: lint accel
 bench: accel
 	$(BIN)/swarm bench sim --out runs/bench
 	$(BIN)/swarm bench bandwidth --robots 4,10,30 --triggers guarded,periodic --out runs/bench-bandwidth
+	$(BIN)/swarm bench step --out runs/bench-step
 
 docs: $(STAMP)  # the settings tables of docs/scenario.md, from the scenario schema
 	$(BIN)/python -m sim.params --write docs/scenario.md

@@ -36,6 +36,8 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
 
 
 def test_bench_step_replays_both_builds_and_both_reproduce_the_run(tmp_path: Path) -> None:
+    # The recording is made here, on the memory transport, by this process's pure Python
+    # (tests/conftest.py): the compiled child reproducing it is a check across builds too.
     assert main(["bench", "step", "--robots", "3", "--duration", "2", "--repeat", "1",
                  "--out", str(tmp_path)]) == 0  # fmt: skip
     report = json.loads((tmp_path / "step.json").read_text())
