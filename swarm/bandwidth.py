@@ -46,6 +46,7 @@ __all__ = [
     "mean_rows",
     "plot",
     "run_bandwidth",
+    "run_once",
     "variant",
 ]
 
@@ -158,8 +159,8 @@ def mean_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _run(sc: Scenario, run_dir: Path, transport: str, hosts: int | None) -> Summary:
-    """One run of the benchmark, its summary.json written to ``run_dir``."""
+def run_once(sc: Scenario, run_dir: Path, transport: str, hosts: int | None = None) -> Summary:
+    """One run of a benchmark, recorded, its summary.json written to ``run_dir``."""
     opts = RunOptions(transport=transport, out_dir=run_dir, progress=False, hosts_per_process=hosts)
     summary = asyncio.run(run_swarm(sc, opts))
     write_summary(summary, run_dir)
@@ -209,7 +210,7 @@ def run_bandwidth(
             )
             sc = variant(scenario.with_overrides(seed=seed), n, duration_s, trig)
             name = f"{n}-{trig}" if len(seeds) == 1 else f"{n}-{trig}-seed{seed}"
-            summary = _run(sc, out_dir / name, transport, hosts)
+            summary = run_once(sc, out_dir / name, transport, hosts)
             base = summary if trig == "periodic" else base
             every.append(_row(n, trig, seed, summary, base))
             if trig in triggers:

@@ -547,27 +547,31 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
 def _add_bench_step(bench_sub: _Commands) -> None:
     bench_step = bench_sub.add_parser(
         "step",
-        help="the robots' controller (Brain.step) timed hot on a run's recording, compiled "
+        help="the robots' controller (Brain.step) timed on a run's recording, compiled "
         "against pure Python",
         description="Replay a recording's sensor frames and state broadcasts, in the order "
         "the tap consumed them, into fresh brains in one process: first once to check that "
         "every step gives the recorded command and broadcast (a nominal lockstep run "
-        "reproduces to the bit; a run with faults does not, liveliness is not recorded), "
-        "then --repeat times timed. The compiled core (if `make` built it) and pure Python "
-        "each replay in a child process, one after the other. Without --recording, first "
-        "runs the scenario on the memory transport, recording into DIR/run. Prints mean, "
-        "p50 and p99 of a step per build and the ratio, and writes DIR/step.json. A live "
-        "run's Brain.step (summary.json step_cpu_ms) costs more: there the caches are cold.",
+        "reproduces to the bit; a run with faults or --loss does not: liveliness and the "
+        "lost broadcasts are not recorded), then once timed, wall and CPU. That is done "
+        "--repeat times for the compiled core (if `make` built it) and for pure Python, "
+        "alternating, each pass in a child process. Without --recording, first runs the "
+        "scenario on the memory transport, recording into DIR/run. Prints each build's "
+        "mean CPU time and wall p50 and p99 of a step and the ratio, writes DIR/step.json, "
+        "and exits 1 if the replay differs from the recording.",
     )
     bench_step.add_argument(
-        "--recording", type=Path, metavar="MCAP", help="a run.mcap of `swarm run` to replay"
+        "--recording",
+        type=Path,
+        metavar="MCAP",
+        help="a run.mcap of `swarm run` to replay (instead of --scenario, --robots, --duration)",
     )
-    bench_step.add_argument("--scenario", default="circle", help="scenario (default: circle)")
+    bench_step.add_argument("--scenario", help="scenario to record (default: circle)")
     bench_step.add_argument(
-        "--robots", type=_positive_int, default=30, metavar="N", help="default: 30"
+        "--robots", type=_positive_int, metavar="N", help="robots to record (default: 30)"
     )
     bench_step.add_argument(
-        "--duration", type=_positive_float, default=10.0, metavar="S", help="run length [s]"
+        "--duration", type=_positive_float, metavar="S", help="run length [s] (default: 10)"
     )
     bench_step.add_argument(
         "--repeat",
@@ -1000,14 +1004,18 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_step(args: argparse.Namespace) -> int:
-    from swarm.bandwidth import variant
+    from swarm.bandwidth import run_once, variant
     from swarm.step_bench import format_table as format_steps
     from swarm.step_bench import run_step_bench
 
     recording = args.recording
+    given = [f for f in ("scenario", "robots", "duration") if getattr(args, f) is not None]
+    if recording is not None and given:
+        print(f"error: --recording replays a run; drop --{', --'.join(given)}", file=sys.stderr)
+        return ExitCode.USAGE
     if recording is None:
-        base = load_scenario(args.scenario)
-        scenario = variant(base, args.robots, args.duration, base.trigger.rule)
+        base = load_scenario(args.scenario or "circle")
+        scenario = variant(base, args.robots or 30, args.duration or 10.0, base.trigger.rule)
         run_dir = args.out / "run"
         print(
             f"bench: step, recording {scenario.name} ({scenario.robots} robots, "
@@ -1015,15 +1023,14 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-        opts = RunOptions(transport="memory", out_dir=run_dir, progress=False)
-        write_summary(asyncio.run(run_swarm(scenario, opts)), run_dir)
+        run_once(scenario, run_dir, "memory")
         recording = run_dir / RECORDING
     report = run_step_bench(recording, args.repeat, args.out, args.profile)
     print(format_steps(report))
     if any(r.commands_differing or r.broadcasts_differing for r in report.rows):
         print(
-            "bench: step: the replay differs from the recording (a run with faults, or "
-            "recorded by other sources?)",
+            "bench: step: the replay differs from the recording: the brain changed since "
+            "it was made, or the run had faults or --loss",
             file=sys.stderr,
         )
         return ExitCode.FAILED

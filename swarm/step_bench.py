@@ -1,20 +1,19 @@
 """``swarm bench step``: the robots' controller, ``Brain.step``, timed on a run's recording.
 
-A recording holds every sensor frame and state broadcast of a run, in the order the tap
-consumed them. Fed in that order into fresh brains in one process, they reproduce the
-run's every command and broadcast to the bit: lockstep frames name the broadcasts they
-wait for, and a brain holds what a frame names whatever order its messages came in. So
-the replay checks itself (``commands_differing``, ``broadcasts_differing``: 0 for a
-nominal run) and times each step hot, the same inputs again in the same process, which a
-live run cannot: there, one process per robot shares two cores with thirty others, each
-step finds its data gone from the caches, and summary.json's ``step_cpu_ms`` is that cold
-cost (README, "What one process per robot costs").
+A recording holds every sensor frame, state broadcast and command of a run, in the order
+the tap consumed them. Fed in that order into fresh brains in one process, a frame held
+back until its brain holds the broadcasts it names (as the agents' shell does), they
+reproduce the run's every command and broadcast to the bit. So the replay checks itself
+(``commands_differing``, ``broadcasts_differing``: 0 for a nominal lockstep run; a run
+with faults or ``--loss`` does not reproduce, liveliness and the lost broadcasts are not
+in the recording) and times each step, wall and CPU, with no other process taking turns
+with it. A live run of one process per robot times the same steps with 30 other
+processes on two cores between them (summary.json's ``step_cpu_ms``).
 
 Each pass replays in a child process of its own (``python -m swarm.step_bench``), the
-compiled core if ``make`` built it and pure Python (``SWARM_PURE=1``) alternating, pass
-by pass, in one run: the machine's speed drifts within minutes, so the ratio compares
-like with like only so. A recording of a run with faults does not reproduce: liveliness
-(a robot lost, back) is not in it.
+compiled core if ``make`` built it and pure Python (``SWARM_PURE=1``) alternating in the
+order ABBA..., pass by pass: the machine's speed drifts within minutes, so the ratio
+compares like with like only so.
 """
 
 from __future__ import annotations
@@ -26,12 +25,11 @@ import pstats
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Literal, NamedTuple
 
 import msgspec
-import numpy as np
 from msgspec import Meta
 
 from protocol.messages import Command, SensorFrame, StateBroadcast
@@ -42,20 +40,25 @@ from swarm.table import Column, format_rows
 
 __all__ = [
     "DEFAULT_REPEATS",
+    "BuildSteps",
     "FunctionShare",
+    "Inputs",
     "Replayed",
     "StepReport",
-    "StepTimes",
     "format_table",
     "load_inputs",
+    "main",
+    "profile_steps",
     "replay",
     "replay_steps",
     "run_step_bench",
     "summarise",
 ]
 
-#: what ``--repeat`` defaults to: timed passes over the recording after the checking one
+#: what ``--repeat`` defaults to: timed passes per build, each after a checking one
 DEFAULT_REPEATS = 3
+
+Build = Literal["compiled", "pure"]
 
 
 class FunctionShare(msgspec.Struct, frozen=True):
@@ -69,25 +72,30 @@ class FunctionShare(msgspec.Struct, frozen=True):
     own: Annotated[float, Meta(ge=0, description="share of Brain.step's time in its own code")]
 
 
-class StepTimes(msgspec.Struct, frozen=True, tag="swarm.step/1"):
-    """One build's replay of a recording: its steps' times and what they reproduced."""
+class BuildSteps(msgspec.Struct, frozen=True, tag="swarm.step/1"):
+    """One build's replays of a recording: its steps' times and what they reproduced."""
 
     build: Annotated[
-        Literal["compiled", "pure"],
-        Meta(description="compiled: the core `make` builds (agents/accel.py); pure: Python"),
+        Build, Meta(description="compiled: the core `make` builds (agents/accel.py); pure")
     ]
     steps: Annotated[int, Meta(ge=0, description="Brain.step calls timed (every pass)")]
-    mean_ms: Annotated[float, Meta(ge=0, description="[ms] their mean, wall time")]
-    p50_ms: Annotated[float, Meta(ge=0, description="[ms] their median")]
-    p99_ms: Annotated[float, Meta(ge=0, description="[ms] their 99th percentile")]
-    commands: Annotated[int, Meta(ge=0, description="recorded commands replayed against")]
+    cpu_ms: Annotated[
+        float, Meta(ge=0, description="[ms] their mean CPU time, as summary.json's step_cpu_ms")
+    ]
+    mean_ms: Annotated[float, Meta(ge=0, description="[ms] their mean wall time")]
+    p50_ms: Annotated[float, Meta(ge=0, description="[ms] wall, median (nearest rank)")]
+    p99_ms: Annotated[float, Meta(ge=0, description="[ms] wall, 99th percentile")]
+    commands: Annotated[int, Meta(ge=0, description="commands in the recording")]
     commands_differing: Annotated[
-        int, Meta(ge=0, description="steps whose command is not the recorded one (or none is)")
+        int,
+        Meta(
+            ge=0,
+            description="replayed commands not byte-equal to the recorded one, and "
+            "recorded ones never replayed",
+        ),
     ]
-    broadcasts: Annotated[int, Meta(ge=0, description="recorded state broadcasts")]
-    broadcasts_differing: Annotated[
-        int, Meta(ge=0, description="steps whose broadcast is not the recorded one")
-    ]
+    broadcasts: Annotated[int, Meta(ge=0, description="state broadcasts in the recording")]
+    broadcasts_differing: Annotated[int, Meta(ge=0, description="the same for the broadcasts")]
     profile: Annotated[
         list[FunctionShare],
         Meta(description="pure Python with --profile: the functions with most of the time"),
@@ -95,17 +103,28 @@ class StepTimes(msgspec.Struct, frozen=True, tag="swarm.step/1"):
 
 
 class StepReport(msgspec.Struct, frozen=True, tag="swarm.step-report/1"):
-    """step.json: every build's replay of one recording."""
+    """step.json: every build's replays of one recording."""
 
     recording: Annotated[str, Meta(description="the run.mcap replayed")]
     robots: Annotated[int, Meta(ge=1, description="robots of its scenario")]
     frames: Annotated[int, Meta(ge=0, description="sensor frames in it")]
     repeats: Annotated[int, Meta(ge=1, description="timed passes per build")]
-    rows: list[StepTimes]
+    rows: Annotated[list[BuildSteps], Meta(description="compiled (if built), then pure")]
     compiled_over_pure: Annotated[
         float | None,
-        Meta(description="mean step compiled / pure; None unless both builds ran"),
+        Meta(description="mean step CPU, compiled / pure; None unless both builds ran"),
     ] = None
+
+
+class Replayed(msgspec.Struct, frozen=True, tag="swarm.step-pass/1"):
+    """What one child's replay returns (:func:`replay`)."""
+
+    build: Annotated[Build, Meta(description="the build that ran")]
+    wall_ms: Annotated[list[float], Meta(description="[ms] each timed step's wall time")]
+    cpu_ms: Annotated[list[float], Meta(description="[ms] and its thread's CPU time")]
+    commands_differing: Annotated[int, Meta(ge=0, description="in the checking pass")]
+    broadcasts_differing: Annotated[int, Meta(ge=0, description="in the checking pass")]
+    profile: list[FunctionShare] = []
 
 
 class Inputs(NamedTuple):
@@ -126,9 +145,13 @@ def load_inputs(path: Path) -> Inputs:
     Raises
     ------
     RecordingError
-        Unreadable, or holding no sensor frame (a run without recording, an external tap).
+        Unreadable, holding no sensor frame (a run without recording, an external tap),
+        or incomplete (the live tap overflowed and lost messages).
     """
     rec = read_recording(path)
+    lost = int(rec.run.get("tap_overflowed", 0) or 0)
+    if lost:
+        raise RecordingError(f"{path} is incomplete: the tap lost {lost} messages")
     messages: list[SensorFrame | StateBroadcast] = []
     commands: dict[tuple[int, int], Command] = {}
     broadcasts: dict[tuple[int, int], StateBroadcast] = {}
@@ -148,48 +171,102 @@ def load_inputs(path: Path) -> Inputs:
     return Inputs(rec.scenario, messages, commands, broadcasts)
 
 
-def _replay_once(
-    inputs: Inputs, times: list[float] | None, profiler: cProfile.Profile | None = None
-) -> tuple[int, int]:
-    """Feed every input into fresh brains once; append each step's time [s] to ``times``;
-    profile the steps (only) with ``profiler``.
+class _Check:
+    """What a replay gave against the recording, by key, compared as encoded bytes (so
+    -0.0 is not 0.0)."""
 
-    Returns the commands and broadcasts that differ from the recorded ones.
+    def __init__(self, inputs: Inputs) -> None:
+        self.inputs = inputs
+        self.commands_seen: set[tuple[int, int]] = set()
+        self.broadcasts_seen: set[tuple[int, int]] = set()
+        self.commands_differing = 0
+        self.broadcasts_differing = 0
+
+    def command(self, c: Command) -> None:
+        key = (c.robot, c.frame)
+        self.commands_seen.add(key)
+        rec = self.inputs.commands.get(key)
+        if rec is None or msgspec.msgpack.encode(rec) != msgspec.msgpack.encode(c):
+            self.commands_differing += 1
+
+    def broadcast(self, b: StateBroadcast) -> None:
+        key = (b.robot, b.seq)
+        self.broadcasts_seen.add(key)
+        rec = self.inputs.broadcasts.get(key)
+        if rec is None or msgspec.msgpack.encode(rec) != msgspec.msgpack.encode(b):
+            self.broadcasts_differing += 1
+
+    def differing(self) -> tuple[int, int]:
+        """(commands, broadcasts) differing, the recorded ones never replayed included."""
+        inp = self.inputs
+        return (
+            self.commands_differing + len(inp.commands.keys() - self.commands_seen),
+            self.broadcasts_differing + len(inp.broadcasts.keys() - self.broadcasts_seen),
+        )
+
+
+def _replay_once(
+    inputs: Inputs,
+    timed: Callable[[float, float], None] | None = None,
+    profiler: cProfile.Profile | None = None,
+) -> tuple[int, int]:
+    """Feed every input into fresh brains once; give each step's wall and CPU time [s] to
+    ``timed``; profile the steps (only) with ``profiler``.
+
+    Returns
+    -------
+    (int, int)
+        The commands and broadcasts that differ from the recorded ones (:class:`_Check`).
+
+    Notes
+    -----
+    As the agents' shell does (``agents.shell.run_agents``), a frame waits until its brain
+    holds the broadcasts it names, and a newer frame of the same robot steps it anyway.
+    Each brain has references of its own, as a robot in a process of its own has.
     """
     from agents.brain import Brain
     from agents.references import FrameReferences
 
     sc = inputs.scenario
-    refs = FrameReferences(sc)
-    brains = [Brain(sc, r, refs) for r in range(sc.robots)]
-    cmd_diff = st_diff = 0
-    clock = time.perf_counter
+    brains = [Brain(sc, r, FrameReferences(sc)) for r in range(sc.robots)]
+    check = _Check(inputs)
+    pending: dict[int, SensorFrame] = {}
+    wall, cpu = time.perf_counter, time.thread_time
+
+    def step(frame: SensorFrame) -> None:
+        if profiler is not None:
+            profiler.enable()
+        start, start_cpu = wall(), cpu()
+        out = brains[frame.robot].step(frame)
+        took, took_cpu = wall() - start, cpu() - start_cpu
+        if profiler is not None:
+            profiler.disable()
+        if out is None:
+            return
+        if timed is not None:
+            timed(took, took_cpu)
+        check.command(out.command)
+        if out.broadcast is not None:
+            check.broadcast(out.broadcast)
+
     for m in inputs.messages:
         if isinstance(m, StateBroadcast):
             for brain in brains:
                 brain.receive(m)
-            continue
-        if not 0 <= m.robot < sc.robots:
-            continue
-        if profiler is not None:
-            profiler.enable()
-        start = clock()
-        step = brains[m.robot].step(m)
-        took = clock() - start
-        if profiler is not None:
-            profiler.disable()
-        if step is None:
-            continue
-        if times is not None:
-            times.append(took)
-        rec = inputs.commands.get((m.robot, m.frame))
-        c = step.command
-        if rec is None or rec.u != c.u or rec.state_seq != c.state_seq:
-            cmd_diff += 1
-        sent = step.broadcast
-        if sent is not None and inputs.broadcasts.get((sent.robot, sent.seq)) != sent:
-            st_diff += 1
-    return cmd_diff, st_diff
+            for r, frame in list(pending.items()):
+                if brains[r].holds(frame.state_seqs):
+                    del pending[r]
+                    step(frame)
+        elif 0 <= m.robot < sc.robots:
+            if m.robot in pending:
+                step(pending.pop(m.robot))
+            if brains[m.robot].holds(m.state_seqs):
+                step(m)
+            else:
+                pending[m.robot] = m
+    for frame in pending.values():
+        step(frame)
+    return check.differing()
 
 
 def profile_steps(inputs: Inputs, top: int) -> list[FunctionShare]:
@@ -202,18 +279,17 @@ def profile_steps(inputs: Inputs, top: int) -> list[FunctionShare]:
     inflates the share of functions called often: read the shares as an order.
     """
     prof = cProfile.Profile()
-    _replay_once(inputs, None, prof)
+    _replay_once(inputs, profiler=prof)
     stats: dict[tuple[str, int, str], tuple[int, int, float, float, object]]
     stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
-    step = [v for (f, _, name), v in stats.items() if name == "step" and f.endswith("brain.py")]
-    total = step[0][3] if step else 0.0
+
+    def is_step(func: tuple[str, int, str]) -> bool:
+        return func[2] == "step" and func[0].endswith("brain.py")
+
+    total = next((v[3] for k, v in stats.items() if is_step(k)), 0.0)
     if total <= 0.0:
         return []
-    ranked = sorted(
-        ((k, v) for k, v in stats.items() if not (k[2] == "step" and k[0].endswith("brain.py"))),
-        key=lambda kv: kv[1][3],
-        reverse=True,
-    )
+    ranked = sorted(((k, v) for k, v in stats.items() if not is_step(k)), key=lambda kv: -kv[1][3])
     return [
         FunctionShare(_where(k), v[1], round(v[3] / total, 4), round(v[2] / total, 4))
         for k, v in ranked[:top]
@@ -229,52 +305,54 @@ def _where(func: tuple[str, int, str]) -> str:
     return f"{path.parent.name}/{path.name}:{line}({name})"
 
 
-class Replayed(msgspec.Struct, frozen=True):
-    """What a child's replay returns: its build, every timed step, what differed."""
-
-    build: Literal["compiled", "pure"]
-    times_ms: list[float]
-    commands_differing: int
-    broadcasts_differing: int
-    profile: list[FunctionShare] = []
-
-
 def replay(inputs: Inputs, repeats: int, profile: int = 0) -> Replayed:
     """This process's build replaying ``inputs``: one checking pass, ``repeats`` timed,
     and with ``profile`` > 0 one more under cProfile (:func:`profile_steps`).
 
-    The checking pass warms the caches and counts what differs from the recording; the
-    timed passes, with the collector as the agents run it (:func:`settle_gc`), give the
-    times.
+    The checking pass counts what differs from the recording; the timed passes run with
+    the collector as the agents run it (:func:`settle_gc`).
     """
     from agents.accel import running_compiled
 
-    cmd_diff, st_diff = _replay_once(inputs, None)
+    cmd_diff, st_diff = _replay_once(inputs)
     settle_gc()
-    times: list[float] = []
+    wall_ms: list[float] = []
+    cpu_ms: list[float] = []
+
+    def timed(took: float, took_cpu: float) -> None:
+        wall_ms.append(took * 1e3)
+        cpu_ms.append(took_cpu * 1e3)
+
     for _ in range(repeats):
-        _replay_once(inputs, times)
+        _replay_once(inputs, timed)
     return Replayed(
         build="compiled" if running_compiled() else "pure",
-        times_ms=[t * 1e3 for t in times],
+        wall_ms=wall_ms,
+        cpu_ms=cpu_ms,
         commands_differing=cmd_diff,
         broadcasts_differing=st_diff,
         profile=profile_steps(inputs, profile) if profile else [],
     )
 
 
-def summarise(inputs: Inputs, replays: Sequence[Replayed]) -> StepTimes:
-    """One build's row from its replays (every one of the same build and inputs)."""
-    ms = np.array([t for r in replays for t in r.times_ms])
-    mean, p50, p99 = (
-        (round(float(v), 4) for v in (ms.mean(), *np.percentile(ms, [50, 99])))
-        if len(ms)
-        else (0.0, 0.0, 0.0)
-    )
-    return StepTimes(
+def summarise(inputs: Inputs, replays: Sequence[Replayed]) -> BuildSteps:
+    """One build's row from its replays (all of one build and of ``inputs``).
+
+    Quantiles by nearest rank, as the agents' own (:class:`agents.steptimes.StepTimes`).
+    """
+    from agents.steptimes import StepTimes
+
+    wall = [t for r in replays for t in r.wall_ms]
+    times = StepTimes(size=max(1, len(wall)))
+    for r in replays:
+        for w, c in zip(r.wall_ms, r.cpu_ms, strict=True):
+            times.add(w / 1e3, c / 1e3)
+    p50, p99, _ = times.quantiles_ms() or (0.0, 0.0, 0.0)
+    return BuildSteps(
         build=replays[0].build,
-        steps=len(ms),
-        mean_ms=mean,
+        steps=len(wall),
+        cpu_ms=times.mean_cpu_ms() or 0.0,
+        mean_ms=round(sum(wall) / len(wall), 3) if wall else 0.0,
         p50_ms=p50,
         p99_ms=p99,
         commands=len(inputs.commands),
@@ -285,14 +363,20 @@ def summarise(inputs: Inputs, replays: Sequence[Replayed]) -> StepTimes:
     )
 
 
-def replay_steps(inputs: Inputs, repeats: int, profile: int = 0) -> StepTimes:
+def replay_steps(inputs: Inputs, repeats: int, profile: int = 0) -> BuildSteps:
     """:func:`replay` in this process, as its row."""
     return summarise(inputs, [replay(inputs, repeats, profile)])
 
 
 def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
     """One timed pass (:func:`replay`) in a child process: pure Python, or the compiled
-    core if built (else pure, which ``build`` says)."""
+    core if built (else pure, which ``build`` says).
+
+    Raises
+    ------
+    swarm.launcher.RunError
+        The child failed, or said something other than a :class:`Replayed`.
+    """
     from agents.accel import PURE_ENV
     from swarm.launcher import RunError
 
@@ -300,43 +384,69 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
     args = [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
     args += ["--profile", str(profile)] if profile else []
     done = subprocess.run(args, env=env, capture_output=True, check=False)
+    why = done.stderr.decode(errors="replace").strip().splitlines()
     if done.returncode != 0:
-        why = done.stderr.decode(errors="replace").strip().splitlines()
-        raise RunError(f"the replay of {recording} failed: {why[-1] if why else '?'}")
-    return msgspec.json.decode(done.stdout, type=Replayed)
+        last = why[-1] if why else "no message"
+        raise RunError(f"the replay of {recording} failed (exit {done.returncode}): {last}")
+    try:
+        return msgspec.json.decode(done.stdout, type=Replayed)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise RunError(f"the replay of {recording} said no result: {exc}") from exc
 
 
 def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -> StepReport:
     """Replay ``recording`` ``repeats`` times with the compiled core (if built) and with
-    pure Python, alternating, each pass in a child process of its own (the machine's speed
-    drifts); profile the last pure pass if ``profile`` > 0. Write ``out``/step.json."""
+    pure Python, alternating ABBA..., each pass in a child process of its own; profile
+    the last pure pass if ``profile`` > 0.
+
+    Parameters
+    ----------
+    recording : Path
+        A run.mcap of a nominal run.
+    repeats : int
+        Timed passes per build, >= 1.
+    out : Path
+        Where step.json goes (created).
+    profile : int
+        How many functions :func:`profile_steps` names; 0: no profile.
+
+    Raises
+    ------
+    RecordingError
+        ``recording`` cannot be replayed (:func:`load_inputs`).
+    swarm.launcher.RunError
+        A child failed.
+    """
     inputs = load_inputs(recording)  # here: a clear error before any child starts
+    out.mkdir(parents=True, exist_ok=True)
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
     print(
         f"bench: step, replaying {recording} ({inputs.scenario.robots} robots, {frames} "
-        f"sensor frames), compiled and pure Python alternating, {repeats} passes each",
+        f"sensor frames), {repeats} pass{'es' if repeats > 1 else ''} per build",
         file=sys.stderr,
         flush=True,
     )
-    builds: dict[str, list[Replayed]] = {}
-    compiled = True
+    passes: dict[str, list[Replayed]] = {}
+    order = [False, True]
     for k in range(repeats):
-        for pure in (False, True) if compiled else (True,):
-            last = pure and k == repeats - 1
-            r = _child_replay(recording, pure, profile if last else 0)
+        for pure in order if k % 2 == 0 else order[::-1]:
+            r = _child_replay(recording, pure, profile if pure and k == repeats - 1 else 0)
             if not pure and r.build == "pure":
-                print("bench: step: no compiled core is built (`make accel`)", file=sys.stderr)
-                compiled = False
+                print(
+                    "bench: step: no compiled core for these sources (make builds it); "
+                    "pure Python only",
+                    file=sys.stderr,
+                )
+                order = [True]
                 continue
-            builds.setdefault(r.build, []).append(r)
+            passes.setdefault(r.build, []).append(r)
         print(f"bench: step, pass {k + 1} of {repeats} done", file=sys.stderr, flush=True)
-    rows = [summarise(inputs, builds[b]) for b in ("compiled", "pure") if b in builds]
+    rows = [summarise(inputs, passes[b]) for b in ("compiled", "pure") if b in passes]
     by = {r.build: r for r in rows}
     ratio = None
-    if "compiled" in by and by["pure"].mean_ms > 0:
-        ratio = round(by["compiled"].mean_ms / by["pure"].mean_ms, 4)
+    if "compiled" in by and by["pure"].cpu_ms > 0:
+        ratio = round(by["compiled"].cpu_ms / by["pure"].cpu_ms, 3)
     report = StepReport(str(recording), inputs.scenario.robots, frames, repeats, rows, ratio)
-    out.mkdir(parents=True, exist_ok=True)
     (out / "step.json").write_bytes(msgspec.json.format(msgspec.json.encode(report)) + b"\n")
     return report
 
@@ -344,14 +454,13 @@ def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -
 COLUMNS = (
     Column("build", width=8, left=True),
     Column("steps", width=6),
+    Column("cpu_ms", ".3f"),
     Column("mean_ms", ".3f"),
     Column("p50_ms", ".3f"),
     Column("p99_ms", ".3f"),
     Column("commands_differing"),
     Column("broadcasts_differing"),
 )
-
-
 PROFILE_COLUMNS = (
     Column("function", width=48, left=True),
     Column("calls", width=8),
@@ -361,13 +470,14 @@ PROFILE_COLUMNS = (
 
 
 def format_table(report: StepReport) -> str:
-    """The rows as a table, the ratio under it."""
+    """The rows as a table, the ratio under it, and the profile if there is one."""
     table = format_rows(
         COLUMNS,
         [
             (
                 r.build,
                 r.steps,
+                r.cpu_ms,
                 r.mean_ms,
                 r.p50_ms,
                 r.p99_ms,
@@ -378,7 +488,7 @@ def format_table(report: StepReport) -> str:
         ],
     )
     if report.compiled_over_pure is not None:
-        table += f"\ncompiled / pure, mean step: {report.compiled_over_pure:.2f}"
+        table += f"\ncompiled / pure, mean step CPU: {report.compiled_over_pure:.2f}"
     for r in report.rows:
         if r.profile:
             table += (
@@ -394,7 +504,7 @@ def format_table(report: StepReport) -> str:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """The child: replay a recording with this process's build; print what it timed and
-    found (:class:`Replayed`) as JSON."""
+    found (:class:`Replayed`) as JSON on stdout."""
     parser = argparse.ArgumentParser(prog="python -m swarm.step_bench")
     parser.add_argument("recording", type=Path)
     parser.add_argument("repeats", type=int)

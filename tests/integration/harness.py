@@ -14,6 +14,8 @@ from typing import Any
 from swarm.summary import Summary, read_summary
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
+#: set (as .ci/run does), a missing compiled core fails the tests that need it, not skips
+REQUIRE_ENV = "SWARM_REQUIRE_COMPILED"
 
 
 def new_swarm_id() -> str:

@@ -19,15 +19,12 @@ from typing import Any
 
 import msgspec
 import pytest
-from harness import run_swarm
+from harness import REQUIRE_ENV, run_swarm
 
 from agents.accel import COMPILED, PURE_ENV, compiled_dir
 from swarm.recording import read_recording
 
 pytestmark = pytest.mark.integration
-
-#: set (as .ci/run does), a missing build fails these tests instead of skipping them
-REQUIRE_ENV = "SWARM_REQUIRE_COMPILED"
 
 
 @pytest.fixture(autouse=True)

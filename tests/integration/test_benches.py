@@ -1,8 +1,13 @@
-"""The transport and latency benchmarks end to end, small (their numbers are not checked:
-timings belong in benchmarks, not tests; what is checked is that they measure and write)."""
+"""The transport, latency and step benchmarks end to end, small (their numbers are not
+checked: timings belong in benchmarks, not tests; what is checked is that they measure and
+write)."""
 
 import json
+import os
 from pathlib import Path
+
+import pytest
+from harness import REQUIRE_ENV
 
 from agents.accel import compiled_dir
 from swarm.cli import main
@@ -44,11 +49,28 @@ def test_bench_step_replays_both_builds_and_both_reproduce_the_run(tmp_path: Pat
     assert report["recording"] == str(tmp_path / "run" / "run.mcap")
     assert (report["robots"], report["frames"]) == (3, 3 * 20)
     builds = [r["build"] for r in report["rows"]]
-    # the compiled child only where `make` built the core (CI: SWARM_REQUIRE_COMPILED)
+    # the compiled child only where `make` built the core, which CI requires
     built = compiled_dir() is not None
+    assert built or not os.environ.get(REQUIRE_ENV), f"{REQUIRE_ENV} is set: no compiled core"
     assert builds == (["compiled", "pure"] if built else ["pure"])
     assert (report["compiled_over_pure"] is not None) == built
     for r in report["rows"]:
         assert r["steps"] == r["commands"] == 3 * 20
+        assert r["cpu_ms"] > 0 and 0 < r["p50_ms"] <= r["p99_ms"]
         assert r["commands_differing"] == r["broadcasts_differing"] == 0
         assert r["broadcasts"] > 0
+
+
+def test_bench_step_fails_on_a_run_it_cannot_reproduce(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Broadcasts lost before the bus (--loss) are not in the recording, so the replay's
+    # brains hold what the live ones never received.
+    assert main(["run", "circle", "--duration", "2", "--transport", "memory", "--quiet",
+                 "--loss", "30", "--out", str(tmp_path / "lossy")]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["bench", "step", "--recording", str(tmp_path / "lossy" / "run.mcap"),
+                 "--repeat", "1", "--out", str(tmp_path / "out")]) == 1  # fmt: skip
+    assert "the replay differs from the recording" in capsys.readouterr().err
+    rows = json.loads((tmp_path / "out" / "step.json").read_text())["rows"]
+    assert all(r["commands_differing"] > 0 for r in rows)

@@ -8,11 +8,13 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from protocol.messages import SensorFrame
+from protocol.exitcode import ExitCode
+from protocol.messages import SensorFrame, StateBroadcast
 from protocol.scenario import load_scenario
 from swarm.cli import main
+from swarm.launcher import RunError
 from swarm.recording import Recorder, RecordingError
-from swarm.step_bench import Inputs, load_inputs, replay_steps
+from swarm.step_bench import Inputs, _child_replay, load_inputs, replay_steps
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +69,7 @@ def test_a_recording_without_sensor_frames_or_unreadable_is_refused(
         load_inputs(tmp_path / "empty.mcap")
     code = main(["bench", "step", "--recording", str(tmp_path / "none.mcap"),
                  "--out", str(tmp_path / "out")])  # fmt: skip
-    assert code == 2
+    assert code == ExitCode.USAGE
     err = capsys.readouterr().err
     assert err.startswith("error: cannot read") and err.count("\n") == 1
 
@@ -83,3 +85,59 @@ def test_a_profiled_replay_names_where_the_pure_step_spends_its_time(recording: 
     assert row.profile[0].function.startswith("agents/brain.py:")
     assert not any(f.function.endswith("(step)") for f in row.profile)
     assert replay_steps(load_inputs(recording), repeats=1).profile == []
+
+
+def test_recorded_commands_and_broadcasts_never_replayed_count_as_differing(
+    recording: Path,
+) -> None:
+    inputs = load_inputs(recording)
+    last = max(i for i, m in enumerate(inputs.messages) if isinstance(m, SensorFrame))
+    extra = msgspec.structs.replace(next(iter(inputs.broadcasts.values())), seq=10_000)
+    fewer = Inputs(
+        inputs.scenario,
+        inputs.messages[:last] + inputs.messages[last + 1 :],
+        inputs.commands,
+        {**inputs.broadcasts, (extra.robot, extra.seq): extra},
+    )
+    row = replay_steps(fewer, repeats=1)
+    assert (row.commands_differing, row.broadcasts_differing) == (1, 1)
+
+
+def test_a_frame_waits_for_the_broadcasts_it_names_as_in_the_shell(recording: Path) -> None:
+    # Move a named broadcast behind the frame naming it: the replay must hold the frame
+    # back (agents.shell's take_frame), not step it without the broadcast.
+    # The last frame of a follower naming a broadcast the leader sent the frame before
+    # (every follower reads the leader's state, in every mode).
+    inputs = load_inputs(recording)
+    msgs = list(inputs.messages)
+    for i in reversed(range(len(msgs))):
+        m = msgs[i]
+        if not isinstance(m, SensorFrame):
+            continue
+        named = [
+            k
+            for k, b in enumerate(msgs[:i])
+            if isinstance(b, StateBroadcast) and (b.robot, b.seq) in set(m.state_seqs)
+            and b.robot == 0 != m.robot and b.frame == m.frame - 1
+        ]  # fmt: skip
+        if named:
+            msgs.insert(i, msgs.pop(named[-1]))  # now right after the frame
+            break
+    else:
+        pytest.fail("no follower's frame names a broadcast the leader sent the frame before")
+    moved = Inputs(inputs.scenario, msgs, inputs.commands, inputs.broadcasts)
+    row = replay_steps(moved, repeats=1)
+    assert (row.commands_differing, row.broadcasts_differing) == (0, 0)
+
+
+def test_a_child_that_fails_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(RunError, match=r"failed \(exit 1\): .*cannot read"):
+        _child_replay(tmp_path / "none.mcap", pure=True)
+
+
+def test_recording_and_a_scenario_to_record_are_refused_together(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["bench", "step", "--recording", str(tmp_path / "x.mcap"), "--robots", "4"])
+    assert code == ExitCode.USAGE
+    assert capsys.readouterr().err == "error: --recording replays a run; drop --robots\n"
