@@ -32,7 +32,7 @@ from protocol.zenoh_bus import ZenohBus
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
-from swarm.step_bench import DEFAULT_REPEATS
+from swarm.step_bench import DEFAULT_DURATION_S, DEFAULT_REPEATS, DEFAULT_ROBOTS
 from swarm.table import Column, format_rows
 from swarm.trigger_bench import (
     CONFIGS,
@@ -568,10 +568,16 @@ def _add_bench_step(bench_sub: _Commands) -> None:
     )
     bench_step.add_argument("--scenario", help="scenario to record (default: circle)")
     bench_step.add_argument(
-        "--robots", type=_positive_int, metavar="N", help="robots to record (default: 30)"
+        "--robots",
+        type=_positive_int,
+        metavar="N",
+        help=f"robots to record (default: {DEFAULT_ROBOTS})",
     )
     bench_step.add_argument(
-        "--duration", type=_positive_float, metavar="S", help="run length [s] (default: 10)"
+        "--duration",
+        type=_positive_float,
+        metavar="S",
+        help=f"run length to record [s] (default: {DEFAULT_DURATION_S:g})",
     )
     bench_step.add_argument(
         "--repeat",
@@ -1015,7 +1021,8 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
         return ExitCode.USAGE
     if recording is None:
         base = load_scenario(args.scenario or "circle")
-        scenario = variant(base, args.robots or 30, args.duration or 10.0, base.trigger.rule)
+        robots, duration = args.robots or DEFAULT_ROBOTS, args.duration or DEFAULT_DURATION_S
+        scenario = variant(base, robots, duration, base.trigger.rule)
         run_dir = args.out / "run"
         print(
             f"bench: step, recording {scenario.name} ({scenario.robots} robots, "

@@ -39,7 +39,9 @@ from swarm.recording import RecordingError, read_recording
 from swarm.table import Column, format_rows
 
 __all__ = [
+    "DEFAULT_DURATION_S",
     "DEFAULT_REPEATS",
+    "DEFAULT_ROBOTS",
     "BuildSteps",
     "FunctionShare",
     "Inputs",
@@ -57,6 +59,8 @@ __all__ = [
 
 #: what ``--repeat`` defaults to: timed passes per build, each after a checking one
 DEFAULT_REPEATS = 3
+#: what the bench records without ``--recording``: robots and run length [s]
+DEFAULT_ROBOTS, DEFAULT_DURATION_S = 30, 10.0
 
 Build = Literal["compiled", "pure"]
 

@@ -51,7 +51,7 @@ def test_a_command_or_broadcast_unlike_the_recorded_one_is_counted(recording: Pa
     )
     row = replay_steps(changed, repeats=1)
     assert (row.commands_differing, row.broadcasts_differing) == (1, 1)
-    # and a recorded command missing counts as differing too
+    # and so does a replayed command or broadcast the recording lacks
     fewer = Inputs(inputs.scenario, inputs.messages, dict(list(inputs.commands.items())[1:]), {})
     row = replay_steps(fewer, repeats=1)
     assert row.commands_differing == 1
@@ -107,7 +107,7 @@ def test_a_frame_waits_for_the_broadcasts_it_names_as_in_the_shell(recording: Pa
     # Move a named broadcast behind the frame naming it: the replay must hold the frame
     # back (agents.shell's take_frame), not step it without the broadcast.
     # The last frame of a follower naming a broadcast the leader sent the frame before
-    # (every follower reads the leader's state, in every mode).
+    # (a follower's track of the leader predicts with the leader's held state).
     inputs = load_inputs(recording)
     msgs = list(inputs.messages)
     for i in reversed(range(len(msgs))):
