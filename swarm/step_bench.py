@@ -25,7 +25,7 @@ import pstats
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Literal, NamedTuple
 
@@ -176,37 +176,24 @@ def load_inputs(path: Path) -> Inputs:
 
 
 class _Check:
-    """What a replay gave against the recording, by key, compared as encoded bytes (so
+    """What a replay gave against what was recorded, by key, compared as encoded bytes (so
     -0.0 is not 0.0)."""
 
-    def __init__(self, inputs: Inputs) -> None:
-        self.inputs = inputs
-        self.commands_seen: set[tuple[int, int]] = set()
-        self.broadcasts_seen: set[tuple[int, int]] = set()
-        self.commands_differing = 0
-        self.broadcasts_differing = 0
+    def __init__(self, recorded: Mapping[tuple[int, int], msgspec.Struct]) -> None:
+        self.recorded = recorded
+        self.seen: set[tuple[int, int]] = set()
+        self.unlike = 0
 
-    def command(self, c: Command) -> None:
-        key = (c.robot, c.frame)
-        self.commands_seen.add(key)
-        rec = self.inputs.commands.get(key)
-        if rec is None or msgspec.msgpack.encode(rec) != msgspec.msgpack.encode(c):
-            self.commands_differing += 1
+    def see(self, key: tuple[int, int], msg: msgspec.Struct) -> None:
+        """A replayed message: counted if the recording has another, or none, at ``key``."""
+        self.seen.add(key)
+        rec = self.recorded.get(key)
+        if rec is None or msgspec.msgpack.encode(rec) != msgspec.msgpack.encode(msg):
+            self.unlike += 1
 
-    def broadcast(self, b: StateBroadcast) -> None:
-        key = (b.robot, b.seq)
-        self.broadcasts_seen.add(key)
-        rec = self.inputs.broadcasts.get(key)
-        if rec is None or msgspec.msgpack.encode(rec) != msgspec.msgpack.encode(b):
-            self.broadcasts_differing += 1
-
-    def differing(self) -> tuple[int, int]:
-        """(commands, broadcasts) differing, the recorded ones never replayed included."""
-        inp = self.inputs
-        return (
-            self.commands_differing + len(inp.commands.keys() - self.commands_seen),
-            self.broadcasts_differing + len(inp.broadcasts.keys() - self.broadcasts_seen),
-        )
+    def differing(self) -> int:
+        """Replayed messages unlike the recorded ones, and recorded ones never replayed."""
+        return self.unlike + len(self.recorded.keys() - self.seen)
 
 
 def _replay_once(
@@ -220,7 +207,8 @@ def _replay_once(
     Returns
     -------
     (int, int)
-        The commands and broadcasts that differ from the recorded ones (:class:`_Check`).
+        The commands and the broadcasts that differ from the recorded ones
+        (:meth:`_Check.differing`).
 
     Notes
     -----
@@ -233,7 +221,7 @@ def _replay_once(
 
     sc = inputs.scenario
     brains = [Brain(sc, r, FrameReferences(sc)) for r in range(sc.robots)]
-    check = _Check(inputs)
+    commands, broadcasts = _Check(inputs.commands), _Check(inputs.broadcasts)
     pending: dict[int, SensorFrame] = {}
     wall, cpu = time.perf_counter, time.thread_time
 
@@ -249,9 +237,10 @@ def _replay_once(
             return
         if timed is not None:
             timed(took, took_cpu)
-        check.command(out.command)
-        if out.broadcast is not None:
-            check.broadcast(out.broadcast)
+        c, b = out.command, out.broadcast
+        commands.see((c.robot, c.frame), c)
+        if b is not None:
+            broadcasts.see((b.robot, b.seq), b)
 
     for m in inputs.messages:
         if isinstance(m, StateBroadcast):
@@ -270,7 +259,7 @@ def _replay_once(
                 pending[m.robot] = m
     for frame in pending.values():
         step(frame)
-    return check.differing()
+    return commands.differing(), broadcasts.differing()
 
 
 def profile_steps(inputs: Inputs, top: int) -> list[FunctionShare]:
