@@ -25,6 +25,7 @@ import msgspec
 
 from agents.accel import running_compiled
 from agents.brain import Brain
+from agents.gate import FrameGate, Release
 from agents.lossy import LossyLink
 from agents.references import FrameReferences
 from agents.steptimes import StepTimes
@@ -65,9 +66,6 @@ class _Hosted:
     next_status: float = STATUS_PERIOD_S
     #: well-formed messages refused here (robot id not the key's, wrong robot)
     rejected: int = 0
-    #: a lockstep frame waiting for the broadcasts it names (SensorFrame.state_seqs), and
-    #: when it arrived [s, time.monotonic()]
-    pending: tuple[SensorFrame, float] | None = None
     #: the wall and CPU time of each Brain.step, for the final status
     steps: StepTimes = field(default_factory=StepTimes)
     #: each frame's turnaround: its arrival in this process to its command's publication
@@ -186,6 +184,9 @@ async def run_agents(
     # First: a liveliness query made after this session declared a liveliness watch
     # sometimes came back empty (zenoh 1.10: 5 of 15 tries); made before, never (30 of 30).
     await _refuse_duplicates(bus, keys, robots)
+    # A lockstep frame steps once its brain holds the broadcasts it names; it is stamped
+    # with its arrival [s, time.monotonic()] for the turnaround.
+    gate: FrameGate[float] = FrameGate({r: h.brain.holds for r, h in hosted.items()})
     sensor_keys = [keys.sensors(r) for r in robots]
     sub: TypedSubscription[AgentMessage] = TypedSubscription(
         bus.subscribe(*sensor_keys, keys.state(), keys.clock), AgentMessage
@@ -271,38 +272,25 @@ async def run_agents(
             h.next_status = h.t + STATUS_PERIOD_S
             bus.publish(h.status_key, encode(h.status(sub.dropped, False, h.frame, h.t)))
 
-    def step_ready(force: bool = False) -> None:
-        for h in hosted.values():
-            if h.pending is None:
-                continue
-            msg, received = h.pending
-            held = h.brain.holds(msg.state_seqs)
-            if held or force:
-                h.pending = None
-                if not held:  # it never came within STATE_WAIT_S
-                    log.warning(
-                        "robot %d: frame %d stepped without the broadcasts it names",
-                        h.brain.robot,
-                        msg.frame,
-                    )
-                on_frame(h, msg, received)
-
-    def take_frame(h: _Hosted, msg: SensorFrame, received: float) -> None:
-        if h.pending is not None:  # a newer frame: the old one cannot wait any longer
-            step_ready(force=True)
-        if h.brain.holds(msg.state_seqs):
-            on_frame(h, msg, received)
-        else:
-            h.pending = (msg, received)
+    def step(released: list[Release[float]]) -> None:
+        for item in released:
+            h = hosted[item.robot]
+            if not item.held:  # a newer frame came, or none of them within STATE_WAIT_S
+                log.warning(
+                    "robot %d: frame %d stepped without the broadcasts it names",
+                    item.robot,
+                    item.frame.frame,
+                )
+            on_frame(h, item.frame, item.stamp)
 
     watcher = asyncio.create_task(watch_sim())
     try:
         while True:
-            if any(h.pending is not None for h in hosted.values()):
+            if gate.waiting:
                 try:
                     batch = await asyncio.wait_for(sub.batch(), STATE_WAIT_S)
                 except TimeoutError:
-                    step_ready(force=True)
+                    step(gate.force())
                     continue
             else:
                 batch = await sub.batch()
@@ -335,7 +323,7 @@ async def run_agents(
                         if msg.robot != target.brain.robot:
                             target.rejected += 1  # another robot's frame on this robot's key
                         else:
-                            take_frame(target, msg, received)
+                            step(gate.offer(msg.robot, msg, received))
                     case SimEvent(kind="start"):
                         why = digest_mismatch(scenario, msg.scenario, msg.digest)
                         if why is not None:
@@ -344,7 +332,7 @@ async def run_agents(
                         return await finals(msg.frame, msg.t)
                     case _:
                         pass
-            step_ready()
+            step(gate.ready())
         return await finals()
     finally:
         watcher.cancel()

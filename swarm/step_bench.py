@@ -76,7 +76,7 @@ class FunctionShare(msgspec.Struct, frozen=True):
     own: Annotated[float, Meta(ge=0, description="share of Brain.step's time in its own code")]
 
 
-class BuildSteps(msgspec.Struct, frozen=True, tag="swarm.step/1"):
+class BuildSteps(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.step/1"):
     """One build's replays of a recording: its steps' times and what they reproduced."""
 
     build: Annotated[
@@ -106,7 +106,7 @@ class BuildSteps(msgspec.Struct, frozen=True, tag="swarm.step/1"):
     ] = []
 
 
-class StepReport(msgspec.Struct, frozen=True, tag="swarm.step-report/1"):
+class StepReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.step-report/1"):
     """step.json: every build's replays of one recording."""
 
     recording: Annotated[str, Meta(description="the run.mcap replayed")]
@@ -120,7 +120,7 @@ class StepReport(msgspec.Struct, frozen=True, tag="swarm.step-report/1"):
     ] = None
 
 
-class Replayed(msgspec.Struct, frozen=True, tag="swarm.step-pass/1"):
+class Replayed(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.step-pass/1"):
     """What one child's replay returns (:func:`replay`)."""
 
     build: Annotated[Build, Meta(description="the build that ran")]
@@ -212,53 +212,52 @@ def _replay_once(
 
     Notes
     -----
-    As the agents' shell does (``agents.shell.run_agents``), a frame waits until its brain
-    holds the broadcasts it names, and a newer frame of the same robot steps it anyway.
-    Each brain has references of its own, as a robot in a process of its own has.
+    Frames step through the agents' own gate (:class:`agents.gate.FrameGate`): a frame
+    waits until its brain holds the broadcasts it names, and a newer frame of the same
+    robot steps it anyway. Each brain has references of its own, as a robot in a process
+    of its own has.
     """
     from agents.brain import Brain
+    from agents.gate import FrameGate, Release
     from agents.references import FrameReferences
 
     sc = inputs.scenario
     brains = [Brain(sc, r, FrameReferences(sc)) for r in range(sc.robots)]
+    # One gate a robot: each robot in a process of its own, as the recording does not say
+    # which robots shared one.
+    gates: list[FrameGate[None]] = [FrameGate({b.robot: b.holds}) for b in brains]
     commands, broadcasts = _Check(inputs.commands), _Check(inputs.broadcasts)
-    pending: dict[int, SensorFrame] = {}
     wall, cpu = time.perf_counter, time.thread_time
 
-    def step(frame: SensorFrame) -> None:
-        if profiler is not None:
-            profiler.enable()
-        start, start_cpu = wall(), cpu()
-        out = brains[frame.robot].step(frame)
-        took, took_cpu = wall() - start, cpu() - start_cpu
-        if profiler is not None:
-            profiler.disable()
-        if out is None:
-            return
-        if timed is not None:
-            timed(took, took_cpu)
-        c, b = out.command, out.broadcast
-        commands.see((c.robot, c.frame), c)
-        if b is not None:
-            broadcasts.see((b.robot, b.seq), b)
+    def step(released: list[Release[None]]) -> None:
+        for item in released:
+            if profiler is not None:
+                profiler.enable()
+            start, start_cpu = wall(), cpu()
+            out = brains[item.robot].step(item.frame)
+            took, took_cpu = wall() - start, cpu() - start_cpu
+            if profiler is not None:
+                profiler.disable()
+            if out is None:
+                continue
+            if timed is not None:
+                timed(took, took_cpu)
+            c, b = out.command, out.broadcast
+            commands.see((c.robot, c.frame), c)
+            if b is not None:
+                broadcasts.see((b.robot, b.seq), b)
 
     for m in inputs.messages:
         if isinstance(m, StateBroadcast):
             for brain in brains:
                 brain.receive(m)
-            for r, frame in list(pending.items()):
-                if brains[r].holds(frame.state_seqs):
-                    del pending[r]
-                    step(frame)
+            for gate in gates:
+                if gate.waiting:
+                    step(gate.ready())
         elif 0 <= m.robot < sc.robots:
-            if m.robot in pending:
-                step(pending.pop(m.robot))
-            if brains[m.robot].holds(m.state_seqs):
-                step(m)
-            else:
-                pending[m.robot] = m
-    for frame in pending.values():
-        step(frame)
+            step(gates[m.robot].offer(m.robot, m, None))
+    for gate in gates:
+        step(gate.force())
     return commands.differing(), broadcasts.differing()
 
 
