@@ -31,16 +31,25 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
 import zenoh
+from msgspec import Meta
 
 from protocol.codec import TypedSubscription, encode
 from protocol.messages import StateBroadcast
 from protocol.runtime import single_thread_blas
 from protocol.zenoh_bus import ZenohBus, free_endpoint, make_config
 
-__all__ = ["ArrivalLog", "measure", "sample_payload", "sample_state"]
+__all__ = [
+    "ArrivalLog",
+    "TransportReport",
+    "TransportRuns",
+    "measure",
+    "sample_payload",
+    "sample_state",
+]
 
 _PREFIX = "swarm/v1/transport-bench"
 _DATA, _ECHO, _DONE, _READY = (f"{_PREFIX}/{k}" for k in ("data", "echo", "done", "ready"))
@@ -232,6 +241,48 @@ async def _protocol_phase(count: int, echo: bool) -> tuple[float, list[float]]:
     finally:
         await bus.close()
         await asyncio.to_thread(child.wait, 30)
+
+
+class TransportRuns(msgspec.Struct, frozen=True):
+    """Each repeat's throughput per path, counted at the receiver from its first to its last
+    message."""
+
+    raw: Annotated[list[float], Meta(description="[msgs/s] raw zenoh, express")]
+    raw_batched: Annotated[list[float], Meta(description="[msgs/s] raw zenoh, batched")]
+    protocol: Annotated[list[float], Meta(description="[msgs/s] the protocol layer, express")]
+
+
+class TransportReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.transport/1"):
+    """transport.json: the protocol layer against raw zenoh, one run (:func:`measure`).
+
+    Round trips are ping to echo, one message at a time, over every repeat's pings.
+    """
+
+    raw_msgs_per_s: Annotated[int, Meta(ge=0, description="[msgs/s] raw zenoh, express (median)")]
+    protocol_msgs_per_s: Annotated[
+        int, Meta(ge=0, description="[msgs/s] encode, bus, decode, asyncio; express (median)")
+    ]
+    raw_rtt_us_p50: Annotated[float, Meta(ge=0, description="[us] raw round trip, median")]
+    protocol_rtt_us_p50: Annotated[
+        float, Meta(ge=0, description="[us] the protocol layer's round trip, median")
+    ]
+    raw_batched_msgs_per_s: Annotated[
+        int, Meta(ge=0, description="[msgs/s] raw zenoh with its default batching (median)")
+    ]
+    raw_rtt_us_p99: Annotated[float, Meta(ge=0, description="[us] raw round trip, 99th pct")]
+    protocol_rtt_us_p99: Annotated[
+        float, Meta(ge=0, description="[us] the protocol layer's round trip, 99th percentile")
+    ]
+    throughput_ratio: (
+        Annotated[float, Meta(ge=0, description="protocol / raw, express both (goal: >= 0.5)")]
+        | None
+    )
+    runs: Annotated[TransportRuns, Meta(description="each repeat's throughput, per path")]
+    payload_bytes: Annotated[int, Meta(ge=0, description="[B] one encoded StateBroadcast")]
+    messages: Annotated[int, Meta(ge=0, description="messages per throughput phase")]
+    pings: Annotated[int, Meta(ge=0, description="round trips per repeat")]
+    repeats: Annotated[int, Meta(ge=1, description="alternating repeats of every phase")]
+    qos: Annotated[str, Meta(description="the congestion control and batching of each path")]
 
 
 def measure(messages: int = 50_000, pings: int = 2_000, repeats: int = 3) -> dict[str, Any]:

@@ -13,18 +13,30 @@ every configuration (its task, and its §4 obstacle avoidance where there is an 
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta
 
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_rows
 
-__all__ = ["CONFIGS", "ablation", "best_single", "format_table", "variant"]
+__all__ = [
+    "CONFIGS",
+    "AblationReport",
+    "AblationRow",
+    "BestSingle",
+    "ablation",
+    "best_single",
+    "format_table",
+    "variant",
+]
 
 #: (label, supervisor.fixed_mode): "" is the switching supervisor
 CONFIGS: tuple[tuple[str, str], ...] = (
@@ -35,6 +47,60 @@ CONFIGS: tuple[tuple[str, str], ...] = (
     ("virtual_structure", "virtual_structure"),
     ("eq11_consensus", "leader_follower"),
 )
+
+
+class AblationRow(msgspec.Struct, frozen=True):
+    """One configuration's run: its errors, messages and switches."""
+
+    config: Annotated[
+        str, Meta(description='"switching", or the algorithm the followers were pinned to')
+    ]
+    formation_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
+    )
+    tracking_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
+    )
+    state_messages: Annotated[
+        int, Meta(ge=0, description="state broadcasts of all robots, counted by the tap")
+    ]
+    message_ratio: (
+        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
+    )
+    switches: Annotated[int, Meta(ge=0, description="supervisor switches, all followers")]
+    switches_per_follower: Annotated[
+        list[Annotated[int, Meta(ge=0)]],
+        Meta(description="supervisor switches of each follower, by id"),
+    ]
+
+
+class BestSingle(msgspec.Struct, frozen=True, omit_defaults=True):
+    """The best pinned algorithm, and whether switching beat it; empty (``{}``) unless
+    the run had both switching and a pinned configuration."""
+
+    formation: (
+        Annotated[str, Meta(description="the pinned config of lowest formation RMSE")] | None
+    ) = None
+    messages: (
+        Annotated[str, Meta(description="the pinned config of fewest state messages")] | None
+    ) = None
+    switching_beats_formation: (
+        Annotated[bool, Meta(description="switching's formation RMSE is strictly lower")] | None
+    ) = None
+    switching_beats_messages: (
+        Annotated[bool, Meta(description="switching sent strictly fewer state messages")] | None
+    ) = None
+
+
+class AblationReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.ablation/1"):
+    """ablation.json: one scenario and seed, switching and each algorithm pinned."""
+
+    scenario: Annotated[str, Meta(description="scenario name")]
+    seed: Annotated[int, Meta(ge=0, description="random seed of every run")]
+    transport: Annotated[str, Meta(description="zenoh or memory")]
+    clock: Annotated[Literal["lockstep", "realtime"], Meta(description="the sim's clock mode")]
+    rows: Annotated[list[AblationRow], Meta(description="one per configuration, in run order")]
+    best_single: Annotated[BestSingle, Meta(description="switching against the best pinned one")]
 
 
 def variant(scenario: Scenario, fixed_mode: str) -> Scenario:
@@ -86,7 +152,7 @@ def ablation(
         "rows": rows,
         "best_single": best_single(rows),
     }
-    (out_dir / "ablation.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out_dir / "ablation.json", doc, AblationReport)
     return rows
 
 

@@ -12,26 +12,31 @@ seed to seed at one size (0.88x to 1.26x at 20 robots, seeds 1-3); with several 
 (``seeds``) each size and trigger also gets a row of means, whose ratios are those of the
 means (the goal is judged on them), with the worst seed's ratios beside them.
 
-Writes ``DIR/bandwidth.json`` (``{"rows": [...], "means": [...]}``: one row per size,
-seed and trigger, one mean per size and trigger), ``DIR/bandwidth.png`` (messages and
-RMSE against N, one line per trigger) and every run's ``summary.json`` under
-``DIR/<N>-<trigger>/`` (``DIR/<N>-<trigger>-seed<S>/`` with several seeds).
+Writes ``DIR/bandwidth.json`` (:class:`BandwidthReport`, schema ``swarm.bandwidth/1``:
+``{"schema": ..., "rows": [...], "means": [...], ...}``, one row per size, seed and
+trigger, one mean per size and trigger, then the settings and the goals),
+``DIR/bandwidth.png`` (messages and RMSE against N, one line per trigger) and every run's
+``summary.json`` under ``DIR/<N>-<trigger>/`` (``DIR/<N>-<trigger>-seed<S>/`` with
+several seeds).
 """
 
 from __future__ import annotations
 
 import asyncio
 import itertools
-import json
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import msgspec
+from msgspec import Meta
 
 from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_records
 
@@ -40,6 +45,10 @@ __all__ = [
     "DEFAULT_TRIGGERS",
     "GOAL_MESSAGE_RATIO",
     "GOAL_RMSE_RATIO",
+    "BandwidthGoals",
+    "BandwidthMean",
+    "BandwidthReport",
+    "BandwidthRow",
     "check_goals",
     "format_means",
     "format_table",
@@ -56,6 +65,107 @@ DEFAULT_TRIGGERS = ("guarded", "dynamic", "paper", "periodic")
 GOAL_MESSAGE_RATIO = 0.02
 #: ... at a follower RMSE at most this many times the periodic one, at every N
 GOAL_RMSE_RATIO = 1.10
+
+
+class BandwidthRow(msgspec.Struct, frozen=True):
+    """One run: what the tap counted and the errors, with their ratios to the periodic
+    run of the same size and seed (:func:`_row`)."""
+
+    robots: Annotated[int, Meta(ge=1, description="robots of the run")]
+    trigger: Annotated[str, Meta(description="the trigger rule")]
+    messages_per_robot: Annotated[
+        float, Meta(ge=0, description="state broadcasts the tap counted, per robot")
+    ]
+    bytes_per_robot: Annotated[float, Meta(ge=0, description="[B] their payload bytes, per robot")]
+    bytes_per_s_per_robot: Annotated[
+        float, Meta(ge=0, description="[B/s] the same per simulated second")
+    ]
+    rmse_m: (
+        Annotated[
+            float, Meta(ge=0, description="[m] follower RMSE (summary.json's follower_rmse_m)")
+        ]
+        | None
+    )
+    formation_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] the followers' mean formation RMSE")] | None
+    )
+    message_ratio: (
+        Annotated[float, Meta(ge=0, description="state messages / the periodic run's")] | None
+    )
+    rmse_ratio: Annotated[float, Meta(ge=0, description="rmse_m / the periodic run's")] | None
+    formation_rmse_ratio: (
+        Annotated[float, Meta(ge=0, description="formation_rmse_m / the periodic run's")] | None
+    )
+    wall_s: Annotated[float, Meta(ge=0, description="[s] wall-clock duration of the run")]
+    rtf: (
+        Annotated[float, Meta(ge=0, description="real-time factor: duration_s / sim_wall_s")] | None
+    )
+    cpu_ms_per_frame: (
+        Annotated[float, Meta(ge=0, description="[ms, CPU] what a frame cost, all processes")]
+        | None
+    )
+    agent_processes: Annotated[
+        int, Meta(ge=0, description="agent processes (with a measured peak RSS)")
+    ]
+    agent_peak_rss_mb: (
+        Annotated[float, Meta(ge=0, description="[MB] the largest agent process's peak RSS")] | None
+    )
+    seed: Annotated[int, Meta(description="random seed of the run")]
+
+
+class BandwidthMean(msgspec.Struct, frozen=True):
+    """One size and trigger over its seeds (:func:`mean_rows`): the rows' means (None if
+    a row lacks the value), ratios of the means (None unless every seed's periodic run is
+    there) and the worst seed's ratios."""
+
+    robots: Annotated[int, Meta(ge=1, description="robots of the runs")]
+    trigger: Annotated[str, Meta(description="the trigger rule")]
+    seeds: Annotated[list[int], Meta(description="the seeds averaged, in run order")]
+    messages_per_robot: Annotated[float, Meta(ge=0, description="mean of the rows'")]
+    bytes_per_robot: Annotated[float, Meta(ge=0, description="[B] mean of the rows'")]
+    bytes_per_s_per_robot: Annotated[float, Meta(ge=0, description="[B/s] mean of the rows'")]
+    rmse_m: Annotated[float, Meta(ge=0, description="[m] mean of the rows'")] | None
+    formation_rmse_m: Annotated[float, Meta(ge=0, description="[m] mean of the rows'")] | None
+    wall_s: Annotated[float, Meta(ge=0, description="[s] mean of the rows'")]
+    rtf: Annotated[float, Meta(ge=0, description="mean of the rows'")] | None
+    cpu_ms_per_frame: Annotated[float, Meta(ge=0, description="[ms, CPU] mean of the rows'")] | None
+    message_ratio: (
+        Annotated[float, Meta(ge=0, description="mean messages / the periodic runs' mean")] | None
+    )
+    rmse_ratio: (
+        Annotated[float, Meta(ge=0, description="mean rmse_m / the periodic runs' mean")] | None
+    )
+    formation_rmse_ratio: (
+        Annotated[float, Meta(ge=0, description="mean formation_rmse_m / the periodic runs' mean")]
+        | None
+    )
+    message_ratio_max: (
+        Annotated[float, Meta(ge=0, description="the worst seed's message_ratio")] | None
+    )
+    rmse_ratio_max: Annotated[float, Meta(ge=0, description="the worst seed's rmse_ratio")] | None
+
+
+class BandwidthGoals(msgspec.Struct, frozen=True):
+    """Issue 9's goal, on which check_goals judges each event-triggered row."""
+
+    message_ratio_max: Annotated[float, Meta(ge=0, description="message_ratio at most this")]
+    rmse_ratio_max: Annotated[float, Meta(ge=0, description="with rmse_ratio at most this")]
+
+
+class BandwidthReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.bandwidth/1"):
+    """bandwidth.json: every run of ``swarm bench bandwidth``, the means over the seeds."""
+
+    rows: Annotated[
+        list[BandwidthRow], Meta(description="one per size, seed and trigger asked for")
+    ]
+    means: Annotated[list[BandwidthMean], Meta(description="one per size and trigger asked for")]
+    scenario: Annotated[str, Meta(description="name of the scenario resized to each size")]
+    seed: Annotated[int | None, Meta(description="the one seed; None with several")]
+    seeds: Annotated[list[int], Meta(description="the seeds each size ran with")]
+    duration_s: Annotated[float, Meta(ge=0, description="[s] simulated length of each run")]
+    transport: Annotated[str, Meta(description="zenoh or memory")]
+    goals: Annotated[BandwidthGoals, Meta(description="the goals the rows are judged on")]
+    created: Annotated[str, Meta(description="[UTC] when the file was written, ISO 8601")]
 
 
 def variant(scenario: Scenario, robots: int, duration_s: float, trigger: str) -> Scenario:
@@ -230,7 +340,7 @@ def run_bandwidth(
         "goals": {"message_ratio_max": GOAL_MESSAGE_RATIO, "rmse_ratio_max": GOAL_RMSE_RATIO},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    (out_dir / "bandwidth.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out_dir / "bandwidth.json", doc, BandwidthReport)
     return rows, means
 
 

@@ -14,20 +14,23 @@ outliers and dropouts, anchors on a 9 m grid, one obstacle (alternately a circle
 carrying a 180-ray lidar with 8 m range, and the omni model. Times are the
 median of repeated steps after a warm-up, all measured in one run, so the ratios between
 sizes compare like with like.
+
+Writes ``DIR/sim.json`` (:class:`SimBenchReport`, schema ``swarm.bench-sim/1``): one row
+per size, the workload's parameters and the numpy and msgspec versions.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import statistics
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
+from msgspec import Meta
 
 from protocol.scenario import (
     ArenaSpec,
@@ -40,10 +43,14 @@ from protocol.scenario import (
     UwbSpec,
 )
 from sim.world import World
+from swarm.schemas import write_report
 from swarm.table import Column, format_rows
 
 __all__ = [
     "DEFAULT_SIZES",
+    "SimBenchReport",
+    "SimBenchRow",
+    "SimBenchWorkload",
     "bench_scenario",
     "check_targets",
     "format_table",
@@ -57,6 +64,57 @@ UWB_RANGE_M = 6.0  #: UWB max range of the benchmark [m]
 ANCHOR_SPACING_M = 9.0  #: anchor grid [m]
 OBSTACLE_CELL_M = 15.0  #: one obstacle per cell of this side [m]
 LIDAR_EVERY = 10  #: every k-th robot carries a lidar
+
+
+class SimBenchRow(msgspec.Struct, frozen=True):
+    """One size's timing (:func:`time_world`)."""
+
+    robots: Annotated[int, Meta(ge=1, description="robots of the benchmark world")]
+    step_ms: Annotated[float, Meta(ge=0, description="[ms] median wall time of sense() + step()")]
+    sense_ms: Annotated[float, Meta(ge=0, description="[ms] median wall time of sense()")]
+    physics_ms: Annotated[
+        float, Meta(ge=0, description="[ms] median wall time of step() (wheel dynamics)")
+    ]
+    reps: Annotated[int, Meta(ge=1, description="timed steps, after the warm-up")]
+    module_ranges: Annotated[
+        int,
+        Meta(
+            ge=0,
+            description="module-to-module UWB ranges between robot pairs in the last frame "
+            "(each pair once)",
+        ),
+    ]
+    anchor_ranges: Annotated[
+        int, Meta(ge=0, description="module-to-anchor UWB ranges in the last frame")
+    ]
+    lidar_rays: Annotated[
+        int, Meta(ge=0, description="lidar rays cast in the last frame (carriers x rays)")
+    ]
+
+
+class SimBenchWorkload(msgspec.Struct, frozen=True):
+    """The benchmark world's parameters (:func:`bench_scenario`), the same at every size."""
+
+    spacing_m: Annotated[float, Meta(gt=0, description="[m] grid spacing of the robots")]
+    uwb_max_range_m: Annotated[float, Meta(gt=0, description="[m] UWB max range")]
+    anchor_spacing_m: Annotated[float, Meta(gt=0, description="[m] anchor grid spacing")]
+    obstacle_cell_m: Annotated[
+        float, Meta(gt=0, description="[m] side of the square cell holding one obstacle")
+    ]
+    lidar_every: Annotated[int, Meta(ge=1, description="every k-th robot carries a lidar")]
+    dynamics: Annotated[
+        Literal["double_integrator", "omni"], Meta(description="the robots' motion model")
+    ]
+    timing: Annotated[str, Meta(description="what step_ms and the other times are")]
+
+
+class SimBenchReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.bench-sim/1"):
+    """sim.json: the world step time per size, all measured in one run."""
+
+    rows: Annotated[list[SimBenchRow], Meta(description="one per size, in the order asked")]
+    workload: Annotated[SimBenchWorkload, Meta(description="the benchmark world")]
+    numpy: Annotated[str, Meta(description="numpy version the bench ran with")]
+    msgspec: Annotated[str, Meta(description="msgspec version the bench ran with")]
 
 
 def bench_scenario(robots: int) -> Scenario:
@@ -223,7 +281,8 @@ def check_targets(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def run_bench(sizes: list[int], out_dir: Path | None, *, min_time_s: float = 1.0) -> Path | None:
-    """Time every size, print the table, write ``out_dir/sim.json``; returns its path."""
+    """Time every size, print the table, write ``out_dir/sim.json``
+    (:class:`SimBenchReport`); returns its path."""
     rows = []
     for n in sizes:
         rows.append(time_world(n, min_time_s=min_time_s))
@@ -248,5 +307,5 @@ def run_bench(sizes: list[int], out_dir: Path | None, *, min_time_s: float = 1.0
         "numpy": np.__version__,
         "msgspec": msgspec.__version__,
     }
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(path, doc, SimBenchReport)
     return path

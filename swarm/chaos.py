@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import os
 import signal
 import subprocess
@@ -29,10 +28,11 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
+from msgspec import Meta
 
 from protocol.codec import decoder
 from protocol.keys import Keys, robot_of
@@ -42,9 +42,10 @@ from protocol.zenoh_bus import ZenohBus, free_endpoint
 from swarm.launcher import RunOptions, run_swarm_tap
 from swarm.metrics import tracking_errors
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.tap import Tap
 
-__all__ = ["DURATION_S", "Fault", "bench_chaos", "format_report"]
+__all__ = ["DURATION_S", "ChaosReport", "Fault", "FaultRow", "bench_chaos", "format_report"]
 
 #: [s] the run's length: the schedule below leaves ~10 s between faults to settle
 DURATION_S = 90.0
@@ -69,6 +70,73 @@ class Fault:
     rmse_after_m: float | None = None
     note: str = ""
     _wall: float = field(default=0.0, repr=False)
+
+
+class FaultRow(msgspec.Struct, frozen=True):
+    """One fault of the schedule and what it cost (a :class:`Fault` as written)."""
+
+    name: Annotated[str, Meta(description="what was done")]
+    kind: Annotated[
+        Literal["restart-agent", "freeze", "router", "loss", "kill-agent"],
+        Meta(description="the kind of fault"),
+    ]
+    at_s: Annotated[float, Meta(ge=0, description="[s, sim time] when it was scheduled")]
+    robot: Annotated[int, Meta(ge=0, description="the robot hit; null: all of them")] | None
+    length_s: Annotated[
+        float, Meta(ge=0, description="[s] how long it lasts (down time, freeze, loss window)")
+    ]
+    injected_s: (
+        Annotated[float, Meta(ge=0, description="[s, sim time] when it was injected")] | None
+    )
+    detected_after_s: (
+        Annotated[float, Meta(ge=0, description="[s, wall] injection to a hit robot's token gone")]
+        | None
+    )
+    recovered_after_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[s, sim time] injection to the hit robots rejoined (loss: its length)",
+            ),
+        ]
+        | None
+    )
+    rmse_before_m: (
+        Annotated[float, Meta(ge=0, description="[m] followers' tracking RMSE, 5 s before")] | None
+    )
+    rmse_during_m: (
+        Annotated[
+            float, Meta(ge=0, description="[m] the same, from injection to recovery or its end")
+        ]
+        | None
+    )
+    rmse_after_m: Annotated[float, Meta(ge=0, description="[m] the same, the 5 s after")] | None
+    note: Annotated[str, Meta(description="a remark: what was not measured and why; or empty")]
+
+
+class ChaosReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.chaos/1"):
+    """chaos.json: one realtime run through the schedule of faults."""
+
+    scenario: Annotated[str, Meta(description="scenario name")]
+    duration_s: Annotated[float, Meta(gt=0, description="[s] simulated run length")]
+    faults: Annotated[list[FaultRow], Meta(description="in the order of the schedule")]
+    loss_dropped: Annotated[
+        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus")
+    ]
+    frames_recorded: Annotated[int, Meta(ge=0, description="frames whose ground truth the tap saw")]
+    frames: Annotated[int, Meta(ge=0, description="frames of the run")]
+    deadline_misses: (
+        Annotated[int, Meta(ge=0, description="frames whose command came too late, all robots")]
+        | None
+    )
+    final_status: Annotated[
+        list[bool], Meta(description="per robot, by id: its agent's final status arrived")
+    ]
+    modes: Annotated[
+        list[Annotated[list[str], Meta(max_length=1)]],
+        Meta(description='per robot, by id: its last supervisor switch, "t from->to: reason"'),
+    ]
 
 
 def schedule() -> list[Fault]:
@@ -303,7 +371,7 @@ def bench_chaos(sc: Scenario, out: Path) -> list[Fault]:
     faults, facts = asyncio.run(_chaos(sc, out))
     rows = [{k: v for k, v in asdict(f).items() if not k.startswith("_")} for f in faults]
     doc = {"scenario": sc.name, "duration_s": sc.duration_s, "faults": rows, **facts}
-    (out / "chaos.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out / "chaos.json", doc, ChaosReport)
     return faults
 
 

@@ -378,7 +378,8 @@ def _add_bench(sub: _Commands) -> None:
         "bench",
         help="benchmarks: `sim` (world step time), `bandwidth` (event-triggered against "
         "periodic traffic and error), `transport` (protocol against raw zenoh), `latency` "
-        "(sensor frame to command), `trigger` (the trigger rules side by side), `ablation` "
+        "(sensor frame to command), `step` (the controller on a recording), `trigger` (the "
+        "trigger rules side by side), `ablation` "
         "(switching against each formation algorithm alone), `loss` (lost state broadcasts), "
         "`chaos` (a schedule of faults)",
         description="Benchmarks, measured in one run so that the ratios compare like with like.",
@@ -786,14 +787,18 @@ def _add_secure_credentials(secure_sub: _Commands) -> None:
 
 
 def _add_schema(sub: _Commands) -> None:
+    from swarm.schemas import FILES
+
     schema = sub.add_parser(
         "schema",
-        help="print the JSON schema of a file swarm writes (summary.json)",
-        description="Print the JSON schema of summary.json (schema swarm.summary/1), generated "
-        "from the msgspec types the runs write it with: every field's type, bounds, unit and "
-        "meaning.",
+        help="print the JSON schema of a file swarm writes (summary.json, the benches' files)",
+        description="Print the JSON schema of a file swarm writes, generated from the msgspec "
+        "types it is written with: every field's type, bounds, unit and meaning. Each file "
+        "names its schema and version in its `schema` field (swarm.summary/1, ...).",
+        epilog="files:\n" + "\n".join(f"  {name:<10} {f.written_by}" for name, f in FILES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    schema.add_argument("what", choices=["summary"], help="which file's schema")
+    schema.add_argument("what", choices=list(FILES), metavar="FILE", help="which file's schema")
     schema.set_defaults(func=cmd_schema)
 
 
@@ -953,7 +958,8 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_transport(args: argparse.Namespace) -> int:
-    from protocol.transport_bench import measure
+    from protocol.transport_bench import TransportReport, measure
+    from swarm.schemas import write_report
 
     print(
         f"bench: transport, {args.messages} messages and {args.pings} round trips per path",
@@ -988,7 +994,7 @@ def cmd_bench_transport(args: argparse.Namespace) -> int:
     print(f"goal protocol throughput >= 50% of raw zenoh (same QoS): {ratio:.0%}, {ok}")
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "transport.json"
-    path.write_text(json.dumps(r, indent=2) + "\n")
+    write_report(path, r, TransportReport)
     print(f"bench: {path}")
     return ExitCode.OK
 
@@ -1150,9 +1156,9 @@ def cmd_scenarios(_: argparse.Namespace) -> int:
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
-    from swarm.summary import summary_schema
+    from swarm.schemas import schema_of
 
-    print(json.dumps(summary_schema(), indent=2, ensure_ascii=False))
+    print(json.dumps(schema_of(args.what), indent=2, ensure_ascii=False))
     return ExitCode.OK
 
 

@@ -20,15 +20,15 @@ with the waits for a core of the threads that carry them.
 from __future__ import annotations
 
 import asyncio
-import json
 import secrets
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
+from msgspec import Meta
 
 from protocol.keys import Keys, robot_of
 from protocol.messages import Command, SensorFrame
@@ -38,13 +38,101 @@ from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.summary import RobotResult, Totals
 from swarm.table import Column, format_records
 
-__all__ = ["GOAL_P99_MS", "format_table", "latencies_ms", "run_latency"]
+__all__ = [
+    "GOAL_P99_MS",
+    "LatencyReport",
+    "LatencyRow",
+    "format_table",
+    "latencies_ms",
+    "run_latency",
+]
 
 #: issue 9's goal: sensor-to-command p99 at 4 robots [ms]
 GOAL_P99_MS = 2.0
+
+
+class LatencyRow(msgspec.Struct, frozen=True):
+    """One swarm size's realtime run: sensor frame to command, as the router's observer saw
+    them, beside the sim's and the robots' own measures."""
+
+    robots: Annotated[int, Meta(ge=1, description="robots of the run")]
+    p50_ms: Annotated[float, Meta(ge=0, description="[ms] median sensor frame → command latency")]
+    p99_ms: Annotated[float, Meta(ge=0, description="[ms] its 99th percentile")]
+    max_ms: Annotated[float, Meta(ge=0, description="[ms] its largest")]
+    samples: Annotated[
+        int, Meta(ge=1, description="(robot, frame) pairs seen both as frame and command")
+    ]
+    deadline_misses: (
+        Annotated[
+            int,
+            Meta(ge=0, description="frames whose command reached the sim too late (summary)"),
+        ]
+        | None
+    )
+    sim_command_delay_max_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms] the sim's largest command delay, from publishing the frames "
+                "to a command's arrival (summary's command_delay_max_s)",
+            ),
+        ]
+        | None
+    )
+    sim_behind_max_ms: (
+        Annotated[float, Meta(ge=0, description="[ms] furthest the sim fell behind the wall clock")]
+        | None
+    )
+    step_p50_ms: (
+        Annotated[float, Meta(ge=0, description="[ms, wall] the median robot's median Brain.step")]
+        | None
+    )
+    step_p99_ms: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[ms, wall] the slowest robot's 99th percentile step"),
+        ]
+        | None
+    )
+    turnaround_p50_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms, wall] the median robot's median frame arrival → command "
+                "publication, in its agent's process",
+            ),
+        ]
+        | None
+    )
+    turnaround_p99_ms: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[ms, wall] the slowest robot's 99th percentile of it"),
+        ]
+        | None
+    )
+    run_error: (
+        Annotated[
+            str,
+            Meta(description="why the run's accounting is missing (the None fields); null if not"),
+        ]
+        | None
+    )
+
+
+class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.latency/1"):
+    """latency.json: sensor frame to command on the realtime clock, one row per swarm size."""
+
+    rows: Annotated[list[LatencyRow], Meta(description="one per swarm size, in run order")]
+    scenario: Annotated[str, Meta(description="the scenario's name")]
+    duration_s: Annotated[float, Meta(gt=0, description="[s] each run's length")]
+    clock: Annotated[Literal["realtime"], Meta(description="the sim's clock mode")]
 
 
 def latencies_ms(records: list[tuple[str, float, bytes]]) -> list[float]:
@@ -93,7 +181,7 @@ def run_latency(
         sys.setswitchinterval(switch)
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"rows": rows, "scenario": scenario.name, "duration_s": duration_s, "clock": "realtime"}
-    (out_dir / "latency.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out_dir / "latency.json", doc, LatencyReport)
     return rows
 
 

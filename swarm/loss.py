@@ -16,22 +16,64 @@ error its neighbours would see exceeds the threshold.
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta
 
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.summary import Summary
 
-__all__ = ["DEFAULT_LEVELS", "TRIGGERS", "bench_loss", "format_rows"]
+__all__ = ["DEFAULT_LEVELS", "TRIGGERS", "LossReport", "LossRow", "bench_loss", "format_rows"]
 
 #: [%] the loss rates of issue 11
 DEFAULT_LEVELS: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0)
 #: trigger rules compared: the default event trigger and the periodic baseline
 TRIGGERS: tuple[str, ...] = ("guarded", "periodic")
+
+
+class LossRow(msgspec.Struct, frozen=True):
+    """One (trigger, loss rate) run: the followers' errors and the broadcasts."""
+
+    trigger: Annotated[str, Meta(description="the trigger.rule of the run")]
+    loss_percent: Annotated[
+        float, Meta(ge=0, le=100, description="[%] state broadcasts each agent lost (--loss)")
+    ]
+    follower_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
+    )
+    follower_formation_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
+    )
+    state_messages: Annotated[
+        int, Meta(ge=0, description="state broadcasts that reached the bus, counted by the tap")
+    ]
+    loss_dropped: Annotated[
+        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus")
+    ]
+    periodic_messages: Annotated[
+        int, Meta(ge=0, description="what broadcasting every frame would have sent")
+    ]
+    message_ratio: (
+        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
+    )
+
+
+class LossReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.loss/1"):
+    """loss.json: one scenario and seed at each loss rate, per trigger rule."""
+
+    scenario: Annotated[str, Meta(description="scenario name")]
+    robots: Annotated[int, Meta(ge=1, description="number of robots")]
+    duration_s: Annotated[float, Meta(gt=0, description="[s] simulated length of each run")]
+    seed: Annotated[int, Meta(ge=0, description="random seed of every run")]
+    transport: Annotated[str, Meta(description="zenoh or memory")]
+    clock: Annotated[Literal["lockstep", "realtime"], Meta(description="the sim's clock mode")]
+    rows: Annotated[list[LossRow], Meta(description="by trigger, then by loss rate")]
 
 
 def _row(trigger: str, loss: float, s: Summary) -> dict[str, Any]:
@@ -83,7 +125,7 @@ def bench_loss(
         "clock": scenario.clock.mode,
         "rows": rows,
     }
-    (out / "loss.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out / "loss.json", doc, LossReport)
     return rows
 
 

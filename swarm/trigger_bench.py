@@ -20,14 +20,17 @@ summary under ``DIR/<case>-<config>/``.
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import msgspec
+from msgspec import Meta
 
 from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.schemas import write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_records
 
@@ -35,6 +38,10 @@ __all__ = [
     "CONFIGS",
     "DEFAULT_CASES",
     "TOLERANCE",
+    "CaseRatios",
+    "TriggerReport",
+    "TriggerRow",
+    "TriggerVerdict",
     "compare_triggers",
     "format_table",
     "format_verdict",
@@ -95,6 +102,67 @@ CONFIGS: dict[str, Callable[[Scenario], Scenario]] = {
     "paper-literal": paper_literal,
 }
 """Each configuration as a change to the scenario."""
+
+
+class TriggerRow(msgspec.Struct, frozen=True):
+    """One run: a case under one configuration, from its summary.json."""
+
+    case: Annotated[str, Meta(description="<scenario>-<robots>")]
+    config: Annotated[str, Meta(description="guarded, eq14 or paper-literal")]
+    robots: Annotated[int, Meta(ge=1, description="robots of the run")]
+    state_messages: Annotated[
+        int, Meta(ge=0, description="state broadcasts the tap counted on the bus")
+    ]
+    message_ratio: (
+        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
+    )
+    heartbeats: Annotated[
+        int, Meta(ge=0, description="heartbeats the robots fired, summed (unreported as 0)")
+    ]
+    follower_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
+    )
+    follower_max_m: (
+        Annotated[
+            float,
+            Meta(ge=0, description="[m] largest follower tracking error; null without followers"),
+        ]
+        | None
+    )
+    formation_rmse_m: (
+        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
+    )
+    transport: Annotated[str, Meta(description="zenoh or memory")]
+
+
+class CaseRatios(msgspec.Struct, frozen=True):
+    """One case's eq14 against guarded."""
+
+    case: Annotated[str, Meta(description="<scenario>-<robots>")]
+    messages_ratio: Annotated[float, Meta(ge=0, description="state_messages, eq14 / guarded")]
+    rmse_ratio: Annotated[float, Meta(ge=0, description="follower_rmse_m, eq14 / guarded")]
+
+
+class TriggerVerdict(msgspec.Struct, frozen=True):
+    """Whether eq14 may replace guarded as the default (:func:`verdict`)."""
+
+    cases: Annotated[
+        list[CaseRatios], Meta(description="every case run under both guarded and eq14")
+    ]
+    within_tolerance: (
+        Annotated[
+            bool, Meta(description="every ratio <= 1 + tolerance; null if no case has both rules")
+        ]
+        | None
+    )
+    tolerance: Annotated[float, Meta(ge=0, description="the fraction eq14 may exceed by")]
+
+
+class TriggerReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.trigger/1"):
+    """trigger.json: the trigger rules side by side, one row per run, and the verdict."""
+
+    rows: Annotated[list[TriggerRow], Meta(description="case by case, config by config")]
+    verdict: Annotated[TriggerVerdict, Meta(description="eq14 against guarded")]
 
 
 def _row(case: str, config: str, summary: Summary) -> dict[str, Any]:
@@ -167,7 +235,7 @@ def compare_triggers(
             print(format_table(rows[-1:], header=len(rows) == 1), flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"rows": rows, "verdict": verdict(rows)}
-    (out_dir / "trigger.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_report(out_dir / "trigger.json", doc, TriggerReport)
     return rows
 
 

@@ -1,22 +1,33 @@
 """The transport, latency and step benchmarks end to end, small (their numbers are not
 checked: timings belong in benchmarks, not tests; what is checked is that they measure and
-write)."""
+write, in the types `swarm schema` documents)."""
 
 import json
 import os
 from pathlib import Path
+from typing import Any
 
+import msgspec
 import pytest
 from harness import REQUIRE_ENV
 
 from agents.accel import compiled_dir
 from swarm.cli import main
+from swarm.schemas import file_type
+
+
+def _read(path: Path, name: str) -> Any:
+    """File ``path`` as JSON, once it decoded as the type of ``swarm schema name``."""
+    report = msgspec.json.decode(path.read_bytes(), type=file_type(name))
+    doc = json.loads(path.read_text())
+    assert doc["schema"] == type(report).__struct_config__.tag
+    return doc
 
 
 def test_bench_transport_writes_both_paths(tmp_path: Path) -> None:
     assert main(["bench", "transport", "--messages", "2000", "--pings", "50",
                  "--repeats", "1", "--out", str(tmp_path)]) == 0  # fmt: skip
-    r = json.loads((tmp_path / "transport.json").read_text())
+    r = _read(tmp_path / "transport.json", "transport")
     for key in ("raw_msgs_per_s", "protocol_msgs_per_s", "raw_rtt_us_p50", "protocol_rtt_us_p50"):
         assert r[key] > 0, r
     assert r["payload_bytes"] > 50
@@ -25,7 +36,7 @@ def test_bench_transport_writes_both_paths(tmp_path: Path) -> None:
 def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> None:
     assert main(["bench", "latency", "--robots", "3", "--duration", "2",
                  "--out", str(tmp_path)]) == 0  # fmt: skip
-    (row,) = json.loads((tmp_path / "latency.json").read_text())["rows"]
+    (row,) = _read(tmp_path / "latency.json", "latency")["rows"]
     assert row["robots"] == 3
     # At most every robot's every frame (2 s at h = 0.1 s, plus the last). Not "nearly
     # all": on the realtime clock an agent that falls behind skips to the newest frame, so
@@ -45,7 +56,7 @@ def test_bench_step_replays_both_builds_and_both_reproduce_the_run(tmp_path: Pat
     # (tests/conftest.py): the compiled child reproducing it is a check across builds too.
     assert main(["bench", "step", "--robots", "3", "--duration", "2", "--repeat", "1",
                  "--out", str(tmp_path)]) == 0  # fmt: skip
-    report = json.loads((tmp_path / "step.json").read_text())
+    report = _read(tmp_path / "step.json", "step")
     assert report["recording"] == str(tmp_path / "run" / "run.mcap")
     assert (report["robots"], report["frames"]) == (3, 3 * 20)
     builds = [r["build"] for r in report["rows"]]

@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from sim.world import World
-from swarm.bench import bench_scenario, check_targets
+from swarm.bench import SimBenchReport, bench_scenario, check_targets
 from swarm.cli import main
 
 
@@ -18,9 +19,27 @@ def test_bench_sim_writes_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str
         ["bench", "sim", "--sizes", "10", "100", "--min-time", "0.05", "--out", str(tmp_path)]
     )
     assert rc == 0
-    doc = json.loads((tmp_path / "sim.json").read_text())
+    path = tmp_path / "sim.json"
+    doc = json.loads(path.read_text())
     assert [r["robots"] for r in doc["rows"]] == [10, 100]
     assert all(r["step_ms"] > 0 for r in doc["rows"])
+    # The file is a SimBenchReport, the tag first, then the keys as they always were.
+    report = msgspec.json.decode(path.read_bytes(), type=SimBenchReport)
+    assert list(doc) == ["schema", "rows", "workload", "numpy", "msgspec"]
+    assert doc["schema"] == "swarm.bench-sim/1"
+    assert [r.robots for r in report.rows] == [10, 100] and report.numpy == np.__version__
+    assert list(doc["rows"][0]) == [
+        "robots",
+        "step_ms",
+        "sense_ms",
+        "physics_ms",
+        "reps",
+        "module_ranges",
+        "anchor_ranges",
+        "lidar_rays",
+    ]
+    assert doc["workload"]["dynamics"] == report.workload.dynamics == "omni"
+    assert list(doc["workload"]) == list(msgspec.structs.asdict(report.workload))
     out = capsys.readouterr().out
     assert "ratio" in out and "10->100" in out
 

@@ -6,11 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from protocol.exitcode import ExitCode
 from protocol.scenario import load_scenario
-from swarm.ablation import CONFIGS, ablation, best_single, variant, verdict
+from swarm.ablation import CONFIGS, AblationReport, ablation, best_single, variant, verdict
 from swarm.cli import main
 
 
@@ -34,6 +35,12 @@ def test_ablation_runs_each_configuration_and_writes_the_table(tmp_path: Path) -
     assert doc["rows"] == rows and doc["seed"] == sc.seed and doc["transport"] == "memory"
     assert (tmp_path / "switching" / "summary.json").exists()
     assert doc["best_single"]["formation"] == "virtual_structure"
+    # the file is an AblationReport: its tag first, then the keys as they always were
+    assert list(doc) == ["schema", "scenario", "seed", "transport", "clock", "rows", "best_single"]
+    assert doc["schema"] == "swarm.ablation/1"
+    report = msgspec.json.decode((tmp_path / "ablation.json").read_bytes(), type=AblationReport)
+    assert [r.config for r in report.rows] == ["switching", "virtual_structure"]
+    assert report.best_single.formation == "virtual_structure"
 
 
 def test_best_single_and_verdict() -> None:

@@ -1,10 +1,13 @@
 import json
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from protocol.scenario import Scenario, load_scenario
 from swarm.bandwidth import (
+    GOAL_MESSAGE_RATIO,
+    BandwidthReport,
     check_goals,
     format_means,
     format_table,
@@ -37,8 +40,29 @@ def test_bandwidth_runs_every_trigger_per_size_with_ratios_to_periodic(tmp_path:
         for key in ("formation_rmse_m", "wall_s", "bytes_per_s_per_robot", "cpu_ms_per_frame"):
             assert r[key] is not None
     assert {r["seed"] for r in rows} == {load_scenario("circle").seed}
-    doc = json.loads((tmp_path / "bandwidth.json").read_text())
+    path = tmp_path / "bandwidth.json"
+    doc = json.loads(path.read_text())
     assert doc["rows"] == rows and doc["means"] == means
+    # The file is a BandwidthReport: the tag first, then every key the dicts have, in order.
+    report = msgspec.json.decode(path.read_bytes(), type=BandwidthReport)
+    assert doc["schema"] == "swarm.bandwidth/1"
+    assert list(doc) == [
+        "schema",
+        "rows",
+        "means",
+        "scenario",
+        "seed",
+        "seeds",
+        "duration_s",
+        "transport",
+        "goals",
+        "created",
+    ]
+    assert all(list(d) == list(r) for d, r in zip(doc["rows"], rows, strict=True))
+    assert all(list(d) == list(m) for d, m in zip(doc["means"], means, strict=True))
+    assert [msgspec.structs.asdict(r) for r in report.rows] == rows
+    assert report.transport == "memory" and report.seeds == [report.seed]
+    assert report.goals.message_ratio_max == GOAL_MESSAGE_RATIO
     # One seed: each mean is its one run.
     for m, r in zip(means, rows, strict=True):
         assert m["rmse_ratio"] == r["rmse_ratio"] and m["rmse_ratio_max"] == r["rmse_ratio"]
@@ -144,8 +168,13 @@ def test_bandwidth_over_several_seeds_gives_each_seeds_ratio_and_the_means(
     args = build_parser().parse_args([*argv.split(), str(tmp_path)])
     assert args.func(args) == 0
     out = capsys.readouterr().out
-    doc = json.loads((tmp_path / "bandwidth.json").read_text())
+    path = tmp_path / "bandwidth.json"
+    doc = json.loads(path.read_text())
     rows, (mean,) = doc["rows"], doc["means"]
+    assert doc["schema"] == "swarm.bandwidth/1"
+    report = msgspec.json.decode(path.read_bytes(), type=BandwidthReport)
+    assert report.seed is None and [m.seeds for m in report.means] == [[2, 1]]
+    assert [msgspec.structs.asdict(m) for m in report.means] == doc["means"]
     assert doc["seeds"] == [2, 1] and doc["seed"] is None  # a repeated seed runs once
     assert [(r["trigger"], r["seed"]) for r in rows] == [("guarded", 2), ("guarded", 1)]
     assert rows[0]["rmse_m"] != rows[1]["rmse_m"]  # each seed its own noise

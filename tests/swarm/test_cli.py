@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -7,6 +8,7 @@ import pytest
 from protocol.bus import BusError
 from protocol.exitcode import ExitCode
 from swarm.cli import build_parser, main, resolve_scenario, run_command
+from swarm.schemas import FILES
 
 
 def _resolve(*argv: str):  # type: ignore[no-untyped-def]
@@ -135,7 +137,7 @@ def test_every_command_has_its_function() -> None:
         ["bench", "sim"],
         ["bench", "comm"],
         ["bench", "step"],
-        ["schema", "summary"],
+        *(["schema", name] for name in FILES),
     ):
         assert callable(parser.parse_args(argv).func), argv
 
@@ -144,6 +146,26 @@ def test_schema_prints_the_summary_schema(capsys: pytest.CaptureFixture[str]) ->
     assert main(["schema", "summary"]) == ExitCode.OK
     schema = json.loads(capsys.readouterr().out)
     assert schema["$defs"]["Summary"]["properties"]["schema"] == {"enum": ["swarm.summary/1"]}
+
+
+@pytest.mark.parametrize("name", list(FILES))
+def test_every_file_swarm_writes_has_a_schema_that_names_it_and_documents_its_fields(
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["schema", name]) == ExitCode.OK
+    schema = json.loads(capsys.readouterr().out)
+    top = schema["$defs"][FILES[name].type]
+    (tag,) = top["properties"]["schema"]["enum"]
+    assert re.fullmatch(r"swarm\.[a-z-]+/[0-9]+", tag), tag
+    undocumented = [
+        f"{t}.{field}"
+        for t, d in schema["$defs"].items()
+        for field, prop in d.get("properties", {}).items()
+        if field != "schema"
+        and "description" not in prop
+        and not any("description" in alt for alt in prop.get("anyOf", []))
+    ]
+    assert undocumented == []
 
 
 def test_a_bus_failure_has_its_own_code(capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,11 +1,19 @@
-"""``swarm bench latency``'s pairing of sensor frames with their commands (swarm/latency.py)."""
+"""``swarm bench latency``'s pairing of sensor frames with their commands, and its
+latency.json (swarm/latency.py)."""
 
+import json
+from pathlib import Path
+from typing import Any
+
+import msgspec
 import pytest
 
 from protocol.codec import encode
 from protocol.keys import Keys
 from protocol.messages import Command, SensorFrame
-from swarm.latency import latencies_ms
+from protocol.scenario import Scenario, load_scenario
+from swarm import latency
+from swarm.latency import LatencyReport, latencies_ms
 
 KEYS = Keys("latency-test")
 
@@ -42,3 +50,61 @@ def test_a_command_seen_before_its_frame_is_not_a_latency() -> None:
         (KEYS.sensors(1), 0.010, _frame(1, 1)),
     ]
     assert latencies_ms(records) == []
+
+
+def _fake_row(n: int) -> dict[str, Any]:
+    """A row as ``_measure`` returns it; the second size's run lost its accounting."""
+    ok = n == 3
+    return {
+        "robots": n,
+        "p50_ms": 0.8,
+        "p99_ms": 1.5,
+        "max_ms": 2.25,
+        "samples": 20 * n,
+        "deadline_misses": 0 if ok else None,
+        "sim_command_delay_max_ms": 1.9 if ok else None,
+        "sim_behind_max_ms": 0.3 if ok else None,
+        "step_p50_ms": 0.2 if ok else None,
+        "step_p99_ms": 0.4 if ok else None,
+        "turnaround_p50_ms": 0.3 if ok else None,
+        "turnaround_p99_ms": 0.6 if ok else None,
+        "run_error": None if ok else "the sim's report never arrived",
+    }
+
+
+def _run(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fake: Any) -> list[dict[str, Any]]:
+    def measure(sc: Scenario, n: int, duration_s: float, out_dir: Path, hosts: Any) -> Any:
+        return fake(n)
+
+    monkeypatch.setattr(latency, "_measure", measure)
+    return latency.run_latency(load_scenario("circle"), [3, 5], 2.0, tmp_path)
+
+
+def test_latency_json_is_a_latency_report(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The rows written as returned, after the schema tag, each key in its place."""
+    rows = _run(monkeypatch, tmp_path, _fake_row)
+    path = tmp_path / "latency.json"
+    doc = json.loads(path.read_text())
+    assert list(doc) == ["schema", "rows", "scenario", "duration_s", "clock"]
+    assert doc["schema"] == "swarm.latency/1"
+    assert doc["rows"] == rows and [list(r) for r in doc["rows"]] == [list(r) for r in rows]
+    assert (doc["scenario"], doc["duration_s"], doc["clock"]) == ("circle", 2.0, "realtime")
+    report = msgspec.json.decode(path.read_bytes(), type=LatencyReport)
+    assert [msgspec.to_builtins(r) for r in report.rows] == rows
+
+
+def test_latency_json_refuses_a_row_it_does_not_describe(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A missing key or a wrong value fails the write, not a later reader."""
+
+    def missing(n: int) -> dict[str, Any]:
+        row = _fake_row(n)
+        del row["run_error"]
+        return row
+
+    with pytest.raises(msgspec.ValidationError, match="run_error"):
+        _run(monkeypatch, tmp_path, missing)
+    with pytest.raises(msgspec.ValidationError, match="p99_ms"):
+        _run(monkeypatch, tmp_path, lambda n: {**_fake_row(n), "p99_ms": -1.0})
+    assert not (tmp_path / "latency.json").exists()

@@ -12,7 +12,14 @@ from protocol.exitcode import ExitCode
 from protocol.scenario import load_scenario
 from swarm.cli import build_parser, main, resolve_scenario
 from swarm.summary import read_summary
-from swarm.trigger_bench import compare_triggers, format_verdict, paper_literal, verdict
+from swarm.trigger_bench import (
+    TriggerReport,
+    TriggerVerdict,
+    compare_triggers,
+    format_verdict,
+    paper_literal,
+    verdict,
+)
 
 
 def _resolve(*argv: str):  # type: ignore[no-untyped-def]
@@ -81,6 +88,8 @@ def test_verdict_is_within_ten_percent_on_both_in_every_case() -> None:
     rows.append(_row("c", "eq14", 70, 0.0221))  # fewer messages, RMSE +10.5 %
     v = verdict(rows)
     assert v["within_tolerance"] is False
+    # trigger.json's verdict type holds it as it is, key for key
+    assert msgspec.to_builtins(msgspec.convert(v, TriggerVerdict)) == v
     assert "no" in format_verdict(v).splitlines()[-1]
     assert verdict([_row("a", "guarded", 1, 0.1)])["within_tolerance"] is None
 
@@ -101,6 +110,10 @@ def test_bench_trigger_runs_and_writes_its_table(tmp_path: Path) -> None:
     ]
     lit = read_summary(tmp_path / "circle-4-paper-literal" / "summary.json")
     assert lit.trigger_rule == "paper"
-    doc = json.loads((tmp_path / "trigger.json").read_text())
+    path = tmp_path / "trigger.json"
+    doc = json.loads(path.read_text())
+    assert list(doc) == ["schema", "rows", "verdict"] and doc["schema"] == "swarm.trigger/1"
     assert doc["rows"] == rows and doc["verdict"]["within_tolerance"] is None
+    report = msgspec.json.decode(path.read_bytes(), type=TriggerReport)
+    assert [msgspec.to_builtins(r) for r in report.rows] == rows
     assert all(r["state_messages"] > 0 and r["transport"] == "memory" for r in rows)

@@ -1,0 +1,44 @@
+"""Every file swarm writes is written through its type, which must hold all of it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import msgspec
+import pytest
+from msgspec import Meta
+
+from swarm.schemas import write_report
+
+
+class Row(msgspec.Struct, frozen=True):
+    n: Annotated[int, Meta(ge=0, description="a count")]
+
+
+class Report(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.test/1"):
+    rows: Annotated[list[Row], Meta(description="the rows")]
+    note: Annotated[str | None, Meta(description="a note")] = None
+
+
+def test_a_report_is_written_with_its_tag_first(tmp_path: Path) -> None:
+    path = tmp_path / "r.json"
+    report = write_report(path, {"rows": [{"n": 1}, {"n": 2}], "note": None}, Report)
+    assert report == Report([Row(1), Row(2)])
+    assert next(iter(json.loads(path.read_text()).items())) == ("schema", "swarm.test/1")
+    assert msgspec.json.decode(path.read_bytes(), type=Report) == report
+
+
+def test_a_key_the_type_lacks_at_any_depth_is_refused_not_dropped(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="does not hold every key"):
+        write_report(tmp_path / "r.json", {"rows": [], "extra": 1}, Report)
+    with pytest.raises(ValueError, match="does not hold every key"):
+        write_report(tmp_path / "r.json", {"rows": [{"n": 1, "m": 2}]}, Report)
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_value_out_of_its_bounds_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(msgspec.ValidationError):
+        write_report(tmp_path / "r.json", {"rows": [{"n": -1}]}, Report)
+    assert not (tmp_path / "r.json").exists()
