@@ -744,7 +744,9 @@ class Scenario(_Spec, frozen=True):
     trigger: TriggerSpec = TriggerSpec()
     estimator: EstimatorSpec = EstimatorSpec()
     clock: ClockSpec = ClockSpec()
-    obstacles: list[ObstacleSpec] = []
+    obstacles: Annotated[
+        list[ObstacleSpec], about("static obstacles: circles and polygons ([[obstacles]] tables)")
+    ] = []
     lidar: LidarSpec = LidarSpec()
     supervisor: SupervisorSpec = SupervisorSpec()
     avoidance: AvoidanceSpec = AvoidanceSpec()

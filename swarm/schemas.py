@@ -26,6 +26,9 @@ class _File(NamedTuple):
     module: str
     type: str
     written_by: str
+    #: whether the file names its schema in a ``schema`` field (a scenario, written by
+    #: people, does not)
+    tagged: bool = True
 
 
 #: name -> the file's type; the names are those ``swarm schema`` takes
@@ -44,6 +47,12 @@ FILES: dict[str, _File] = {
     "ablation": _File("swarm.ablation", "AblationReport", "swarm bench ablation: ablation.json"),
     "loss": _File("swarm.loss", "LossReport", "swarm bench loss: loss.json"),
     "chaos": _File("swarm.chaos", "ChaosReport", "swarm bench chaos: chaos.json"),
+    "scenario": _File(
+        "protocol.scenario",
+        "Scenario",
+        "yours (a TOML file, `swarm run FILE`); swarm run: scenario.json",
+        tagged=False,
+    ),
 }
 
 

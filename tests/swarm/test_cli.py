@@ -2,6 +2,7 @@ import json
 import re
 import subprocess
 import sys
+from typing import Any
 
 import pytest
 
@@ -155,15 +156,25 @@ def test_every_file_swarm_writes_has_a_schema_that_names_it_and_documents_its_fi
     assert main(["schema", name]) == ExitCode.OK
     schema = json.loads(capsys.readouterr().out)
     top = schema["$defs"][FILES[name].type]
-    (tag,) = top["properties"]["schema"]["enum"]
-    assert re.fullmatch(r"swarm\.[a-z-]+/[0-9]+", tag), tag
+    if FILES[name].tagged:
+        (tag,) = top["properties"]["schema"]["enum"]
+        assert re.fullmatch(r"swarm\.[a-z-]+/[0-9]+", tag), tag
+    defs = schema["$defs"]
+
+    def documented(prop: dict[str, Any]) -> bool:
+        # its own description, or its type's (a section: the class's docstring)
+        ref = prop.get("$ref", "").removeprefix("#/$defs/")
+        return (
+            "description" in prop
+            or "description" in defs.get(ref, {})
+            or any(documented(alt) for alt in prop.get("anyOf", []))
+        )
+
     undocumented = [
         f"{t}.{field}"
-        for t, d in schema["$defs"].items()
+        for t, d in defs.items()
         for field, prop in d.get("properties", {}).items()
-        if field != "schema"
-        and "description" not in prop
-        and not any("description" in alt for alt in prop.get("anyOf", []))
+        if field != "schema" and not documented(prop)
     ]
     assert undocumented == []
 
