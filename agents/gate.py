@@ -5,12 +5,13 @@ A lockstep frame k names the state broadcasts its robot must hold before it step
 k-1, published before their commands, may still arrive after the sim's frame k, and the
 zero-order hold of eq. (14) must hold the same values on every transport. So a frame
 waits until its brain holds them (:meth:`agents.brain.Brain.holds`). It cannot wait for
-ever: a newer frame of a robot of the process, or the shell's timeout, releases every
-waiting frame of the process as it is.
+ever: a newer frame of a robot whose frame is waiting, or the shell's timeout, steps
+every waiting frame of the process as it is.
 
-The agents' shell (:func:`agents.shell.run_agents`) and the replay of ``swarm bench
-step`` both step frames through this gate, so the replay reproduces the live rule. No
-clock, no I/O: the caller decides when time is up (:meth:`FrameGate.force`).
+The agents' shell (:func:`agents.shell.run_agents`, one gate a process) and the replay
+of ``swarm bench step`` (one gate a robot: a recording does not say which robots shared
+a process) both step frames through this gate. No clock, no I/O: the caller decides when
+time is up (:meth:`FrameGate.force`), and steps what the gate releases.
 """
 
 from __future__ import annotations
@@ -48,10 +49,14 @@ class FrameGate(Generic[T]):
     ----------
     holds : mapping of robot id to its brain's :meth:`~agents.brain.Brain.holds`
         The hosted robots, in the order their frames are released.
+    step : callable
+        Steps one released frame; called at once, in order, so that a later robot's
+        :meth:`~agents.brain.Brain.holds` is asked after the earlier ones stepped.
     """
 
-    def __init__(self, holds: Mapping[int, Holds]) -> None:
+    def __init__(self, holds: Mapping[int, Holds], step: Callable[[Release[T]], None]) -> None:
         self._holds = dict(holds)
+        self._step = step
         self._waiting: dict[int, tuple[SensorFrame, T]] = {}
 
     @property
@@ -59,33 +64,42 @@ class FrameGate(Generic[T]):
         """Whether a frame waits for the broadcasts it names."""
         return bool(self._waiting)
 
-    def offer(self, robot: int, frame: SensorFrame, stamp: T) -> list[Release[T]]:
-        """A frame of hosted robot ``robot`` arrived: the frames that step now, in order.
+    def offer(self, robot: int, frame: SensorFrame, stamp: T) -> None:
+        """A frame of hosted robot ``robot`` arrived: step it, or let it wait.
 
-        If that robot has a frame waiting already, the newer one means the old cannot
-        wait any longer: every waiting frame of the process is released first
-        (:meth:`force`). Then this one, if its brain holds what it names; otherwise it
-        waits.
+        Parameters
+        ----------
+        robot : int
+            A hosted robot (a key of ``holds``).
+        frame : SensorFrame
+            Its newest frame.
+        stamp
+            Given back with the frame when it steps.
+
+        Notes
+        -----
+        If the robot has a frame waiting already, the newer one means the old cannot wait
+        any longer: every waiting frame of the process steps first (:meth:`force`). Then
+        this one steps if its brain holds what it names, and waits otherwise.
         """
-        out = self.force() if robot in self._waiting else []
+        if robot in self._waiting:
+            self.force()
         if self._holds[robot](frame.state_seqs):
-            out.append(Release(robot, frame, stamp, True))
+            self._step(Release(robot, frame, stamp, True))
         else:
             self._waiting[robot] = (frame, stamp)
-        return out
 
-    def ready(self) -> list[Release[T]]:
-        """The waiting frames whose brains now hold what they name (after broadcasts)."""
-        return self._release(force=False)
+    def ready(self) -> None:
+        """Step the waiting frames whose brains now hold what they name."""
+        self._release(force=False)
 
-    def force(self) -> list[Release[T]]:
-        """Every waiting frame, held or not (a newer frame came, or the time is up)."""
-        return self._release(force=True)
+    def force(self) -> None:
+        """Step every waiting frame, held or not (a newer frame came, or time is up)."""
+        self._release(force=True)
 
-    def _release(self, force: bool) -> list[Release[T]]:
-        out: list[Release[T]] = []
+    def _release(self, force: bool) -> None:
         if not self._waiting:
-            return out
+            return
         for robot, holds in self._holds.items():
             item = self._waiting.get(robot)
             if item is None:
@@ -94,5 +108,4 @@ class FrameGate(Generic[T]):
             held = holds(frame.state_seqs)
             if held or force:
                 del self._waiting[robot]
-                out.append(Release(robot, frame, stamp, held))
-        return out
+                self._step(Release(robot, frame, stamp, held))

@@ -184,9 +184,6 @@ async def run_agents(
     # First: a liveliness query made after this session declared a liveliness watch
     # sometimes came back empty (zenoh 1.10: 5 of 15 tries); made before, never (30 of 30).
     await _refuse_duplicates(bus, keys, robots)
-    # A lockstep frame steps once its brain holds the broadcasts it names; it is stamped
-    # with its arrival [s, time.monotonic()] for the turnaround.
-    gate: FrameGate[float] = FrameGate({r: h.brain.holds for r, h in hosted.items()})
     sensor_keys = [keys.sensors(r) for r in robots]
     sub: TypedSubscription[AgentMessage] = TypedSubscription(
         bus.subscribe(*sensor_keys, keys.state(), keys.clock), AgentMessage
@@ -272,16 +269,18 @@ async def run_agents(
             h.next_status = h.t + STATUS_PERIOD_S
             bus.publish(h.status_key, encode(h.status(sub.dropped, False, h.frame, h.t)))
 
-    def step(released: list[Release[float]]) -> None:
-        for item in released:
-            h = hosted[item.robot]
-            if not item.held:  # a newer frame came, or none of them within STATE_WAIT_S
-                log.warning(
-                    "robot %d: frame %d stepped without the broadcasts it names",
-                    item.robot,
-                    item.frame.frame,
-                )
-            on_frame(h, item.frame, item.stamp)
+    def step_released(item: Release[float]) -> None:
+        if not item.held:  # a newer frame came, or no message within STATE_WAIT_S
+            log.warning(
+                "robot %d: frame %d stepped without the broadcasts it names",
+                item.robot,
+                item.frame.frame,
+            )
+        on_frame(hosted[item.robot], item.frame, item.stamp)
+
+    # A lockstep frame steps once its brain holds the broadcasts it names; it is stamped
+    # with its arrival [s, time.monotonic()] for the turnaround.
+    gate: FrameGate[float] = FrameGate({r: h.brain.holds for r, h in hosted.items()}, step_released)
 
     watcher = asyncio.create_task(watch_sim())
     try:
@@ -290,7 +289,7 @@ async def run_agents(
                 try:
                     batch = await asyncio.wait_for(sub.batch(), STATE_WAIT_S)
                 except TimeoutError:
-                    step(gate.force())
+                    gate.force()
                     continue
             else:
                 batch = await sub.batch()
@@ -323,7 +322,7 @@ async def run_agents(
                         if msg.robot != target.brain.robot:
                             target.rejected += 1  # another robot's frame on this robot's key
                         else:
-                            step(gate.offer(msg.robot, msg, received))
+                            gate.offer(msg.robot, msg, received)
                     case SimEvent(kind="start"):
                         why = digest_mismatch(scenario, msg.scenario, msg.digest)
                         if why is not None:
@@ -332,7 +331,7 @@ async def run_agents(
                         return await finals(msg.frame, msg.t)
                     case _:
                         pass
-            step(gate.ready())
+            gate.ready()
         return await finals()
     finally:
         watcher.cancel()

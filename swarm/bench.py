@@ -80,12 +80,16 @@ class SimBenchRow(msgspec.Struct, frozen=True):
         int,
         Meta(
             ge=0,
-            description="module-to-module UWB ranges between robot pairs in the last frame "
-            "(each pair once)",
+            description="module-to-module UWB range slots between robot pairs in the last "
+            "frame, each pair once, missing (NaN) ones included",
         ),
     ]
     anchor_ranges: Annotated[
-        int, Meta(ge=0, description="module-to-anchor UWB ranges in the last frame")
+        int,
+        Meta(
+            ge=0,
+            description="module-to-anchor UWB range slots in the last frame, missing ones included",
+        ),
     ]
     lidar_rays: Annotated[
         int, Meta(ge=0, description="lidar rays cast in the last frame (carriers x rays)")

@@ -135,7 +135,10 @@ class ChaosReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.ch
     ]
     modes: Annotated[
         list[Annotated[list[str], Meta(max_length=1)]],
-        Meta(description='per robot, by id: its last supervisor switch, "t from->to: reason"'),
+        Meta(
+            description='per robot, by id: its last supervisor switch, "t from->to: reason"; '
+            "empty if it never switched"
+        ),
     ]
 
 

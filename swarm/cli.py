@@ -408,7 +408,8 @@ def _add_bench_sim(bench_sub: _Commands) -> None:
         "anchors in range with the NLOS line-of-sight test against obstacles, odometry, and a "
         "180-ray lidar on every 10th robot; robots on a 1.5 m grid. Prints the median step "
         "time per size with the ratio to the previous size, and writes DIR/sim.json "
-        '({"rows": [{"robots": N, "step_ms": t, ...}, ...]}).',
+        '({"schema": "swarm.bench-sim/1", "rows": [{"robots": N, "step_ms": t, ...}, ...], '
+        "...}: `swarm schema sim`).",
     )
     _add_out(bench_sim, "runs/bench")
     bench_sim.add_argument(
@@ -443,7 +444,8 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         "With several --seeds it then prints each size's and trigger's means over the seeds "
         "(ratios of the means, and the worst seed's), and judges the goals on those: one "
         "seed's RMSE ratio moves by up to 0.4 from seed to seed (0.88x-1.26x at 20 robots). "
-        'Writes DIR/bandwidth.json ({"rows": [...], "means": [...]}), DIR/bandwidth.png '
+        'Writes DIR/bandwidth.json ({"schema": "swarm.bandwidth/1", "rows": [...], "means": '
+        "[...], ...}: `swarm schema bandwidth`), DIR/bandwidth.png "
         "and every run's summary.json under DIR/<N>-<trigger>/ (DIR/<N>-<trigger>-seed<S>/ "
         "with several seeds).",
     )

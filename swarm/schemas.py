@@ -9,13 +9,14 @@ and exports it (``swarm schema NAME``).
 from __future__ import annotations
 
 import importlib
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple, TypeVar
 
 import msgspec
 
-__all__ = ["FILES", "file_type", "schema_of", "write_report"]
+__all__ = ["FILES", "ReportError", "file_type", "schema_of", "write_report"]
 
 R = TypeVar("R", bound=msgspec.Struct)
 
@@ -69,21 +70,66 @@ def schema_of(name: str) -> dict[str, Any]:
     return msgspec.json.schema(file_type(name))
 
 
-def write_report(path: Path, doc: Mapping[str, Any], report_type: type[R]) -> R:
-    """Write the result ``doc`` to ``path`` as JSON of type ``report_type``, and return it.
+class ReportError(RuntimeError):
+    """A result its file's type does not fit: a bug in swarm, the result kept beside."""
 
-    The type checks every value on the way (``msgspec.convert``: a value out of its bounds
-    raises ``msgspec.ValidationError``), and the file must say what ``doc`` says: a key the
-    type does not have, at any depth, would be dropped, so it raises ``ValueError`` instead
-    (a writer that gained a field its type lacks). The file's first key is the type's tag,
-    under ``schema``.
+
+def write_report(path: Path, doc: Mapping[str, Any], report_type: type[R]) -> R:
+    """Write the result ``doc`` to ``path`` as JSON of type ``report_type``.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (``bandwidth.json``, ...).
+    doc : mapping
+        The result, as the command built it.
+    report_type : msgspec.Struct subclass
+        The file's tagged type; the file's first key is its tag, under ``schema``.
+
+    Returns
+    -------
+    report_type
+        The result as written.
+
+    Raises
+    ------
+    ReportError
+        If the type refuses a value (out of its bounds, of another type) or lacks a key of
+        ``doc`` at any depth, which the file would then drop. The result is written as it
+        is to ``<name>.rejected.json`` first, so that a long benchmark's numbers are not
+        lost to a bug in its type.
     """
-    report = msgspec.convert(doc, report_type)
-    written = msgspec.to_builtins(report)
-    written.pop("schema", None)
-    if written != msgspec.to_builtins(doc):
-        raise ValueError(
-            f"{path.name}: {report_type.__name__} does not hold every key of the result"
-        )
-    path.write_bytes(msgspec.json.format(msgspec.json.encode(report), indent=2) + b"\n")
-    return report
+    try:
+        report = msgspec.convert(doc, report_type)
+    except msgspec.ValidationError as exc:
+        why = str(exc)
+    else:
+        written = msgspec.to_builtins(report)
+        written.pop("schema", None)
+        where = _first_difference(msgspec.to_builtins(doc), written)
+        if where is None:
+            path.write_bytes(msgspec.json.format(msgspec.json.encode(report), indent=2) + b"\n")
+            return report
+        why = f"{report_type.__name__} does not hold {where}"
+    kept = path.with_name(f"{path.stem}.rejected.json")
+    kept.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    raise ReportError(f"{path.name}: {why}; the result is in {kept}")
+
+
+def _first_difference(want: Any, got: Any, where: str = "$") -> str | None:
+    """The path of the first value ``got`` lacks or holds otherwise than ``want``."""
+    if isinstance(want, dict) and isinstance(got, dict):
+        for key, value in want.items():
+            if key not in got:
+                return f"{where}.{key}"
+            found = _first_difference(value, got[key], f"{where}.{key}")
+            if found is not None:
+                return found
+        return None
+    if isinstance(want, list) and isinstance(got, list) and len(want) == len(got):
+        for i, (w, g) in enumerate(zip(want, got, strict=True)):
+            found = _first_difference(w, g, f"{where}[{i}]")
+            if found is not None:
+                return found
+        return None
+    return None if want == got else where

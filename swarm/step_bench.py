@@ -223,41 +223,40 @@ def _replay_once(
 
     sc = inputs.scenario
     brains = [Brain(sc, r, FrameReferences(sc)) for r in range(sc.robots)]
-    # One gate a robot: each robot in a process of its own, as the recording does not say
-    # which robots shared one.
-    gates: list[FrameGate[None]] = [FrameGate({b.robot: b.holds}) for b in brains]
     commands, broadcasts = _Check(inputs.commands), _Check(inputs.broadcasts)
     wall, cpu = time.perf_counter, time.thread_time
 
-    def step(released: list[Release[None]]) -> None:
-        for item in released:
-            if profiler is not None:
-                profiler.enable()
-            start, start_cpu = wall(), cpu()
-            out = brains[item.robot].step(item.frame)
-            took, took_cpu = wall() - start, cpu() - start_cpu
-            if profiler is not None:
-                profiler.disable()
-            if out is None:
-                continue
-            if timed is not None:
-                timed(took, took_cpu)
-            c, b = out.command, out.broadcast
-            commands.see((c.robot, c.frame), c)
-            if b is not None:
-                broadcasts.see((b.robot, b.seq), b)
+    def step_released(item: Release[None]) -> None:
+        if profiler is not None:
+            profiler.enable()
+        start, start_cpu = wall(), cpu()
+        out = brains[item.robot].step(item.frame)
+        took, took_cpu = wall() - start, cpu() - start_cpu
+        if profiler is not None:
+            profiler.disable()
+        if out is None:
+            return
+        if timed is not None:
+            timed(took, took_cpu)
+        c, b = out.command, out.broadcast
+        commands.see((c.robot, c.frame), c)
+        if b is not None:
+            broadcasts.see((b.robot, b.seq), b)
 
+    # One gate a robot: each robot in a process of its own, as the recording does not say
+    # which robots shared one.
+    gates = [FrameGate({b.robot: b.holds}, step_released) for b in brains]
     for m in inputs.messages:
         if isinstance(m, StateBroadcast):
             for brain in brains:
                 brain.receive(m)
             for gate in gates:
                 if gate.waiting:
-                    step(gate.ready())
+                    gate.ready()
         elif 0 <= m.robot < sc.robots:
-            step(gates[m.robot].offer(m.robot, m, None))
+            gates[m.robot].offer(m.robot, m, None)
     for gate in gates:
-        step(gate.force())
+        gate.force()
     return commands.differing(), broadcasts.differing()
 
 

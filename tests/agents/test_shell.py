@@ -5,6 +5,7 @@ period, and a clean shutdown. Fig. 2's loop with its I/O."""
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -252,4 +253,26 @@ async def test_a_lockstep_frame_waits_for_the_broadcasts_it_names(rig: Rig, loop
     await rig.settle()
     assert rig.commands == 2
     final = await rig.end(2, frames[1].t)
+    assert final.dropped_messages == 0
+
+
+@pytest.mark.asyncio
+async def test_a_newer_frame_steps_the_waiting_one_without_its_broadcast_and_says_so(
+    rig: Rig, loop: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A frame cannot wait for ever: the robot's next frame steps it as it is, with a
+    warning, and then is judged itself (agents.gate.FrameGate.offer)."""
+    frames = _frames(loop, rig.sc, 0, 3)
+    rig.publish(rig.keys.sensors(1), frames[0])
+    await rig.settle()
+    waiting = msgspec.structs.replace(frames[1], state_seqs=[(0, 1)])  # never comes
+    rig.publish(rig.keys.sensors(1), waiting)
+    await rig.settle()
+    assert rig.commands == 1
+    with caplog.at_level(logging.WARNING, logger="agents"):
+        rig.publish(rig.keys.sensors(1), frames[2])  # names nothing: steps at once
+        await rig.settle()
+    assert rig.commands == 3
+    assert "robot 1: frame 1 stepped without the broadcasts it names" in caplog.text
+    final = await rig.end(3, frames[2].t)
     assert final.dropped_messages == 0

@@ -39,7 +39,15 @@ def test_bench_sim_writes_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str
         "lidar_rays",
     ]
     assert doc["workload"]["dynamics"] == report.workload.dynamics == "omni"
-    assert list(doc["workload"]) == list(msgspec.structs.asdict(report.workload))
+    assert list(doc["workload"]) == [
+        "spacing_m",
+        "uwb_max_range_m",
+        "anchor_spacing_m",
+        "obstacle_cell_m",
+        "lidar_every",
+        "dynamics",
+        "timing",
+    ]
     out = capsys.readouterr().out
     assert "ratio" in out and "10->100" in out
 

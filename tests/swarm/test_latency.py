@@ -14,6 +14,7 @@ from protocol.messages import Command, SensorFrame
 from protocol.scenario import Scenario, load_scenario
 from swarm import latency
 from swarm.latency import LatencyReport, latencies_ms
+from swarm.schemas import ReportError
 
 KEYS = Keys("latency-test")
 
@@ -96,15 +97,17 @@ def test_latency_json_is_a_latency_report(monkeypatch: pytest.MonkeyPatch, tmp_p
 def test_latency_json_refuses_a_row_it_does_not_describe(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    """A missing key or a wrong value fails the write, not a later reader."""
+    """A missing key or a wrong value fails the write, not a later reader, and the rows
+    are kept beside (swarm.schemas.write_report)."""
 
     def missing(n: int) -> dict[str, Any]:
         row = _fake_row(n)
         del row["run_error"]
         return row
 
-    with pytest.raises(msgspec.ValidationError, match="run_error"):
+    with pytest.raises(ReportError, match="run_error"):
         _run(monkeypatch, tmp_path, missing)
-    with pytest.raises(msgspec.ValidationError, match="p99_ms"):
+    with pytest.raises(ReportError, match="p99_ms"):
         _run(monkeypatch, tmp_path, lambda n: {**_fake_row(n), "p99_ms": -1.0})
     assert not (tmp_path / "latency.json").exists()
+    assert (tmp_path / "latency.rejected.json").exists()

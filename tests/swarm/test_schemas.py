@@ -10,7 +10,7 @@ import msgspec
 import pytest
 from msgspec import Meta
 
-from swarm.schemas import write_report
+from swarm.schemas import ReportError, write_report
 
 
 class Row(msgspec.Struct, frozen=True):
@@ -30,15 +30,21 @@ def test_a_report_is_written_with_its_tag_first(tmp_path: Path) -> None:
     assert msgspec.json.decode(path.read_bytes(), type=Report) == report
 
 
-def test_a_key_the_type_lacks_at_any_depth_is_refused_not_dropped(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="does not hold every key"):
-        write_report(tmp_path / "r.json", {"rows": [], "extra": 1}, Report)
-    with pytest.raises(ValueError, match="does not hold every key"):
-        write_report(tmp_path / "r.json", {"rows": [{"n": 1, "m": 2}]}, Report)
-    assert not (tmp_path / "r.json").exists()
+def test_a_key_the_type_lacks_at_any_depth_is_refused_and_the_result_kept(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "r.json"
+    with pytest.raises(ReportError, match=r"r.json: Report does not hold \$.extra; the result"):
+        write_report(path, {"rows": [], "extra": 1}, Report)
+    with pytest.raises(ReportError, match=r"does not hold \$.rows\[1\].m;"):
+        write_report(path, {"rows": [{"n": 1}, {"n": 1, "m": 2}]}, Report)
+    assert not path.exists()
+    kept = json.loads((tmp_path / "r.rejected.json").read_text())
+    assert kept == {"rows": [{"n": 1}, {"n": 1, "m": 2}]}
 
 
-def test_a_value_out_of_its_bounds_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(msgspec.ValidationError):
+def test_a_value_out_of_its_bounds_is_refused_and_the_result_kept(tmp_path: Path) -> None:
+    with pytest.raises(ReportError, match=r"Expected `int` >= 0 - at `\$.rows\[0\].n`"):
         write_report(tmp_path / "r.json", {"rows": [{"n": -1}]}, Report)
     assert not (tmp_path / "r.json").exists()
+    assert json.loads((tmp_path / "r.rejected.json").read_text()) == {"rows": [{"n": -1}]}
