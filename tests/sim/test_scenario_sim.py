@@ -8,6 +8,7 @@ import pytest
 
 from protocol.paths import path_reference
 from protocol.scenario import (
+    ObstacleSpec,
     Scenario,
     ScenarioError,
     builtin_names,
@@ -154,7 +155,7 @@ SIM_SECTIONS = {
 @pytest.mark.parametrize("section", sorted(SIM_SECTIONS))
 def test_sim_sections_refuse_nan_and_infinity_everywhere(section: str, bad: float) -> None:
     field = next(f for f in msgspec.structs.fields(Scenario) if f.name == section)
-    spec_type = field.type.__args__[0] if section == "obstacles" else field.type
+    spec_type = ObstacleSpec if section == "obstacles" else field.type  # a list of them
     default = spec_type()
     checked = 0
     for f in msgspec.structs.fields(spec_type):
