@@ -15,7 +15,7 @@ carrying a 180-ray lidar with 8 m range, and the omni model. Times are the
 median of repeated steps after a warm-up, all measured in one run, so the ratios between
 sizes compare like with like.
 
-Writes ``DIR/sim.json`` (:class:`SimBenchReport`, schema ``swarm.bench-sim/1``): one row
+Writes ``DIR/sim.json`` (:class:`SimBenchReport`, schema ``swarm.sim/1``): one row
 per size, the workload's parameters and the numpy and msgspec versions.
 """
 
@@ -112,7 +112,7 @@ class SimBenchWorkload(msgspec.Struct, frozen=True):
     timing: Annotated[str, Meta(description="what step_ms and the other times are")]
 
 
-class SimBenchReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.bench-sim/1"):
+class SimBenchReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.sim/1"):
     """sim.json: the world step time per size, all measured in one run."""
 
     rows: Annotated[list[SimBenchRow], Meta(description="one per size, in the order asked")]

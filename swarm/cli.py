@@ -408,7 +408,7 @@ def _add_bench_sim(bench_sub: _Commands) -> None:
         "anchors in range with the NLOS line-of-sight test against obstacles, odometry, and a "
         "180-ray lidar on every 10th robot; robots on a 1.5 m grid. Prints the median step "
         "time per size with the ratio to the previous size, and writes DIR/sim.json "
-        '({"schema": "swarm.bench-sim/1", "rows": [{"robots": N, "step_ms": t, ...}, ...], '
+        '({"schema": "swarm.sim/1", "rows": [{"robots": N, "step_ms": t, ...}, ...], '
         "...}: `swarm schema sim`).",
     )
     _add_out(bench_sim, "runs/bench")

@@ -26,7 +26,7 @@ def test_bench_sim_writes_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str
     # The file is a SimBenchReport, the tag first, then the keys as they always were.
     report = msgspec.json.decode(path.read_bytes(), type=SimBenchReport)
     assert list(doc) == ["schema", "rows", "workload", "numpy", "msgspec"]
-    assert doc["schema"] == "swarm.bench-sim/1"
+    assert doc["schema"] == "swarm.sim/1"
     assert [r.robots for r in report.rows] == [10, 100] and report.numpy == np.__version__
     assert list(doc["rows"][0]) == [
         "robots",
