@@ -23,7 +23,7 @@ from msgspec import Meta
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
-from swarm.schemas import write_report
+from swarm.schemas import checked_row, write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_rows
 
@@ -141,7 +141,7 @@ def ablation(
         opts = RunOptions(transport=transport, out_dir=out_dir / label, progress=False)
         summary = asyncio.run(run_swarm(variant(scenario, mode), opts))
         write_summary(summary, opts.out_dir)
-        rows.append(_row(label, summary))
+        rows.append(checked_row(_row(label, summary), AblationRow, str(opts.out_dir)))
         print(format_table(rows[-1:], header=len(rows) == 1), flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {

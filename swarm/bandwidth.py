@@ -36,7 +36,7 @@ from msgspec import Meta
 from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
-from swarm.schemas import write_report
+from swarm.schemas import checked_row, write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_records
 
@@ -322,7 +322,8 @@ def run_bandwidth(
             name = f"{n}-{trig}" if len(seeds) == 1 else f"{n}-{trig}-seed{seed}"
             summary = run_once(sc, out_dir / name, transport, hosts)
             base = summary if trig == "periodic" else base
-            every.append(_row(n, trig, seed, summary, base))
+            row = _row(n, trig, seed, summary, base)
+            every.append(checked_row(row, BandwidthRow, str(out_dir / name)))
             if trig in triggers:
                 print(format_table(every[-1:], header=header), flush=True)
                 header = False

@@ -38,7 +38,7 @@ from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
-from swarm.schemas import write_report
+from swarm.schemas import checked_row, write_report
 from swarm.summary import RobotResult, Totals
 from swarm.table import Column, format_records
 
@@ -175,7 +175,8 @@ def run_latency(
                 file=sys.stderr,
                 flush=True,
             )
-            rows.append(_measure(scenario, n, duration_s, out_dir, hosts))
+            row = _measure(scenario, n, duration_s, out_dir, hosts)
+            rows.append(checked_row(row, LatencyRow, f"{out_dir}, {n} robots"))
             print(format_table(rows[-1:], header=k == 1), flush=True)
     finally:
         sys.setswitchinterval(switch)

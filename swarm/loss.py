@@ -26,7 +26,7 @@ from msgspec import Meta
 from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
-from swarm.schemas import write_report
+from swarm.schemas import checked_row, write_report
 from swarm.summary import Summary
 
 __all__ = ["DEFAULT_LEVELS", "TRIGGERS", "LossReport", "LossRow", "bench_loss", "format_rows"]
@@ -112,7 +112,7 @@ def bench_loss(
             )
             summary = asyncio.run(run_swarm(sc, opts))
             write_summary(summary, run_dir)
-            rows.append(_row(trigger, loss, summary))
+            rows.append(checked_row(_row(trigger, loss, summary), LossRow, str(run_dir)))
             if echo:
                 print(format_rows(rows[-1:], header=False), flush=True)
     out.mkdir(parents=True, exist_ok=True)

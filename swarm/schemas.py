@@ -16,7 +16,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgspec
 
-__all__ = ["FILES", "ReportError", "file_type", "schema_of", "write_report"]
+__all__ = ["FILES", "ReportError", "checked_row", "file_type", "schema_of", "write_report"]
 
 R = TypeVar("R", bound=msgspec.Struct)
 
@@ -114,6 +114,25 @@ def write_report(path: Path, doc: Mapping[str, Any], report_type: type[R]) -> R:
     kept = path.with_name(f"{path.stem}.rejected.json")
     kept.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     raise ReportError(f"{path.name}: {why}; the result is in {kept}")
+
+
+def checked_row(row: dict[str, Any], row_type: type[msgspec.Struct], run: str) -> dict[str, Any]:
+    """``row``, once its file's row type holds it: checked as each run ends, so that a
+    bug in the type stops a long benchmark after its first run, not at its file.
+
+    Raises
+    ------
+    ReportError
+        Naming ``run`` (where that run's summary.json is) and what does not fit.
+    """
+    try:
+        written = msgspec.to_builtins(msgspec.convert(row, row_type))
+    except msgspec.ValidationError as exc:
+        raise ReportError(f"{run}: its row does not fit {row_type.__name__}: {exc}") from exc
+    where = _first_difference(msgspec.to_builtins(row), written)
+    if where is not None:
+        raise ReportError(f"{run}: {row_type.__name__} does not hold {where}")
+    return row
 
 
 def _first_difference(want: Any, got: Any, where: str = "$") -> str | None:

@@ -30,7 +30,7 @@ from msgspec import Meta
 from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
-from swarm.schemas import write_report
+from swarm.schemas import checked_row, write_report
 from swarm.summary import Summary
 from swarm.table import Column, format_records
 
@@ -231,7 +231,7 @@ def compare_triggers(
             )
             summary = asyncio.run(run_swarm(sc, opts))
             write_summary(summary, opts.out_dir)
-            rows.append(_row(case, config, summary))
+            rows.append(checked_row(_row(case, config, summary), TriggerRow, str(opts.out_dir)))
             print(format_table(rows[-1:], header=len(rows) == 1), flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = {"rows": rows, "verdict": verdict(rows)}

@@ -97,8 +97,8 @@ def test_latency_json_is_a_latency_report(monkeypatch: pytest.MonkeyPatch, tmp_p
 def test_latency_json_refuses_a_row_it_does_not_describe(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    """A missing key or a wrong value fails the write, not a later reader, and the rows
-    are kept beside (swarm.schemas.write_report)."""
+    """A missing key or a wrong value stops the bench as that size's run ends
+    (swarm.schemas.checked_row), not a later reader of the file."""
 
     def missing(n: int) -> dict[str, Any]:
         row = _fake_row(n)
@@ -110,4 +110,3 @@ def test_latency_json_refuses_a_row_it_does_not_describe(
     with pytest.raises(ReportError, match="p99_ms"):
         _run(monkeypatch, tmp_path, lambda n: {**_fake_row(n), "p99_ms": -1.0})
     assert not (tmp_path / "latency.json").exists()
-    assert (tmp_path / "latency.rejected.json").exists()

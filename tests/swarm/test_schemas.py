@@ -10,7 +10,7 @@ import msgspec
 import pytest
 from msgspec import Meta
 
-from swarm.schemas import ReportError, write_report
+from swarm.schemas import ReportError, checked_row, write_report
 
 
 class Row(msgspec.Struct, frozen=True):
@@ -48,3 +48,11 @@ def test_a_value_out_of_its_bounds_is_refused_and_the_result_kept(tmp_path: Path
         write_report(tmp_path / "r.json", {"rows": [{"n": -1}]}, Report)
     assert not (tmp_path / "r.json").exists()
     assert json.loads((tmp_path / "r.rejected.json").read_text()) == {"rows": [{"n": -1}]}
+
+
+def test_a_row_is_checked_as_its_run_ends_and_the_run_named() -> None:
+    assert checked_row({"n": 3}, Row, "runs/x/4-guarded") == {"n": 3}
+    with pytest.raises(ReportError, match=r"runs/x/4-guarded: its row does not fit Row: .* >= 0"):
+        checked_row({"n": -3}, Row, "runs/x/4-guarded")
+    with pytest.raises(ReportError, match=r"runs/x/4-guarded: Row does not hold \$.m"):
+        checked_row({"n": 3, "m": 1}, Row, "runs/x/4-guarded")
