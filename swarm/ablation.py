@@ -24,7 +24,7 @@ from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import Summary
+from swarm.summary import FollowerRmse, FormationRmse, MessageRatio, Summary
 from swarm.table import Column, format_rows
 
 __all__ = [
@@ -55,18 +55,12 @@ class AblationRow(msgspec.Struct, frozen=True):
     config: Annotated[
         str, Meta(description='"switching", or the algorithm the followers were pinned to')
     ]
-    formation_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
-    )
-    tracking_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
-    )
+    formation_rmse_m: FormationRmse
+    tracking_rmse_m: FollowerRmse
     state_messages: Annotated[
         int, Meta(ge=0, description="state broadcasts of all robots, counted by the tap")
     ]
-    message_ratio: (
-        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
-    )
+    message_ratio: MessageRatio
     switches: Annotated[int, Meta(ge=0, description="supervisor switches, all followers")]
     switches_per_follower: Annotated[
         list[Annotated[int, Meta(ge=0)]],

@@ -37,7 +37,7 @@ from protocol.scenario import Scenario, resize
 from swarm.launcher import RunOptions, fit_to_size, hosts_per_process, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import Summary
+from swarm.summary import CpuPerFrame, FollowerRmse, FormationRmse, Rtf, Summary
 from swarm.table import Column, format_records
 
 __all__ = [
@@ -80,15 +80,8 @@ class BandwidthRow(msgspec.Struct, frozen=True):
     bytes_per_s_per_robot: Annotated[
         float, Meta(ge=0, description="[B/s] the same per simulated second")
     ]
-    rmse_m: (
-        Annotated[
-            float, Meta(ge=0, description="[m] follower RMSE (summary.json's follower_rmse_m)")
-        ]
-        | None
-    )
-    formation_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] the followers' mean formation RMSE")] | None
-    )
+    rmse_m: FollowerRmse
+    formation_rmse_m: FormationRmse
     message_ratio: (
         Annotated[float, Meta(ge=0, description="state messages / the periodic run's")] | None
     )
@@ -97,13 +90,8 @@ class BandwidthRow(msgspec.Struct, frozen=True):
         Annotated[float, Meta(ge=0, description="formation_rmse_m / the periodic run's")] | None
     )
     wall_s: Annotated[float, Meta(ge=0, description="[s] wall-clock duration of the run")]
-    rtf: (
-        Annotated[float, Meta(ge=0, description="real-time factor: duration_s / sim_wall_s")] | None
-    )
-    cpu_ms_per_frame: (
-        Annotated[float, Meta(ge=0, description="[ms, CPU] what a frame cost, all processes")]
-        | None
-    )
+    rtf: Rtf
+    cpu_ms_per_frame: CpuPerFrame
     agent_processes: Annotated[
         int, Meta(ge=0, description="agent processes (with a measured peak RSS)")
     ]

@@ -43,6 +43,7 @@ from swarm.launcher import RunOptions, run_swarm_tap
 from swarm.metrics import tracking_errors
 from swarm.report import write_summary
 from swarm.schemas import write_report
+from swarm.summary import DeadlineMisses, LossDropped
 from swarm.tap import Tap
 
 __all__ = ["DURATION_S", "ChaosReport", "Fault", "FaultRow", "bench_chaos", "format_report"]
@@ -121,15 +122,10 @@ class ChaosReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.ch
     scenario: Annotated[str, Meta(description="scenario name")]
     duration_s: Annotated[float, Meta(gt=0, description="[s] simulated run length")]
     faults: Annotated[list[FaultRow], Meta(description="in the order of the schedule")]
-    loss_dropped: Annotated[
-        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus")
-    ]
+    loss_dropped: LossDropped
     frames_recorded: Annotated[int, Meta(ge=0, description="frames whose ground truth the tap saw")]
     frames: Annotated[int, Meta(ge=0, description="frames of the run")]
-    deadline_misses: (
-        Annotated[int, Meta(ge=0, description="frames whose command came too late, all robots")]
-        | None
-    )
+    deadline_misses: DeadlineMisses
     final_status: Annotated[
         list[bool], Meta(description="per robot, by id: its agent's final status arrived")
     ]

@@ -39,7 +39,7 @@ from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import RobotResult, Totals
+from swarm.summary import DeadlineMisses, RobotResult, Totals
 from swarm.table import Column, format_records
 
 __all__ = [
@@ -66,13 +66,7 @@ class LatencyRow(msgspec.Struct, frozen=True):
     samples: Annotated[
         int, Meta(ge=1, description="(robot, frame) pairs seen both as frame and command")
     ]
-    deadline_misses: (
-        Annotated[
-            int,
-            Meta(ge=0, description="frames whose command reached the sim too late (summary)"),
-        ]
-        | None
-    )
+    deadline_misses: DeadlineMisses
     sim_command_delay_max_ms: (
         Annotated[
             float,

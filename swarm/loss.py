@@ -27,7 +27,7 @@ from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import Summary
+from swarm.summary import FollowerRmse, FormationRmse, LossDropped, MessageRatio, Summary
 
 __all__ = ["DEFAULT_LEVELS", "TRIGGERS", "LossReport", "LossRow", "bench_loss", "format_rows"]
 
@@ -44,24 +44,16 @@ class LossRow(msgspec.Struct, frozen=True):
     loss_percent: Annotated[
         float, Meta(ge=0, le=100, description="[%] state broadcasts each agent lost (--loss)")
     ]
-    follower_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
-    )
-    follower_formation_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
-    )
+    follower_rmse_m: FollowerRmse
+    follower_formation_rmse_m: FormationRmse
     state_messages: Annotated[
         int, Meta(ge=0, description="state broadcasts that reached the bus, counted by the tap")
     ]
-    loss_dropped: Annotated[
-        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus")
-    ]
+    loss_dropped: LossDropped
     periodic_messages: Annotated[
         int, Meta(ge=0, description="what broadcasting every frame would have sent")
     ]
-    message_ratio: (
-        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
-    )
+    message_ratio: MessageRatio
 
 
 class LossReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.loss/1"):

@@ -99,18 +99,10 @@ def write_report(path: Path, doc: Mapping[str, Any], report_type: type[R]) -> R:
         is to ``<name>.rejected.json`` first, so that a long benchmark's numbers are not
         lost to a bug in its type.
     """
-    try:
-        report = msgspec.convert(doc, report_type)
-    except msgspec.ValidationError as exc:
-        why = str(exc)
-    else:
-        written = msgspec.to_builtins(report)
-        written.pop("schema", None)
-        where = _first_difference(msgspec.to_builtins(doc), written)
-        if where is None:
-            path.write_bytes(msgspec.json.format(msgspec.json.encode(report), indent=2) + b"\n")
-            return report
-        why = f"{report_type.__name__} does not hold {where}"
+    report, why = _fit(doc, report_type, "the result")
+    if report is not None:
+        path.write_bytes(msgspec.json.format(msgspec.json.encode(report), indent=2) + b"\n")
+        return report
     kept = path.with_name(f"{path.stem}.rejected.json")
     kept.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     raise ReportError(f"{path.name}: {why}; the result is in {kept}")
@@ -125,14 +117,24 @@ def checked_row(row: dict[str, Any], row_type: type[msgspec.Struct], run: str) -
     ReportError
         Naming ``run`` (where that run's summary.json is) and what does not fit.
     """
-    try:
-        written = msgspec.to_builtins(msgspec.convert(row, row_type))
-    except msgspec.ValidationError as exc:
-        raise ReportError(f"{run}: its row does not fit {row_type.__name__}: {exc}") from exc
-    where = _first_difference(msgspec.to_builtins(row), written)
-    if where is not None:
-        raise ReportError(f"{run}: {row_type.__name__} does not hold {where}")
+    typed, why = _fit(row, row_type, "its row")
+    if typed is None:
+        raise ReportError(f"{run}: {why}")
     return row
+
+
+def _fit(doc: Mapping[str, Any], t: type[R], what: str) -> tuple[R, None] | tuple[None, str]:
+    """``doc`` (called ``what`` in the reason) as type ``t``, or why it does not fit: a
+    value ``t`` refuses, or a key of ``doc`` it lacks at any depth (``msgspec.convert``
+    would drop it silently)."""
+    try:
+        typed = msgspec.convert(doc, t)
+    except msgspec.ValidationError as exc:
+        return None, f"{what} does not fit {t.__name__}: {exc}"
+    written = msgspec.to_builtins(typed)
+    written.pop("schema", None)
+    where = _first_difference(msgspec.to_builtins(doc), written)
+    return (typed, None) if where is None else (None, f"{t.__name__} does not hold {where}")
 
 
 def _first_difference(want: Any, got: Any, where: str = "$") -> str | None:

@@ -16,7 +16,14 @@ from msgspec import Meta
 
 __all__ = [
     "SCHEMA",
+    "CpuPerFrame",
+    "DeadlineMisses",
+    "FollowerRmse",
+    "FormationRmse",
+    "LossDropped",
+    "MessageRatio",
     "RobotResult",
+    "Rtf",
     "Summary",
     "Totals",
     "decode_summary",
@@ -203,6 +210,33 @@ class RobotResult(msgspec.Struct, frozen=True):
     ) = None
 
 
+#: Totals' fields that the benchmarks' rows copy from a run's summary, defined once so that
+#: every file that carries one describes it alike
+MessageRatio = Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
+FollowerRmse = Annotated[float, Meta(ge=0, description="[m] mean of the followers' rmse_m")] | None
+FormationRmse = (
+    Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation_rmse_m")] | None
+)
+DeadlineMisses = (
+    Annotated[int, Meta(ge=0, description="frames whose command came too late, all robots")] | None
+)
+Rtf = Annotated[float, Meta(ge=0, description="real-time factor: duration_s / sim_wall_s")] | None
+LossDropped = Annotated[
+    int, Meta(ge=0, description="state broadcasts lost on purpose before the bus (--loss)")
+]
+CpuPerFrame = (
+    Annotated[
+        float,
+        Meta(
+            ge=0,
+            description="[ms, CPU] (agents_cpu_s + sim_cpu_s + swarm_cpu_s) / frames: what "
+            "a frame costs the machine, all processes (null if a part is missing)",
+        ),
+    ]
+    | None
+)
+
+
 class Totals(msgspec.Struct, frozen=True):
     """The whole swarm's traffic, errors and timing; ``None`` where there was no sim report."""
 
@@ -218,12 +252,8 @@ class Totals(msgspec.Struct, frozen=True):
             "per frame",
         ),
     ]
-    message_ratio: (
-        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
-    )
-    follower_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' rmse_m")] | None
-    )
+    message_ratio: MessageRatio
+    follower_rmse_m: FollowerRmse
     sensor_messages: Annotated[int, Meta(ge=0, description="sensor frames the tap counted")]
     sensor_bytes: Annotated[int, Meta(ge=0, description="[B] their payload bytes")]
     command_messages: Annotated[int, Meta(ge=0, description="commands the tap counted")]
@@ -236,10 +266,7 @@ class Totals(msgspec.Struct, frozen=True):
         int, Meta(ge=0, description="samples the tap's inboxes dropped when full")
     ]
     sim_dropped_messages: Annotated[int, Meta(ge=0, description="commands the sim rejected")] | None
-    deadline_misses: (
-        Annotated[int, Meta(ge=0, description="frames whose command came too late, all robots")]
-        | None
-    )
+    deadline_misses: DeadlineMisses
     sim_wall_s: (
         Annotated[
             float, Meta(ge=0, description="[s] wall-clock duration of the sim's stepping loop")
@@ -258,20 +285,9 @@ class Totals(msgspec.Struct, frozen=True):
         | None
     )
     wall_s: Annotated[float, Meta(ge=0, description="[s] wall-clock duration of the whole run")]
-    follower_formation_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation_rmse_m")]
-        | None
-    )
-    rtf: (
-        Annotated[
-            float,
-            Meta(ge=0, description="real-time factor: duration_s / sim_wall_s"),
-        ]
-        | None
-    )
-    loss_dropped: Annotated[
-        int, Meta(ge=0, description="state broadcasts lost on purpose before the bus (--loss)")
-    ] = 0
+    follower_formation_rmse_m: FormationRmse
+    rtf: Rtf
+    loss_dropped: LossDropped = 0
     agents_cpu_s: (
         Annotated[
             float,
@@ -307,17 +323,7 @@ class Totals(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
-    cpu_ms_per_frame: (
-        Annotated[
-            float,
-            Meta(
-                ge=0,
-                description="[ms, CPU] (agents_cpu_s + sim_cpu_s + swarm_cpu_s) / frames: what "
-                "a frame costs the machine, all processes (null if a part is missing)",
-            ),
-        ]
-        | None
-    ) = None
+    cpu_ms_per_frame: CpuPerFrame = None
     step_cpu_ms: (
         Annotated[float, Meta(ge=0, description="[ms, CPU] mean of the robots' step_cpu_ms")] | None
     ) = None

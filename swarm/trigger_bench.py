@@ -31,7 +31,7 @@ from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import Summary
+from swarm.summary import FollowerRmse, FormationRmse, MessageRatio, Summary
 from swarm.table import Column, format_records
 
 __all__ = [
@@ -113,15 +113,11 @@ class TriggerRow(msgspec.Struct, frozen=True):
     state_messages: Annotated[
         int, Meta(ge=0, description="state broadcasts the tap counted on the bus")
     ]
-    message_ratio: (
-        Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
-    )
+    message_ratio: MessageRatio
     heartbeats: Annotated[
         int, Meta(ge=0, description="heartbeats the robots fired, summed (unreported as 0)")
     ]
-    follower_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' tracking RMSE")] | None
-    )
+    follower_rmse_m: FollowerRmse
     follower_max_m: (
         Annotated[
             float,
@@ -129,9 +125,7 @@ class TriggerRow(msgspec.Struct, frozen=True):
         ]
         | None
     )
-    formation_rmse_m: (
-        Annotated[float, Meta(ge=0, description="[m] mean of the followers' formation RMSE")] | None
-    )
+    formation_rmse_m: FormationRmse
     transport: Annotated[str, Meta(description="zenoh or memory")]
 
 
