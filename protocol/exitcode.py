@@ -6,9 +6,12 @@ agree on what a code means. README "Exit codes" lists the same table (a test com
 
 from __future__ import annotations
 
+import signal
+import sys
 from enum import IntEnum
+from types import FrameType
 
-__all__ = ["ExitCode", "exit_code_table"]
+__all__ = ["ExitCode", "exit_code_table", "exit_on_interrupt"]
 
 
 class ExitCode(IntEnum):
@@ -40,3 +43,24 @@ _MEANINGS = {
 def exit_code_table() -> str:
     """The codes as aligned ``code  meaning`` lines (for ``--help`` epilogs)."""
     return "\n".join(f"  {int(c):>3}  {c.meaning}" for c in ExitCode)
+
+
+def exit_on_interrupt(said: str | None = None) -> None:
+    """From now on Ctrl-C or SIGTERM ends this process at once: ``said`` on stderr (if
+    given), then :attr:`ExitCode.INTERRUPTED`, never a traceback.
+
+    For a process's start-up. Its imports (numpy, scipy, zenoh) take a second or more on a
+    loaded machine, and Ctrl-C among them printed a ``KeyboardInterrupt`` traceback where
+    ``swarm run`` promises one line (tests/integration/test_faults_mistakes.py caught the
+    sim's). Only stdlib is imported here, so that the handler is in place before the rest.
+    While a participant serves, :func:`protocol.runtime.run_participant`'s handlers take
+    over.
+    """
+
+    def exit_interrupted(signum: int, frame: FrameType | None) -> None:
+        if said is not None:
+            print(said, file=sys.stderr)
+        raise SystemExit(ExitCode.INTERRUPTED)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, exit_interrupted)

@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+from protocol.exitcode import exit_on_interrupt
+
+# First: Ctrl-C among the imports below (zenoh, numpy, scipy: a second on a loaded
+# machine) ends the process with its exit code, not a traceback. Only when run, not
+# when a test imports the module.
+if __name__ == "__main__":
+    exit_on_interrupt()
+
 import argparse
 import logging
 import sys

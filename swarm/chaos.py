@@ -225,7 +225,7 @@ class _Router:
 
     def start(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-P", "-m", "swarm.cli", "router", "--listen", self.endpoint],
+            [sys.executable, "-P", "-m", "swarm", "router", "--listen", self.endpoint],
             stdin=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )

@@ -29,6 +29,7 @@ from protocol.scenario import (
     resize,
 )
 from protocol.zenoh_bus import ZenohBus
+from swarm import INTERRUPTED_LINE
 from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
@@ -1217,7 +1218,7 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         return command(args)
     except KeyboardInterrupt:
-        print("\nswarm: interrupted; every process stopped", file=sys.stderr)
+        print(INTERRUPTED_LINE, file=sys.stderr)
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # the reader of stdout went away (`swarm schema summary | head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

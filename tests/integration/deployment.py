@@ -14,7 +14,7 @@ import yaml
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 COMPOSE = DEPLOY / "docker-compose.yml"
 #: what the image's PATH resolves the commands' first word to
-PROGRAMS = {"swarm": [sys.executable, "-m", "swarm.cli"], "python": [sys.executable]}
+PROGRAMS = {"swarm": [sys.executable, "-m", "swarm"], "python": [sys.executable]}
 
 
 TLS_OVERLAY = DEPLOY / "docker-compose.tls.yml"

@@ -13,7 +13,7 @@ from typing import Any
 
 from swarm.summary import Summary, read_summary
 
-SWARM = [sys.executable, "-m", "swarm.cli"]
+SWARM = [sys.executable, "-m", "swarm"]  # as the console script
 #: set (as .ci/run does), a missing compiled core fails the tests that need it, not skips
 REQUIRE_ENV = "SWARM_REQUIRE_COMPILED"
 

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from pathlib import Path
 
+import pytest
 from faults_harness import Observer, agent, end, popen, router, sim
 from harness import SWARM, new_swarm_id, processes_with, wait_until
 
@@ -75,3 +77,35 @@ def test_agents_and_tap_refuse_a_sim_running_another_scenario(tmp_path: Path) ->
             for p in (tap, *agents, the_sim):
                 if p is not None:
                     end(p, signal.SIGKILL)
+
+
+#: a module every process imports after its Ctrl-C guard and long before it serves
+_GUARDED = "protocol.bus"
+
+
+@pytest.mark.parametrize("program", ["sim", "agents", "swarm"])
+def test_ctrl_c_while_a_process_still_imports_ends_it_without_a_traceback(program: str) -> None:
+    # `-X importtime` names each module as its import ends: the signal comes while the
+    # process is still importing (numpy, scipy and zenoh follow), where it once printed a
+    # KeyboardInterrupt traceback (the sim's, in the test above, on a loaded machine).
+    args = {
+        "sim": sim("tcp/127.0.0.1:9", "unused"),
+        "agents": agent("tcp/127.0.0.1:9", "unused", 1),
+        "swarm": [*SWARM, "run", "--transport", "memory", "--duration", "30", "--quiet"],
+    }[program]
+    proc = popen(sys.executable, "-X", "importtime", *args[1:])
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if line.startswith("import time:") and line.split("|")[-1].strip() == _GUARDED:
+                proc.send_signal(signal.SIGINT)
+                break
+        else:
+            pytest.fail(f"{program} never imported {_GUARDED}")
+        _, err = proc.communicate(timeout=60)
+    finally:
+        end(proc, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    said = [line for line in err.splitlines() if line.strip() and "import time:" not in line]
+    assert not any(n in err for n in NOISE), err
+    assert said == (["swarm: interrupted; every process stopped"] if program == "swarm" else [])

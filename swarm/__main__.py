@@ -1,0 +1,29 @@
+"""``swarm`` and ``python -m swarm``: the command line of :mod:`swarm.cli`.
+
+The console script's entry point. It guards Ctrl-C before :mod:`swarm.cli`'s imports
+(zenoh, numpy, the launcher: a second on a loaded machine), which would otherwise end in a
+``KeyboardInterrupt`` traceback, and hands Ctrl-C back to :func:`swarm.cli.run_command`'s
+one line once they are loaded.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+from protocol.exitcode import exit_on_interrupt
+from swarm import INTERRUPTED_LINE
+
+
+def main() -> int:
+    """Run ``swarm`` with ``sys.argv``; return its exit code."""
+    exit_on_interrupt(INTERRUPTED_LINE)
+    from swarm.cli import main as cli_main
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    return cli_main()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
