@@ -3,13 +3,14 @@
 The console script's entry point. It guards Ctrl-C before :mod:`swarm.cli`'s imports
 (zenoh, numpy, the launcher: a second on a loaded machine), which would otherwise end in a
 ``KeyboardInterrupt`` traceback, and hands Ctrl-C back to :func:`swarm.cli.run_command`'s
-one line once they are loaded.
+one line once they are loaded, SIGTERM too.
 """
 
 from __future__ import annotations
 
 import signal
 import sys
+from types import FrameType
 
 from protocol.exitcode import exit_on_interrupt
 from swarm import INTERRUPTED_LINE
@@ -21,8 +22,14 @@ def main() -> int:
     from swarm.cli import main as cli_main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, _as_ctrl_c)
     return cli_main()
+
+
+def _as_ctrl_c(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM (`kill`, a service manager) ends ``swarm`` as Ctrl-C does: every process
+    it started stopped, one line, exit code 130 (README, "Exit codes")."""
+    signal.raise_signal(signal.SIGINT)
 
 
 if __name__ == "__main__":

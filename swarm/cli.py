@@ -717,7 +717,8 @@ def _add_router(sub: _Commands) -> None:
         "router",
         help="run a zenoh router that swarms on several hosts join with --connect",
         description="A zenoh router in this Python process (the same one `swarm run` embeds): "
-        "multicast scouting off, listening on the given endpoints until Ctrl-C.",
+        "multicast scouting off, listening on the given endpoints until Ctrl-C or SIGTERM, "
+        "which stop it with exit code 0: that is how a router ends.",
     )
     router.add_argument(
         "--listen",

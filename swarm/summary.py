@@ -8,6 +8,7 @@ included. Schema evolution: append fields with defaults; never rename or remove 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -383,9 +384,9 @@ def decode_summary(data: bytes | str) -> Summary:
     return msgspec.json.decode(data, type=Summary)
 
 
-def read_summary(path: Path) -> Summary:
+def read_summary(path: str | os.PathLike[str]) -> Summary:
     """The summary in ``path`` (a summary.json)."""
-    return decode_summary(path.read_bytes())
+    return decode_summary(Path(path).read_bytes())
 
 
 def summary_schema() -> dict[str, Any]:

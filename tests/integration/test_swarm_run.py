@@ -69,16 +69,22 @@ def _all_up(sid: str) -> bool:
     return len(processes_with(sid)) == 6
 
 
-def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_to_the_launcher_leaves_no_process_behind(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    # Only the launcher is signalled (Ctrl-C in a terminal reaches the whole group:
+    # test_faults_mistakes); SIGTERM, as `kill` or a service manager sends, ends the run as
+    # Ctrl-C does.
     sid = new_swarm_id()
     proc = _start(tmp_path, sid)
     try:
         wait_until(lambda: _all_up(sid), 30, "the sim and 4 agents")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         # A hang guard, not a timing assertion (over 30 s at load 30 on 2 cores).
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 130, err
-        assert "interrupted" in err
+        assert err.splitlines()[-1] == "swarm: interrupted; every process stopped", err
         wait_until(lambda: processes_with(sid) == [], 30, "every child to end")
     finally:
         stop(proc)

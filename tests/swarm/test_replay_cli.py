@@ -24,7 +24,7 @@ def test_run_records_by_default_and_no_record_skips_it(
     out = capsys.readouterr().out
     assert "state messages" in out and "summary:" in out
     live = read_summary(tmp_path / "a" / "summary.json")
-    again = read_summary(tmp_path / "a" / "replay" / "summary.json")
+    again = read_summary(str(tmp_path / "a" / "replay" / "summary.json"))  # a str path too
     assert again.robots == live.robots
 
 

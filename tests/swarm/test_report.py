@@ -245,6 +245,18 @@ def test_periodic_messages_stop_at_a_robot_s_loss() -> None:
     assert np.isnan(tap.truth_t).all() and s.totals.frames_recorded == 0
 
 
+def test_the_table_prints_a_loss_time_as_the_frame_s_time() -> None:
+    sc = load_scenario("circle")
+    keys = Keys("t")
+    tap = Tap(keys, sc.robots, sc.frames)
+    k = 117  # k * h = 11.700000000000001
+    tap.consume(Sample(keys.clock, encode(SimEvent("lost", k, k * sc.period_s, robot=2))))
+    s = build_summary(sc, tap, transport="memory", wall_s=1.0)
+    assert s.robots[2].lost_at_s == k * sc.period_s  # summary.json keeps it exactly
+    row = format_table(s).splitlines()[4]
+    assert row.split()[0] == "2" and row.endswith("     11.7"), row
+
+
 def test_the_run_s_own_fields_follow_and_are_left_out_when_unset() -> None:
     sc = load_scenario("circle")
     s = build_summary(sc, Tap(Keys("t"), sc.robots, sc.frames), transport="memory", wall_s=1.0)
