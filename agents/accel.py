@@ -29,10 +29,7 @@ import importlib.machinery
 import importlib.metadata
 import json
 import os
-import shutil
-import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 import warnings
@@ -193,6 +190,11 @@ def build() -> Path:
     OSError
         The sources or the store could not be read or written.
     """
+    # Imported here, not at the top: every agent process imports this module first (its
+    # package's __init__), before its Ctrl-C guard; only `make` builds.
+    import shutil
+    import tempfile
+
     store = _store()
     store.mkdir(parents=True, exist_ok=True)
     staged = Path(tempfile.mkdtemp(prefix=".staging-", dir=store))  # unwritable: fails now
@@ -231,6 +233,8 @@ def build() -> Path:
 
 def _compile(work: Path) -> None:
     """Run mypyc on :data:`COMPILED` in ``work``, a copy of the packages' sources."""
+    import subprocess  # only `make` builds (see build)
+
     files = [f"agents/{m}.py" for m in COMPILED]
     try:
         done = subprocess.run(

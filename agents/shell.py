@@ -286,8 +286,9 @@ async def run_agents(
     try:
         while True:
             if gate.waiting:
-                try:
-                    batch = await asyncio.wait_for(sub.batch(), STATE_WAIT_S)
+                try:  # asyncio.timeout: wait_for can swallow a cancel (sim.clock.WallTime)
+                    async with asyncio.timeout(STATE_WAIT_S):
+                        batch = await sub.batch()
                 except TimeoutError:
                     gate.force()
                     continue

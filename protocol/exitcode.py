@@ -6,6 +6,7 @@ agree on what a code means. README "Exit codes" lists the same table (a test com
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from enum import IntEnum
@@ -55,12 +56,19 @@ def exit_on_interrupt(said: str | None = None) -> None:
     sim's). Only stdlib is imported here, so that the handler is in place before the rest.
     While a participant serves, :func:`protocol.runtime.run_participant`'s handlers take
     over.
+
+    Notes
+    -----
+    ``os._exit``, not ``SystemExit``: start-up holds nothing to close, and an exception
+    raised from a signal handler can land in a finalizer, which prints it as "Exception
+    ignored in ..." with its traceback and goes on (seen 1 in 40 Ctrl-Cs of `swarm run`,
+    as was a second one raised while the interpreter shut down).
     """
 
     def exit_interrupted(signum: int, frame: FrameType | None) -> None:
         if said is not None:
-            print(said, file=sys.stderr)
-        raise SystemExit(ExitCode.INTERRUPTED)
+            print(said, file=sys.stderr, flush=True)
+        os._exit(ExitCode.INTERRUPTED)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, exit_interrupted)

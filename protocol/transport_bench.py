@@ -220,7 +220,8 @@ async def _protocol_phase(count: int, echo: bool) -> tuple[float, list[float]]:
             bus.subscribe(_ECHO), StateBroadcast
         )
         done = bus.subscribe(_DONE)
-        await asyncio.wait_for(ready.batch(), 30.0)
+        async with asyncio.timeout(30.0):
+            await ready.batch()
         await asyncio.sleep(0.2)
         states = [sample_state(k) for k in range(1, 257)]
         if not echo:
@@ -228,7 +229,8 @@ async def _protocol_phase(count: int, echo: bool) -> tuple[float, list[float]]:
                 bus.publish(_DATA, encode(states[k & 255]))
                 if k % 256 == 0:
                     await asyncio.sleep(0)  # let the loop breathe, as an agent's would
-            result = json.loads((await asyncio.wait_for(done.batch(), 120.0))[0].payload)
+            async with asyncio.timeout(120.0):
+                result = json.loads((await done.batch())[0].payload)
             return float(result["msgs_per_s"]), []
         rtts = []
         async with asyncio.timeout(120.0):

@@ -66,8 +66,15 @@ class WallTime:
         return _time.monotonic()
 
     async def next_batch(self, source: Batches[T], timeout: float) -> list[T]:
+        if timeout <= 0.0:  # past the deadline: nothing taken, the others run once
+            await asyncio.sleep(0)
+            return []
+        # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancel that
+        # comes in the loop turn its batch arrives, which on the memory bus is every turn
+        # (Ctrl-C on `swarm run --transport memory` was ignored)
         try:
-            return await asyncio.wait_for(source.batch(), max(timeout, 0.0))
+            async with asyncio.timeout(timeout):
+                return await source.batch()
         except TimeoutError:
             return []
 

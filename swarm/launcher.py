@@ -262,8 +262,9 @@ async def _run(scenario: Scenario, opts: RunOptions, keys: Keys, tap: Tap) -> Su
 
 
 async def _await_finals(tap: Tap, timeout: float) -> None:
-    try:
-        await asyncio.wait_for(tap.finals.wait(), timeout)
+    try:  # asyncio.timeout: wait_for can swallow a cancel (sim.clock.WallTime)
+        async with asyncio.timeout(timeout):
+            await tap.finals.wait()
     except TimeoutError:
         missing = [i for i in range(tap.n) if not (i in tap.status and tap.status[i].final)]
         last = {i: tap.status[i].frame for i in missing if i in tap.status}
@@ -535,7 +536,8 @@ async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptio
             )
             start_wait = scenario.clock.start_timeout_s + 30.0
             try:
-                await asyncio.wait_for(tap.started.wait(), start_wait)
+                async with asyncio.timeout(start_wait):
+                    await tap.started.wait()
             except TimeoutError:
                 raise RunError(
                     f"no sim started swarm {keys.swarm_id!r} within {start_wait:.0f} s"
@@ -552,7 +554,8 @@ async def _run_external(scenario: Scenario, keys: Keys, tap: Tap, opts: RunOptio
             while not tap.ended.is_set():
                 seen = tap.frames_seen
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(tap.ended.wait(), stall)
+                    async with asyncio.timeout(stall):
+                        await tap.ended.wait()
                 if not tap.ended.is_set() and tap.frames_seen == seen:
                     raise RunError(f"the swarm went silent for {stall:.0f} s")
             await _await_finals(tap, 10.0)

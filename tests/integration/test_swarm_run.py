@@ -14,6 +14,7 @@ from harness import (
     run_swarm,
     start_run,
     stop,
+    wait_progress,
     wait_until,
 )
 
@@ -86,6 +87,23 @@ def test_a_signal_to_the_launcher_leaves_no_process_behind(
         assert proc.returncode == 130, err
         assert err.splitlines()[-1] == "swarm: interrupted; every process stopped", err
         wait_until(lambda: processes_with(sid) == [], 30, "every child to end")
+    finally:
+        stop(proc)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_first_signal_ends_a_memory_run(tmp_path: Path, sig: signal.Signals) -> None:
+    # The sim's and agents' waits once ignored a cancel that came in the loop turn their
+    # batch arrived (asyncio.wait_for on Python 3.11), which on the memory bus is every
+    # turn: the run went on to its end.
+    proc = start_run(tmp_path, "unused", "circle", "--duration", "300", "--transport", "memory")
+    try:
+        wait_progress(proc, 10)  # lockstep frames are stepping
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)  # a hang guard
+        assert proc.returncode == 130, err
+        assert err.splitlines()[-1] == "swarm: interrupted; every process stopped", err
+        assert "lost at" not in err, err
     finally:
         stop(proc)
 
