@@ -29,6 +29,7 @@ from typing import Any
 
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode
+from protocol.keys import validate_swarm_id
 
 __all__ = [
     "BLAS_THREAD_VARIABLES",
@@ -42,6 +43,7 @@ __all__ = [
     "run_participant",
     "settle_gc",
     "single_thread_blas",
+    "swarm_id",
     "watched_parent",
     "yield_cpu",
 ]
@@ -138,6 +140,14 @@ def loss_percent(text: str) -> float:
     return value
 
 
+def swarm_id(text: str) -> str:
+    """An argparse type: a swarm id, one safe key chunk (`protocol.keys.validate_swarm_id`)."""
+    try:
+        return validate_swarm_id(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The transport options every participant process takes."""
     parser.add_argument(
@@ -155,7 +165,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         help="zenoh session mode (default: client of the router)",
     )
     parser.add_argument(
-        "--swarm-id", default="default", help="swarm id: the <swarm-id> chunk of every key"
+        "--swarm-id",
+        type=swarm_id,
+        default="default",
+        help="swarm id: the <swarm-id> chunk of every key",
     )
     parser.add_argument(
         "--zenoh-config",

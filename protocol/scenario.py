@@ -21,6 +21,8 @@ import msgspec
 from protocol.stability import worst_spectral_radius
 
 __all__ = [
+    "MAX_FRAMES",
+    "MAX_ROBOTS",
     "Scenario",
     "ScenarioError",
     "builtin_names",
@@ -42,6 +44,10 @@ Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 Prob = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Point = tuple[float, float]
+#: the most robots a scenario may have
+MAX_ROBOTS = 100_000
+#: the most frames a run may have (1e6 s at 0.1 s; the tap keeps every frame's truth)
+MAX_FRAMES = 10_000_000
 
 
 class ScenarioError(ValueError):
@@ -720,7 +726,7 @@ class Scenario(_Spec, frozen=True):
     description: Annotated[str, about("one line for `swarm scenarios`")] = ""
     robots: Annotated[
         int,
-        msgspec.Meta(ge=1, le=100_000),
+        msgspec.Meta(ge=1, le=MAX_ROBOTS),
         about("number of robots N (robot 0 is the leader)"),
     ] = 4
     duration_s: Annotated[
@@ -761,6 +767,15 @@ class Scenario(_Spec, frozen=True):
             )
         if self.warmup_s >= self.duration_s:
             raise ValueError("warmup_s must be shorter than duration_s")
+        if self.frames < 1:
+            raise ValueError(
+                f"duration_s = {self.duration_s:g} is shorter than one frame "
+                f"(period_s = {self.period_s:g})"
+            )
+        if self.frames > MAX_FRAMES:
+            raise ValueError(
+                f"duration_s / period_s = {self.frames:,} frames; at most {MAX_FRAMES:,}"
+            )
         if self.control.delay_s > self.period_s:
             raise ValueError(
                 f"control.delay_s = {self.control.delay_s} exceeds period_s = {self.period_s}: "
@@ -905,9 +920,10 @@ def resize(scenario: Scenario, robots: int) -> Scenario:
     the leader, behind it first, on grid points at least ``spacing_m`` from every offset
     already placed (the given ones need not lie on the grid).
     """
-    if robots < 1:
-        raise ScenarioError(f"--robots must be >= 1, got {robots}")
-    offsets = list(scenario.formation.offsets)
+    if not 1 <= robots <= MAX_ROBOTS:
+        raise ScenarioError(f"--robots must be from 1 to {MAX_ROBOTS:,}, got {robots}")
+    given = scenario.formation.offsets
+    offsets = list(given)
     s = scenario.formation.spacing_m
     ring = 1
     while len(offsets) < robots:
@@ -923,7 +939,9 @@ def resize(scenario: Scenario, robots: int) -> Scenario:
             if len(offsets) >= robots:
                 break
             p = (gx * s, gy * s)
-            if all(math.dist(p, q) >= s - 1e-9 for q in offsets):
+            # Against the given offsets only: distinct grid points are s apart already
+            # (against all of them, 100,000 robots took half an hour here).
+            if all(math.dist(p, q) >= s - 1e-9 for q in given):
                 offsets.append(p)
         ring += 1
     return scenario.with_overrides(robots=robots, formation={"offsets": offsets[:robots]})

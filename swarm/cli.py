@@ -18,7 +18,13 @@ import msgspec
 from agents.accel import PURE_ENV
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode, exit_code_table
-from protocol.runtime import endpoint, loss_percent, run_participant, single_thread_blas
+from protocol.runtime import (
+    endpoint,
+    loss_percent,
+    run_participant,
+    single_thread_blas,
+    swarm_id,
+)
 from protocol.scenario import (
     ControlSpec,
     Scenario,
@@ -287,7 +293,9 @@ def _add_run_bus(run: argparse.ArgumentParser) -> None:
         "files (tap.json5, sim.json5, robot<i>.json5, from `swarm secure credentials`; "
         "default: $SWARM_CREDENTIALS)",
     )
-    run.add_argument("--swarm-id", help="key-space id of this swarm (default: random per run)")
+    run.add_argument(
+        "--swarm-id", type=swarm_id, help="key-space id of this swarm (default: random per run)"
+    )
     run.add_argument(
         "--loss",
         type=loss_percent,
@@ -1230,7 +1238,8 @@ def run_command(args: argparse.Namespace) -> int:
             raise
         # a run's progress line may be open on stderr: end it first
         lead = "\n" if code in (ExitCode.FAILED, ExitCode.BUS) else ""
-        print(f"{lead}error: {exc}", file=sys.stderr)
+        said = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) else exc
+        print(f"{lead}error: {said}", file=sys.stderr)
         return code
 
 
@@ -1245,6 +1254,8 @@ _ERROR_CODES: tuple[tuple[type[Exception] | tuple[type[Exception], ...], ExitCod
 
 def _exit_code_of(exc: Exception) -> ExitCode | None:
     """The exit code of an error a command reports in one line (None: a bug, traceback)."""
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return ExitCode.USAGE  # a file or directory it names cannot be made, read or written
     return next((code for kinds, code in _ERROR_CODES if isinstance(exc, kinds)), None)
 
 

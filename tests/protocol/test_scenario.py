@@ -5,6 +5,7 @@ import msgspec
 import pytest
 
 from protocol.scenario import (
+    MAX_ROBOTS,
     ScenarioError,
     UwbSpec,
     builtin_names,
@@ -96,6 +97,24 @@ def test_resize_generates_distinct_offsets_and_keeps_the_given_ones() -> None:
     # Still a valid scenario.
     assert msgspec.convert(msgspec.to_builtins(big), type(sc)) == big
     assert resize(sc, 2).formation.offsets == sc.formation.offsets[:2]
+    # Refused before the grid is built (100,001 robots once took half an hour to refuse).
+    with pytest.raises(ScenarioError, match="from 1 to 100,000"):
+        resize(sc, MAX_ROBOTS + 1)
+    assert resize(sc, 3000).robots == 3000  # checks against the given offsets only: fast
+
+
+@pytest.mark.parametrize(
+    ("changes", "says"),
+    [
+        ({"duration_s": 0.05, "warmup_s": 0.0}, "shorter than one frame"),
+        ({"duration_s": 100.0, "period_s": 1e-6}, "at most 10,000,000"),
+    ],
+)
+def test_a_run_has_one_frame_at_least_and_a_bounded_number(
+    changes: dict[str, float], says: str
+) -> None:
+    with pytest.raises(ScenarioError, match=says):
+        load_scenario("circle").with_overrides(**changes)
 
 
 def test_with_overrides_merges_sections_and_keeps_the_rest() -> None:

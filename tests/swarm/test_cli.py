@@ -2,6 +2,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -102,6 +103,23 @@ def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     )
     assert sim.returncode == ExitCode.SCENARIO, sim.stderr
     assert sim.stderr.strip() == "error: override: field seed: Expected `int` >= 0"
+
+
+def test_a_bad_swarm_id_or_output_path_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Both were tracebacks: Keys' ValueError, and OSError from making --out.
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--swarm-id", "a/b*c"])
+    assert exc.value.code == ExitCode.USAGE
+    assert "swarm id 'a/b*c' must be" in capsys.readouterr().err
+    taken = tmp_path / "a-file"
+    taken.write_text("")
+    run = ["run", "--transport", "memory", "--duration", "1", "--quiet"]
+    for out in (taken, taken / "sub"):
+        assert main([*run, "--out", str(out)]) == ExitCode.USAGE
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith(f"error: {out}: ") and "Traceback" not in err, err
 
 
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
