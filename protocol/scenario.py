@@ -862,7 +862,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     text: bytes
     p = Path(name_or_path)
-    if p.suffix in (".toml", ".json") or p.exists():
+    # A built-in's name is the built-in, whatever the working directory holds (`runs/circle`
+    # is `swarm run circle`'s own output: from `runs/`, it shadowed the scenario).
+    builtin = isinstance(name_or_path, str) and name_or_path in builtin_names()
+    if not builtin and (p.suffix in (".toml", ".json") or p.exists()):
         if not p.is_file():
             raise ScenarioError(f"{p}: no such scenario file")
         label, text = str(p), p.read_bytes()

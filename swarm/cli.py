@@ -7,6 +7,7 @@ import asyncio
 import json
 import math
 import os
+import re
 import sys
 import textwrap
 from collections.abc import Awaitable, Callable
@@ -70,6 +71,14 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _pings(text: str) -> int:
+    """``--pings``: two round trips at least (their percentiles need two)."""
+    v = int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
+    return v
+
+
 def _add_out(p: argparse.ArgumentParser, default: str) -> None:
     """``--out DIR`` with a fixed default directory."""
     p.add_argument(
@@ -99,6 +108,13 @@ def _case(text: str) -> tuple[str, int]:
     return name, int(n)
 
 
+def _runs_dir(name: str, prefix: str = "") -> Path:
+    """The default output directory ``runs/<prefix><name>`` of a scenario, its name made
+    one safe path chunk (a name "../../etc/x" wrote outside runs/; "" into runs/ itself)."""
+    chunk = re.sub(r"[^A-Za-z0-9_-]+", "_", name) or "scenario"
+    return Path("runs") / f"{prefix}{chunk}"
+
+
 def _int_list(text: str, least: int = 1, like: str = "4,10,30") -> list[int]:
     try:
         out = [int(x) for x in text.replace(" ", ",").split(",") if x]
@@ -106,7 +122,7 @@ def _int_list(text: str, least: int = 1, like: str = "4,10,30") -> list[int]:
         raise argparse.ArgumentTypeError(f"expected numbers like {like}, got {text!r}") from None
     if not out or min(out) < least:
         raise argparse.ArgumentTypeError(f"expected numbers >= {least} like {like}, got {text!r}")
-    return out
+    return list(dict.fromkeys(out))  # once each: a size given twice wrote its runs twice
 
 
 def _seed_list(text: str) -> list[int]:
@@ -521,7 +537,7 @@ def _add_bench_transport(bench_sub: _Commands) -> None:
         "--messages", type=_positive_int, default=50_000, help="messages per throughput phase"
     )
     bench_tr.add_argument(
-        "--pings", type=_positive_int, default=2_000, help="round trips per latency phase"
+        "--pings", type=_pings, default=2_000, help="round trips per latency phase (>= 2)"
     )
     bench_tr.add_argument(
         "--repeats", type=_positive_int, default=3, help="alternate raw and protocol this often"
@@ -903,7 +919,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {conflict}", file=sys.stderr)
         return ExitCode.USAGE
     scenario = resolve_scenario(args)
-    out = args.out or Path("runs") / scenario.name
+    out = args.out or _runs_dir(scenario.name)
     opts = RunOptions(
         transport=args.transport,
         connect=args.connect,
@@ -1096,6 +1112,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
+    recorded, frames = summary.totals.frames_recorded, summary.totals.frames
+    if recorded < frames:  # an interrupted run's recording: say so, once, last
+        print(
+            f"swarm: the recording holds {recorded} of the run's {frames} frames (the run "
+            "did not finish): its robots count as lost where it ends",
+            file=sys.stderr,
+        )
     return ExitCode.OK
 
 
@@ -1125,7 +1148,7 @@ def cmd_bench_ablation(args: argparse.Namespace) -> int:
     from swarm.ablation import ablation, verdict
 
     sc = _bench_scenario(args)
-    out = args.out or Path("runs") / f"ablation-{sc.name}"
+    out = args.out or _runs_dir(sc.name, "ablation-")
     print(
         f"ablation: {sc.name}, seed {sc.seed}, {args.transport} transport, {sc.clock.mode} clock",
         file=sys.stderr,

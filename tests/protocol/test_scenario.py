@@ -146,3 +146,16 @@ def test_with_overrides_validates_every_change(changes: dict[str, object], reaso
     """An override is checked as a file is: bounds, unknown fields, cross-field checks."""
     with pytest.raises(ScenarioError, match=rf"override: .*{reason}"):
         load_scenario("circle").with_overrides(**changes)
+
+
+def test_a_built_in_name_is_the_built_in_whatever_the_working_directory_holds(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # `swarm run circle` writes runs/circle/: from runs/, "circle" named that directory.
+    (tmp_path / "circle").mkdir()
+    (tmp_path / "sine").write_text("not a scenario")
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("circle").name == "circle"
+    assert load_scenario("sine").name == "sine"
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario("./circle")  # a path says so

@@ -91,6 +91,8 @@ def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     err = capsys.readouterr().err.strip()
     assert err == "error: override: field seed: Expected `int` >= 0", err
     assert build_parser().parse_args(["bench", "bandwidth", "--seeds", "0,1"]).seeds == [0, 1]
+    sizes = build_parser().parse_args(["bench", "bandwidth", "--robots", "4, 10,4"]).robots
+    assert sizes == [4, 10]  # once each, in order
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "bandwidth", "--seeds", "-1"])
     # The sim process alike, before it opens a session (nothing listens on the endpoint).
@@ -206,3 +208,12 @@ def test_a_bus_failure_has_its_own_code(capsys: pytest.CaptureFixture[str]) -> N
     args.func = broken
     assert run_command(args) == ExitCode.BUS
     assert capsys.readouterr().err.strip() == "error: cannot open a zenoh session: test"
+
+
+def test_the_default_output_directory_stays_in_runs() -> None:
+    from swarm.cli import _runs_dir
+
+    assert _runs_dir("circle") == Path("runs/circle")
+    assert _runs_dir("../../etc/x") == Path("runs/_etc_x")
+    assert _runs_dir("", "ablation-") == Path("runs/ablation-scenario")
+    assert _runs_dir("my lab run") == Path("runs/my_lab_run")

@@ -6,7 +6,11 @@ from pathlib import Path
 
 import pytest
 
+from protocol.bus import Sample
+from protocol.codec import encode
+from protocol.messages import Truth
 from swarm.cli import build_parser, main
+from swarm.recording import Recorder, read_recording
 from swarm.summary import read_summary
 
 
@@ -42,3 +46,28 @@ def test_replay_of_a_bad_file_is_one_clear_line(
 def test_experiment_refuses_an_unknown_name() -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["experiment", "square"])
+
+
+def test_replay_of_an_interrupted_run_says_where_its_recording_ends(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "circle", "--duration", "3", "--transport", "memory", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    whole = read_recording(tmp_path / "a" / "run.mcap")
+    # The run's first 10 frames, as a recording Ctrl-C ends: no run facts.
+    cut = Recorder(tmp_path / "cut.mcap", whole.scenario)
+    for m in whole.messages():
+        if isinstance(m.message, Truth) and m.message.frame >= 10:
+            break
+        if m.message is not None:
+            cut.record(Sample(m.key, encode(m.message)))
+    cut.close(None)
+    capsys.readouterr()
+    assert main(["replay", str(tmp_path / "cut.mcap")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "swarm: the recording holds 10 of the run's 30 frames (the run did not finish): its "
+        "robots count as lost where it ends"
+    ], err
+    assert main(["replay", str(tmp_path / "a" / "run.mcap")]) == 0
+    assert capsys.readouterr().err == ""  # the whole run's: nothing to say
