@@ -29,6 +29,7 @@ import importlib.machinery
 import importlib.metadata
 import json
 import os
+import subprocess
 import sys
 import time
 import tomllib
@@ -233,8 +234,6 @@ def build() -> Path:
 
 def _compile(work: Path) -> None:
     """Run mypyc on :data:`COMPILED` in ``work``, a copy of the packages' sources."""
-    import subprocess  # only `make` builds (see build)
-
     files = [f"agents/{m}.py" for m in COMPILED]
     try:
         done = subprocess.run(

@@ -785,6 +785,7 @@ class Scenario(_Spec, frozen=True):
         if bad:
             raise ValueError(f"lidar.carriers names robots {bad}, outside 0..{self.robots - 1}")
         _check_stability(self)
+        _check_extent(self)
 
     @property
     def frames(self) -> int:
@@ -843,6 +844,40 @@ def _check_stability(sc: Scenario) -> None:
             f"τ = {ctl.delay_s} s make the sampled error loop of eq. (16) unstable "
             f"(spectral radius {rho:.3f} > 1 at μ = {mu.real:.2f}{mu.imag:+.2f}j of L + C): "
             "lower the gains or the weights"
+        )
+
+
+#: how far from the origin a formation may reach over its run [m]: a tenth of the bound of
+#: every coordinate on the wire (protocol.messages.Real); beyond it the tap dropped every
+#: truth frame as invalid and a run ended with no error measured
+WORLD_LIMIT_M = 1e5
+
+
+def _check_extent(sc: Scenario) -> None:
+    """Refuse a path or formation that leaves :data:`WORLD_LIMIT_M`, or that cannot be
+    evaluated over the run (sampled at 1,001 instants: a bound, not a proof)."""
+    import numpy as np
+
+    from protocol.paths import path_reference  # it imports this module's types
+
+    t = np.linspace(0.0, sc.duration_s, 1001)
+    try:
+        with np.errstate(all="ignore"):
+            ref = path_reference(sc.path, t)
+    except (ArithmeticError, ValueError) as exc:
+        raise ValueError(f"path: cannot be evaluated over the run ({exc})") from exc
+    # The reference's kinematics feed the laws and the trigger, which refuse non-finite
+    # input: a speed of 1e300 gave NaN velocities mid-run.
+    kinematics = np.concatenate([ref.position, ref.velocity, ref.acceleration], axis=None)
+    if not np.isfinite(kinematics).all():
+        raise ValueError("path: its position, velocity or acceleration overflows over the run")
+    offsets = max(math.hypot(*d) for d in sc.formation.offsets)
+    reach = float(np.max(np.hypot(ref.position[:, 0], ref.position[:, 1])))
+    reach += offsets + sc.formation.initial_error_m
+    if reach > WORLD_LIMIT_M:
+        raise ValueError(
+            f"path and formation: the robots reach {reach:.3g} m from the origin; at most "
+            f"{WORLD_LIMIT_M:g} m"
         )
 
 

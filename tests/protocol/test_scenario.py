@@ -1,4 +1,5 @@
 import math
+import re
 from pathlib import Path
 
 import msgspec
@@ -159,3 +160,22 @@ def test_a_built_in_name_is_the_built_in_whatever_the_working_directory_holds(
     assert load_scenario("sine").name == "sine"
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario("./circle")  # a path says so
+
+
+@pytest.mark.parametrize(
+    ("changes", "says"),
+    [
+        # Each once ran with the tap dropping every truth frame (no error measured, exit 0)
+        # or crashed mid-run with a traceback.
+        ({"path": {"center": (2e6, 0.0)}}, "reach 2e+06 m from the origin"),
+        ({"path": {"radius": 1e10}}, "reach 1e+10 m"),
+        ({"formation": {"initial_error_m": 1e6}}, "at most 100000 m"),
+        ({"path": {"speed": 1e300}}, "overflows over the run"),
+        ({"path": {"kind": "sine", "wavelength": 1e-300}}, "cannot be evaluated"),
+    ],
+)
+def test_a_path_or_formation_beyond_the_world_is_refused(
+    changes: dict[str, object], says: str
+) -> None:
+    with pytest.raises(ScenarioError, match=re.escape(says)):
+        load_scenario("circle").with_overrides(**changes)
