@@ -27,7 +27,7 @@ from protocol.runtime import (
     single_thread_blas,
     yield_cpu,
 )
-from protocol.scenario import ScenarioError, load_scenario
+from protocol.scenario import MAX_ROBOTS, ScenarioError, load_scenario
 from protocol.zenoh_bus import ZenohBus
 
 
@@ -39,12 +39,13 @@ def parse_ids(text: str) -> list[int]:
             lo, sep, hi = part.strip().partition("-")
             a = int(lo)
             b = int(hi) if sep else a
-            if a < 0 or b < a:
+            if a < 0 or b < a or b >= MAX_ROBOTS:  # 0-100000000 once built the whole set
                 raise ValueError
             ids.update(range(a, b + 1))
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected ids like 3, 1-50 or 0,4-6,9 (non-negative, ranges ascending), got {text!r}"
+            f"expected ids like 3, 1-50 or 0,4-6,9 (0 to {MAX_ROBOTS - 1}, ranges ascending), "
+            f"got {text!r}"
         ) from None
     return sorted(ids)
 
@@ -111,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.SCENARIO
     outside = [i for i in ids if not 0 <= i < scenario.robots]
     if outside:
-        print(f"error: robot ids {outside} are outside 0..{scenario.robots - 1}", file=sys.stderr)
+        named = (
+            f"{outside}" if len(outside) <= 5 else f"{outside[0]}..{outside[-1]} ({len(outside)})"
+        )
+        print(f"error: robot ids {named} are outside 0..{scenario.robots - 1}", file=sys.stderr)
         return ExitCode.USAGE
     keys = Keys(args.swarm_id)
     settle_gc()  # start-up is done: what it built is never collected

@@ -477,7 +477,7 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     bench_bw.add_argument(
         "scenario_arg", nargs="?", metavar="SCENARIO", help="same as --scenario (old form)"
     )
-    bench_bw.add_argument("--scenario", default="circle", help="scenario (default: circle)")
+    bench_bw.add_argument("--scenario", help="scenario (default: circle)")
     bench_bw.add_argument(
         "--robots",
         type=_int_list,
@@ -961,7 +961,14 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
     from swarm.bandwidth import check_goals, format_means, plot, run_bandwidth
 
     control, trigger = _setting_overrides(args)
-    scenario = load_scenario(args.scenario_arg or args.scenario).with_overrides(
+    if args.scenario_arg and args.scenario and args.scenario_arg != args.scenario:
+        print(
+            f"error: two scenarios, {args.scenario_arg!r} and --scenario {args.scenario!r}: "
+            "give one",
+            file=sys.stderr,
+        )
+        return ExitCode.USAGE
+    scenario = load_scenario(args.scenario_arg or args.scenario or "circle").with_overrides(
         control=control, trigger=trigger
     )
     rows, means = run_bandwidth(
@@ -1250,7 +1257,7 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         return command(args)
     except KeyboardInterrupt:
-        print(INTERRUPTED_LINE, file=sys.stderr)
+        print(f"{_end_progress()}{INTERRUPTED_LINE}", file=sys.stderr)
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # the reader of stdout went away (`swarm schema summary | head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -1260,10 +1267,16 @@ def run_command(args: argparse.Namespace) -> int:
         if code is None:
             raise
         # a run's progress line may be open on stderr: end it first
-        lead = "\n" if code in (ExitCode.FAILED, ExitCode.BUS) else ""
+        lead = _end_progress() if code in (ExitCode.FAILED, ExitCode.BUS) else ""
         said = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) else exc
         print(f"{lead}error: {said}", file=sys.stderr)
         return code
+
+
+def _end_progress() -> str:
+    """A newline that ends a run's open progress line, which only a terminal has (off a
+    terminal, progress lines are whole lines, and the newline was an empty line)."""
+    return "\n" if sys.stderr.isatty() else ""
 
 
 #: the errors a command ends with, as one line and this exit code (the first match)

@@ -231,7 +231,7 @@ def test_agent_ids_parse_lists_and_ranges() -> None:
     assert parse_ids("3") == [3]
     assert parse_ids("1-4") == [1, 2, 3, 4]
     assert parse_ids("0,4-6,9,5") == [0, 4, 5, 6, 9]
-    for bad in ("", "a", "5-2", "-1", "1-"):
+    for bad in ("", "a", "5-2", "-1", "1-", "0-100000000"):  # the last: refused, not built
         with pytest.raises(argparse.ArgumentTypeError):
             parse_ids(bad)
 

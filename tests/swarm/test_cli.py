@@ -93,6 +93,9 @@ def test_bad_input_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert build_parser().parse_args(["bench", "bandwidth", "--seeds", "0,1"]).seeds == [0, 1]
     sizes = build_parser().parse_args(["bench", "bandwidth", "--robots", "4, 10,4"]).robots
     assert sizes == [4, 10]  # once each, in order
+    capsys.readouterr()
+    assert main(["bench", "bandwidth", "circle", "--scenario", "sine"]) == ExitCode.USAGE
+    assert "two scenarios" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "bandwidth", "--seeds", "-1"])
     # The sim process alike, before it opens a session (nothing listens on the endpoint).
