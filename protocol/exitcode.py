@@ -50,8 +50,8 @@ def exit_on_interrupt(said: str | None = None) -> None:
     """From now on Ctrl-C or SIGTERM ends this process at once: ``said`` on stderr (if
     given), then :attr:`ExitCode.INTERRUPTED`, never a traceback.
 
-    For a process's start-up. Its imports (numpy, scipy, zenoh) take a second or more on a
-    loaded machine, and Ctrl-C among them printed a ``KeyboardInterrupt`` traceback where
+    For a process's start-up (and for the transport bench's disposable child, all its
+    life). Its imports (numpy, scipy, zenoh) take a second or more on a loaded machine, and Ctrl-C among them printed a ``KeyboardInterrupt`` traceback where
     ``swarm run`` promises one line (tests/integration/test_faults_mistakes.py caught the
     sim's). Only stdlib is imported here, so that the handler is in place before the rest.
     While a participant serves, :func:`protocol.runtime.run_participant`'s handlers take

@@ -38,6 +38,7 @@ import zenoh
 from msgspec import Meta
 
 from protocol.codec import TypedSubscription, encode
+from protocol.exitcode import exit_on_interrupt
 from protocol.messages import StateBroadcast
 from protocol.runtime import single_thread_blas
 from protocol.zenoh_bus import ZenohBus, free_endpoint, make_config
@@ -364,5 +365,8 @@ class ArrivalLog:
 
 
 if __name__ == "__main__":
+    # A disposable child of the bench: Ctrl-C (the bench's group gets it) ends it at once,
+    # without a KeyboardInterrupt traceback from inside a zenoh wait.
+    exit_on_interrupt()
     single_thread_blas()
     sys.exit(_child_main(sys.argv[1:]))
