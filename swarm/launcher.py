@@ -219,6 +219,15 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, 
     recorder = Recorder(opts.out_dir / RECORDING, scenario) if opts.record else None
     if recorder is not None:
         tap.on_sample = recorder.record
+    elif (opts.out_dir / RECORDING).exists():
+        # An earlier run's, beside this run's summary: `swarm replay` would reproduce that
+        # one. The directory holds one run's files, as summary.json is overwritten too.
+        (opts.out_dir / RECORDING).unlink()
+        print(
+            f"swarm: removed {opts.out_dir / RECORDING}, an earlier run's recording "
+            "(this run is not recorded)",
+            file=sys.stderr,
+        )
     facts: dict[str, Any] | None = None  # written only for a run that finished
     try:
         summary = await _run(scenario, opts, keys, tap)

@@ -24,6 +24,14 @@ def test_run_records_by_default_and_no_record_skips_it(
     assert main([*args, "--no-record", "--out", str(tmp_path / "b")]) == 0
     assert "recording:" not in capsys.readouterr().out
     assert not (tmp_path / "b" / "run.mcap").exists()
+    # Over an earlier run's directory: its recording does not stay beside this summary.
+    assert main([*args, "--no-record", "--seed", "5", "--out", str(tmp_path / "a2")]) == 0
+    assert main([*args, "--out", str(tmp_path / "a2")]) == 0
+    assert (tmp_path / "a2" / "run.mcap").is_file()
+    capsys.readouterr()
+    assert main([*args, "--no-record", "--seed", "5", "--out", str(tmp_path / "a2")]) == 0
+    assert "removed" in capsys.readouterr().err
+    assert not (tmp_path / "a2" / "run.mcap").exists()
     assert main(["replay", str(tmp_path / "a" / "run.mcap")]) == 0
     out = capsys.readouterr().out
     assert "state messages" in out and "summary:" in out
