@@ -112,9 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.SCENARIO
     outside = [i for i in ids if not 0 <= i < scenario.robots]
     if outside:
-        named = (
-            f"{outside}" if len(outside) <= 5 else f"{outside[0]}..{outside[-1]} ({len(outside)})"
-        )
+        many = f"{len(outside)} of them, {outside[0]} to {outside[-1]}"
+        named = f"{outside}" if len(outside) <= 5 else f"({many})"
         print(f"error: robot ids {named} are outside 0..{scenario.robots - 1}", file=sys.stderr)
         return ExitCode.USAGE
     keys = Keys(args.swarm_id)

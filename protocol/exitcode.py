@@ -51,11 +51,12 @@ def exit_on_interrupt(said: str | None = None) -> None:
     given), then :attr:`ExitCode.INTERRUPTED`, never a traceback.
 
     For a process's start-up (and for the transport bench's disposable child, all its
-    life). Its imports (numpy, scipy, zenoh) take a second or more on a loaded machine, and Ctrl-C among them printed a ``KeyboardInterrupt`` traceback where
-    ``swarm run`` promises one line (tests/integration/test_faults_mistakes.py caught the
-    sim's). Only stdlib is imported here, so that the handler is in place before the rest.
-    While a participant serves, :func:`protocol.runtime.run_participant`'s handlers take
-    over.
+    life). Its imports (numpy, scipy, zenoh) take a second or more on a loaded machine,
+    and Ctrl-C among them printed a ``KeyboardInterrupt`` traceback where ``swarm run``
+    promises one line (tests/integration/test_faults_mistakes.py caught the sim's). Only
+    stdlib is imported here, so that the handler is in place before the rest. While a
+    participant serves, :func:`protocol.runtime.run_participant`'s handlers take over. A
+    signal the parent left ignored (a background job's Ctrl-C) stays ignored.
 
     Notes
     -----
@@ -71,4 +72,5 @@ def exit_on_interrupt(said: str | None = None) -> None:
         os._exit(ExitCode.INTERRUPTED)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, exit_interrupted)
+        if signal.getsignal(sig) != signal.SIG_IGN:  # ignored by the parent: stays so
+            signal.signal(sig, exit_interrupted)

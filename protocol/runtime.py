@@ -198,7 +198,9 @@ async def _watch_parent(parent: int | None) -> None:
 async def _cancel_surely(work: asyncio.Task[Any]) -> None:
     """Cancel ``work`` and wait for it, cancelling again while it runs: on Python 3.11 an
     ``asyncio.wait_for`` whose inner wait completes in the same loop turn as the cancel
-    swallows it (measured: a lockstep sim ignored SIGINT until it was SIGKILLed)."""
+    swallows it (measured: a lockstep sim ignored SIGINT until it was SIGKILLed). The sim
+    and agents now wait with ``asyncio.timeout``; this stays the net for any await that
+    swallows a cancel."""
     while not work.done():
         work.cancel()
         await asyncio.wait({work}, timeout=0.1)

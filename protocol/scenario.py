@@ -871,7 +871,7 @@ def _check_extent(sc: Scenario) -> None:
     kinematics = np.concatenate([ref.position, ref.velocity, ref.acceleration], axis=None)
     if not np.isfinite(kinematics).all():
         raise ValueError("path: its position, velocity or acceleration overflows over the run")
-    offsets = max(math.hypot(*d) for d in sc.formation.offsets)
+    offsets = max(math.hypot(*d) for d in sc.formation.offsets[: sc.robots])
     reach = float(np.max(np.hypot(ref.position[:, 0], ref.position[:, 1])))
     reach += offsets + sc.formation.initial_error_m
     if reach > WORLD_LIMIT_M:
@@ -897,9 +897,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     text: bytes
     p = Path(name_or_path)
-    # A built-in's name is the built-in, whatever the working directory holds (`runs/circle`
-    # is `swarm run circle`'s own output: from `runs/`, it shadowed the scenario).
-    builtin = isinstance(name_or_path, str) and name_or_path in builtin_names()
+    # A built-in's name is the built-in unless a file of that name is here: `runs/circle` is
+    # `swarm run circle`'s own output directory, and from `runs/` it shadowed the scenario.
+    builtin = isinstance(name_or_path, str) and name_or_path in builtin_names() and not p.is_file()
     if not builtin and (p.suffix in (".toml", ".json") or p.exists()):
         if not p.is_file():
             raise ScenarioError(f"{p}: no such scenario file")

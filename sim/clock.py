@@ -66,8 +66,10 @@ class WallTime:
         return _time.monotonic()
 
     async def next_batch(self, source: Batches[T], timeout: float) -> list[T]:
-        if timeout <= 0.0:  # past the deadline: nothing taken, the others run once
-            await asyncio.sleep(0)
+        # One loop turn first, as wait_for's task took: a batch already queued would come
+        # back without one, and the signal handlers and other tasks run between frames.
+        await asyncio.sleep(0)
+        if timeout <= 0.0:  # past the deadline: nothing taken
             return []
         # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancel that
         # comes in the loop turn its batch arrives, which on the memory bus is every turn

@@ -12,18 +12,24 @@ import signal
 import sys
 from types import FrameType
 
-from protocol.exitcode import exit_on_interrupt
+from protocol.exitcode import ExitCode, exit_on_interrupt
 from swarm import INTERRUPTED_LINE
 
 
 def main() -> int:
     """Run ``swarm`` with ``sys.argv``; return its exit code."""
+    ignored = {s for s in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(s) == signal.SIG_IGN}
     exit_on_interrupt(INTERRUPTED_LINE)
     from swarm.cli import main as cli_main
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _as_ctrl_c)
-    return cli_main()
+    for sig, handler in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, _as_ctrl_c)):
+        if sig not in ignored:  # a background job's ignored Ctrl-C stays ignored
+            signal.signal(sig, handler)
+    try:
+        return cli_main()
+    except KeyboardInterrupt:  # before swarm.cli.run_command's own (its parser, BLAS set-up)
+        print(INTERRUPTED_LINE, file=sys.stderr)
+        return ExitCode.INTERRUPTED
 
 
 def _as_ctrl_c(signum: int, frame: FrameType | None) -> None:

@@ -1114,16 +1114,16 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from swarm.replay import replay
 
-    summary, _, _ = replay(args.recording)
+    summary, _, recording = replay(args.recording)
     out = args.out or args.recording.parent / "replay"
     path = write_summary(summary, out)
     print(format_table(summary))
     print(f"summary: {path}")
-    recorded, frames = summary.totals.frames_recorded, summary.totals.frames
-    if recorded < frames:  # an interrupted run's recording: say so, once, last
+    if not recording.run:  # no run facts: the run never finished (Ctrl-C, a crash)
         print(
-            f"swarm: the recording holds {recorded} of the run's {frames} frames (the run "
-            "did not finish): its robots count as lost where it ends",
+            f"swarm: the run did not finish; its recording holds {summary.totals.frames_recorded}"
+            f" of its {summary.totals.frames} frames, and its robots count as lost where it "
+            "ends",
             file=sys.stderr,
         )
     return ExitCode.OK
@@ -1262,15 +1262,30 @@ def run_command(args: argparse.Namespace) -> int:
     except BrokenPipeError:  # the reader of stdout went away (`swarm schema summary | head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return ExitCode.FAILED
+    except OSError as exc:
+        if not _names_a_given_path(exc, args):
+            raise  # a path of our own: a bug, with its traceback
+        print(f"{_end_progress()}error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return ExitCode.USAGE
     except Exception as exc:
         code = _exit_code_of(exc)
         if code is None:
             raise
         # a run's progress line may be open on stderr: end it first
         lead = _end_progress() if code in (ExitCode.FAILED, ExitCode.BUS) else ""
-        said = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) else exc
-        print(f"{lead}error: {said}", file=sys.stderr)
+        print(f"{lead}error: {exc}", file=sys.stderr)
         return code
+
+
+def _names_a_given_path(exc: OSError, args: argparse.Namespace) -> bool:
+    """Whether ``exc`` is about a path of the command line (``--out`` and its default, a
+    recording, a scenario file) or one under it: an output directory that cannot be made
+    is the user's to fix, and says so in one line."""
+    if not isinstance(exc.filename, str | Path):
+        return False
+    failed = Path(exc.filename).absolute()
+    given = [Path(v).absolute() for v in vars(args).values() if isinstance(v, str | Path) and v]
+    return any(failed == g or g in failed.parents for g in given)
 
 
 def _end_progress() -> str:
@@ -1290,10 +1305,10 @@ _ERROR_CODES: tuple[tuple[type[Exception] | tuple[type[Exception], ...], ExitCod
 
 def _exit_code_of(exc: Exception) -> ExitCode | None:
     """The exit code of an error a command reports in one line (None: a bug, traceback)."""
-    if isinstance(exc, OSError) and exc.filename is not None:
-        return ExitCode.USAGE  # a file or directory it names cannot be made, read or written
     return next((code for kinds, code in _ERROR_CODES if isinstance(exc, kinds)), None)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m swarm.cli`: as `swarm` (swarm.__main__)
+    from swarm.__main__ import main as guarded_main
+
+    sys.exit(guarded_main())

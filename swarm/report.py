@@ -224,7 +224,7 @@ ROBOT_COLUMNS = (
     Column("switches", width=8),
     Column("dropped", width=7),
     Column("misses", width=6),
-    Column("lost_at_s", "g", 9),  # k·h: 11.700000000000001 printed 11.7
+    Column("lost_at_s", ".10g", 9),  # k·h: 11.700000000000001 printed 11.7
 )
 
 

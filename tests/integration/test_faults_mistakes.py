@@ -15,6 +15,8 @@ import pytest
 from faults_harness import Observer, agent, end, popen, router, sim
 from harness import SWARM, new_swarm_id, processes_with, wait_until
 
+from swarm import INTERRUPTED_LINE
+
 NOISE = ("Traceback", "CancelledError", "exited with code", "lost at")
 
 
@@ -42,7 +44,7 @@ def test_a_second_agent_with_a_live_id_refuses_and_ctrl_c_ends_in_one_line(
             _, err = run.communicate(timeout=60)
             assert run.returncode == 130, err
             said = [line for line in err.splitlines() if line.strip()]
-            assert said[-1] == "swarm: interrupted; every process stopped", err
+            assert said[-1] == INTERRUPTED_LINE, err
             assert len(said) == 2, err  # the banner and that line
             assert not any(n in err for n in NOISE), err
             wait_until(lambda: processes_with(sid) == [], 15, "every process to end")
@@ -84,14 +86,27 @@ _GUARDED = "protocol.bus"
 
 
 @pytest.mark.parametrize("program", ["sim", "agents", "swarm"])
-def test_ctrl_c_while_a_process_still_imports_ends_it_without_a_traceback(program: str) -> None:
+def test_ctrl_c_while_a_process_still_imports_ends_it_without_a_traceback(
+    program: str, tmp_path: Path
+) -> None:
     # `-X importtime` names each module as its import ends: the signal comes while the
     # process is still importing (numpy, scipy and zenoh follow), where it once printed a
     # KeyboardInterrupt traceback (the sim's, in the test above, on a loaded machine).
     args = {
         "sim": sim("tcp/127.0.0.1:9", "unused"),
         "agents": agent("tcp/127.0.0.1:9", "unused", 1),
-        "swarm": [*SWARM, "run", "--transport", "memory", "--duration", "30", "--quiet"],
+        "swarm": [
+            *SWARM,
+            "run",
+            "--transport",
+            "memory",
+            "--duration",
+            "30",
+            "--quiet",
+            "--no-record",
+            "--out",
+            str(tmp_path),
+        ],
     }[program]
     proc = popen(sys.executable, "-X", "importtime", *args[1:])
     try:
@@ -108,4 +123,4 @@ def test_ctrl_c_while_a_process_still_imports_ends_it_without_a_traceback(progra
     assert proc.returncode == 130, err
     said = [line for line in err.splitlines() if line.strip() and "import time:" not in line]
     assert not any(n in err for n in NOISE), err
-    assert said == (["swarm: interrupted; every process stopped"] if program == "swarm" else [])
+    assert said == ([INTERRUPTED_LINE] if program == "swarm" else [])

@@ -18,6 +18,8 @@ from harness import (
     wait_until,
 )
 
+from swarm import INTERRUPTED_LINE
+
 
 def test_tap_counts_equal_agents_trigger_counts_over_real_zenoh(tmp_path: Path) -> None:
     sid = new_swarm_id()
@@ -85,7 +87,7 @@ def test_a_signal_to_the_launcher_leaves_no_process_behind(
         # A hang guard, not a timing assertion (over 30 s at load 30 on 2 cores).
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 130, err
-        assert err.splitlines()[-1] == "swarm: interrupted; every process stopped", err
+        assert err.splitlines()[-1] == INTERRUPTED_LINE, err
         wait_until(lambda: processes_with(sid) == [], 30, "every child to end")
     finally:
         stop(proc)
@@ -102,7 +104,7 @@ def test_the_first_signal_ends_a_memory_run(tmp_path: Path, sig: signal.Signals)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)  # a hang guard
         assert proc.returncode == 130, err
-        assert err.splitlines()[-1] == "swarm: interrupted; every process stopped", err
+        assert err.splitlines()[-1] == INTERRUPTED_LINE, err
         assert "lost at" not in err, err
     finally:
         stop(proc)

@@ -7,6 +7,7 @@ import pytest
 
 from protocol.scenario import (
     MAX_ROBOTS,
+    Scenario,
     ScenarioError,
     UwbSpec,
     builtin_names,
@@ -101,7 +102,31 @@ def test_resize_generates_distinct_offsets_and_keeps_the_given_ones() -> None:
     # Refused before the grid is built (100,001 robots once took half an hour to refuse).
     with pytest.raises(ScenarioError, match="from 1 to 100,000"):
         resize(sc, MAX_ROBOTS + 1)
-    assert resize(sc, 3000).robots == 3000  # checks against the given offsets only: fast
+
+
+def _resize_against_every_offset(sc: Scenario, robots: int) -> list[tuple[float, float]]:
+    """resize's placement as it was: each grid point checked against every offset placed."""
+    offsets, s, ring = list(sc.formation.offsets), sc.formation.spacing_m, 1
+    while len(offsets) < robots:
+        cells = sorted(
+            ((gx, gy) for gx in range(-ring, ring + 1) for gy in range(-ring, ring + 1)
+             if max(abs(gx), abs(gy)) == ring),
+            key=lambda c: (c[0], abs(c[1]), c[1]),
+        )  # fmt: skip
+        for gx, gy in cells:
+            p = (gx * s, gy * s)
+            if len(offsets) < robots and all(math.dist(p, q) >= s - 1e-9 for q in offsets):
+                offsets.append(p)
+        ring += 1
+    return offsets[:robots]
+
+
+def test_resize_places_as_checking_every_offset_did() -> None:
+    # Off the grid, given offsets block some grid points: the same ones either way.
+    sc = load_scenario("circle").with_overrides(
+        robots=4, formation={"offsets": [(0.0, 0.0), (0.7, 0.3), (-1.9, 1.1), (2.5, -2.4)]}
+    )
+    assert resize(sc, 500).formation.offsets == _resize_against_every_offset(sc, 500)
 
 
 @pytest.mark.parametrize(
@@ -157,7 +182,8 @@ def test_a_built_in_name_is_the_built_in_whatever_the_working_directory_holds(
     (tmp_path / "sine").write_text("not a scenario")
     monkeypatch.chdir(tmp_path)
     assert load_scenario("circle").name == "circle"
-    assert load_scenario("sine").name == "sine"
+    with pytest.raises(ScenarioError, match="sine"):
+        load_scenario("sine")  # a file of that name is the user's: read, and refused
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario("./circle")  # a path says so
 

@@ -300,3 +300,28 @@ async def test_realtime_robot_without_commands_brakes_to_rest() -> None:
     assert float(np.hypot(*world.v[1])) > 1.0  # robot 1 kept its commands (u = (k, 0))
     frames_silent = sc.frames - (last + 1) - hold
     assert report.braked_frames == [0, 0, frames_silent]  # counted, not silent
+
+
+def test_a_wall_clock_wait_never_swallows_a_cancel() -> None:
+    # asyncio.wait_for (Python 3.11) returned the batch and dropped a cancel that came in
+    # the loop turn the batch arrived: on the memory bus, Ctrl-C never ended a run.
+    async def cancelled_as_it_arrives() -> bool:
+        ready = asyncio.Event()
+
+        class Source:
+            async def batch(self) -> list[int]:
+                await ready.wait()
+                return [1]
+
+        task = asyncio.create_task(WallTime().next_batch(Source(), 10.0))
+        for _ in range(3):
+            await asyncio.sleep(0)  # waiting for its batch
+        ready.set()
+        task.cancel()  # in the same turn
+        try:
+            await task
+        except asyncio.CancelledError:
+            return True
+        return False
+
+    assert asyncio.run(cancelled_as_it_arrives())

@@ -74,7 +74,7 @@ def test_replay_of_an_interrupted_run_says_where_its_recording_ends(
     assert main(["replay", str(tmp_path / "cut.mcap")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        "swarm: the recording holds 10 of the run's 30 frames (the run did not finish): its "
+        "swarm: the run did not finish; its recording holds 10 of its 30 frames, and its "
         "robots count as lost where it ends"
     ], err
     assert main(["replay", str(tmp_path / "a" / "run.mcap")]) == 0
