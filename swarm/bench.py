@@ -290,11 +290,15 @@ def run_bench(sizes: list[int], out_dir: Path | None, *, min_time_s: float = 1.0
     rows = []
     for n in sizes:
         rows.append(time_world(n, min_time_s=min_time_s))
-    print(format_table(rows))
+    path = None if out_dir is None else _write(rows, out_dir)  # first: a closed stdout
+    print(format_table(rows))  # (`| head`) must not lose the file
     for line in check_targets(rows):
         print(line)
-    if out_dir is None:
-        return None
+    return path
+
+
+def _write(rows: list[dict[str, Any]], out_dir: Path) -> Path:
+    """``out_dir/sim.json``, checked against :class:`SimBenchReport`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "sim.json"
     doc = {

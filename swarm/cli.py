@@ -891,6 +891,10 @@ def _run_conflict(args: argparse.Namespace) -> str | None:
             "--secure and --credentials run one agent process per robot, each with "
             "its own credentials: leave out --hosts-per-process",
         ),
+        (
+            args.credentials and not Path(args.credentials).is_dir(),
+            f"--credentials (or $SWARM_CREDENTIALS) {args.credentials}: no such directory",
+        ),
         (creds and args.transport == "memory", "--secure and --credentials need --transport zenoh"),
         (
             args.credentials and not args.connect,

@@ -52,6 +52,21 @@ def test_bench_sim_writes_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "ratio" in out and "10->100" in out
 
 
+def test_bench_sim_keeps_its_file_when_stdout_is_gone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # `swarm bench sim | head -3`: the reader goes away before the table is printed.
+    def closed(*args: object, **kwargs: object) -> None:
+        raise BrokenPipeError
+
+    monkeypatch.setattr("builtins.print", closed)
+    monkeypatch.setattr("swarm.cli.os.dup2", lambda fd, fd2: None)  # keep pytest's stdout
+    argv = ["bench", "sim", "--sizes", "10", "--min-time", "0.05", "--out", str(tmp_path)]
+    assert main(argv) == 1  # as every command on a closed pipe
+    doc = msgspec.json.decode((tmp_path / "sim.json").read_bytes(), type=SimBenchReport)
+    assert [r.robots for r in doc.rows] == [10]
+
+
 def test_bench_world_is_dense_and_uses_every_sensor() -> None:
     sc = bench_scenario(400)
     w = World(sc, np.random.default_rng(0))

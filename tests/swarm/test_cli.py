@@ -125,6 +125,10 @@ def test_a_bad_swarm_id_or_output_path_is_one_line_and_exit_2(
         assert main([*run, "--out", str(out)]) == ExitCode.USAGE
         err = capsys.readouterr().err.strip().splitlines()
         assert err[-1].startswith(f"error: {out}: ") and "Traceback" not in err, err
+    # A credentials directory that is not there: bad input (2), not a failed run (1).
+    away = ["run", "--connect", "tcp/127.0.0.1:9", "--credentials", str(tmp_path / "none")]
+    assert main(away) == ExitCode.USAGE
+    assert "no such directory" in capsys.readouterr().err
 
 
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
