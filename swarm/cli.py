@@ -64,6 +64,10 @@ def _positive_float(text: str) -> float:
     return v
 
 
+#: the default of `swarm run --connect ... --credentials DIR`
+CREDENTIALS_ENV = "SWARM_CREDENTIALS"
+
+
 def _positive_int(text: str) -> int:
     v = int(text)
     if v < 1:
@@ -304,10 +308,9 @@ def _add_run_bus(run: argparse.ArgumentParser) -> None:
         "--credentials",
         type=Path,
         metavar="DIR",
-        default=os.environ.get("SWARM_CREDENTIALS"),
         help="with --connect to a secured router: directory of the services' credential "
         "files (tap.json5, sim.json5, robot<i>.json5, from `swarm secure credentials`; "
-        "default: $SWARM_CREDENTIALS)",
+        "default with --connect: $SWARM_CREDENTIALS)",
     )
     run.add_argument(
         "--swarm-id", type=swarm_id, help="key-space id of this swarm (default: random per run)"
@@ -893,12 +896,12 @@ def _run_conflict(args: argparse.Namespace) -> str | None:
         ),
         (
             args.credentials and not Path(args.credentials).is_dir(),
-            f"--credentials (or $SWARM_CREDENTIALS) {args.credentials}: no such directory",
+            f"--credentials (or ${CREDENTIALS_ENV}) {args.credentials}: no such directory",
         ),
         (creds and args.transport == "memory", "--secure and --credentials need --transport zenoh"),
         (
             args.credentials and not args.connect,
-            "--credentials (or $SWARM_CREDENTIALS) is for --connect; use --secure locally",
+            "--credentials is for --connect; use --secure locally",
         ),
         (args.connect and args.transport == "memory", "--connect needs --transport zenoh"),
         (
@@ -918,6 +921,9 @@ def _run_conflict(args: argparse.Namespace) -> str | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.credentials is None and args.connect and os.environ.get(CREDENTIALS_ENV):
+        # Only for a router elsewhere: exported for a deployment, it refused local runs.
+        args.credentials = Path(os.environ[CREDENTIALS_ENV])
     conflict = _run_conflict(args)
     if conflict:
         print(f"error: {conflict}", file=sys.stderr)

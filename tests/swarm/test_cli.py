@@ -131,6 +131,18 @@ def test_a_bad_swarm_id_or_output_path_is_one_line_and_exit_2(
     assert "no such directory" in capsys.readouterr().err
 
 
+def test_exported_credentials_are_for_a_router_elsewhere_only(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Exported for a deployment, $SWARM_CREDENTIALS refused every local run.
+    monkeypatch.setenv("SWARM_CREDENTIALS", str(tmp_path / "none"))
+    local = ["run", "--transport", "memory", "--duration", "1", "--quiet", "--no-record"]
+    assert main([*local, "--out", str(tmp_path / "run")]) == ExitCode.OK
+    capsys.readouterr()
+    assert main(["run", "--connect", "tcp/127.0.0.1:9"]) == ExitCode.USAGE
+    assert "$SWARM_CREDENTIALS" in capsys.readouterr().err
+
+
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
     assert "circle" in capsys.readouterr().out
