@@ -68,19 +68,20 @@ def _positive_float(text: str) -> float:
 CREDENTIALS_ENV = "SWARM_CREDENTIALS"
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, least: int) -> int:
     v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    if v < least:
+        raise argparse.ArgumentTypeError(f"must be >= {least}, got {text}")
     return v
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
 
 
 def _pings(text: str) -> int:
     """``--pings``: two round trips at least (their percentiles need two)."""
-    v = int(text)
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
-    return v
+    return _int_at_least(text, 2)
 
 
 def _add_out(p: argparse.ArgumentParser, default: str) -> None:

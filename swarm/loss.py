@@ -27,7 +27,15 @@ from protocol.scenario import Scenario
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import FollowerRmse, FormationRmse, LossDropped, MessageRatio, Summary
+from swarm.summary import (
+    FollowerRmse,
+    FormationRmse,
+    LossDropped,
+    MessageRatio,
+    PeriodicMessages,
+    StateMessages,
+    Summary,
+)
 
 __all__ = ["DEFAULT_LEVELS", "TRIGGERS", "LossReport", "LossRow", "bench_loss", "format_rows"]
 
@@ -46,13 +54,9 @@ class LossRow(msgspec.Struct, frozen=True):
     ]
     follower_rmse_m: FollowerRmse
     follower_formation_rmse_m: FormationRmse
-    state_messages: Annotated[
-        int, Meta(ge=0, description="state broadcasts that reached the bus, counted by the tap")
-    ]
+    state_messages: StateMessages
     loss_dropped: LossDropped
-    periodic_messages: Annotated[
-        int, Meta(ge=0, description="what broadcasting every frame would have sent")
-    ]
+    periodic_messages: PeriodicMessages
     message_ratio: MessageRatio
 
 

@@ -213,6 +213,16 @@ class RobotResult(msgspec.Struct, frozen=True):
 
 #: Totals' fields that the benchmarks' rows copy from a run's summary, defined once so that
 #: every file that carries one describes it alike
+StateMessages = Annotated[
+    int, Meta(ge=0, description="state broadcasts of all robots, counted by the tap")
+]
+PeriodicMessages = Annotated[
+    int,
+    Meta(
+        ge=0,
+        description="what broadcasting every frame would have sent: one per live robot per frame",
+    ),
+]
 MessageRatio = Annotated[float, Meta(ge=0, description="state_messages / periodic_messages")] | None
 FollowerRmse = Annotated[float, Meta(ge=0, description="[m] mean of the followers' rmse_m")] | None
 FormationRmse = (
@@ -241,18 +251,9 @@ CpuPerFrame = (
 class Totals(msgspec.Struct, frozen=True):
     """The whole swarm's traffic, errors and timing; ``None`` where there was no sim report."""
 
-    state_messages: Annotated[
-        int, Meta(ge=0, description="state broadcasts of all robots, counted by the tap")
-    ]
+    state_messages: StateMessages
     state_bytes: Annotated[int, Meta(ge=0, description="[B] their payload bytes")]
-    periodic_messages: Annotated[
-        int,
-        Meta(
-            ge=0,
-            description="what broadcasting every frame would have sent: one per live robot "
-            "per frame",
-        ),
-    ]
+    periodic_messages: PeriodicMessages
     message_ratio: MessageRatio
     follower_rmse_m: FollowerRmse
     sensor_messages: Annotated[int, Meta(ge=0, description="sensor frames the tap counted")]

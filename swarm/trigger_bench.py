@@ -31,7 +31,7 @@ from protocol.scenario import Scenario, load_scenario, resize
 from swarm.launcher import RunOptions, run_swarm
 from swarm.report import write_summary
 from swarm.schemas import checked_row, write_report
-from swarm.summary import FollowerRmse, FormationRmse, MessageRatio, Summary
+from swarm.summary import FollowerRmse, FormationRmse, MessageRatio, StateMessages, Summary
 from swarm.table import Column, format_records
 
 __all__ = [
@@ -110,9 +110,7 @@ class TriggerRow(msgspec.Struct, frozen=True):
     case: Annotated[str, Meta(description="<scenario>-<robots>")]
     config: Annotated[str, Meta(description="guarded, eq14 or paper-literal")]
     robots: Annotated[int, Meta(ge=1, description="robots of the run")]
-    state_messages: Annotated[
-        int, Meta(ge=0, description="state broadcasts the tap counted on the bus")
-    ]
+    state_messages: StateMessages
     message_ratio: MessageRatio
     heartbeats: Annotated[
         int, Meta(ge=0, description="heartbeats the robots fired, summed (unreported as 0)")
