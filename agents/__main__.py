@@ -101,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     yield_cpu()  # before zenoh starts its threads
     from agents.shell import run_agents
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.loss_window is not None and not args.loss:
+        parser.error("--loss-window limits the loss of --loss P: give --loss")
     ids: list[int] = [args.id] if args.id is not None else args.ids
     label = str(ids[0]) if len(ids) == 1 else f"{ids[0]}..{ids[-1]}"
     logging.basicConfig(level=logging.WARNING, format=f"agent {label}: %(message)s")

@@ -52,7 +52,7 @@ FloatArray = NDArray[np.float64]
 
 
 class Peer(msgspec.Struct, frozen=True):
-    """What robot i holds of another robot j (its last broadcast, zero-order hold).
+    """What robot i holds of another robot j (its last broadcast, held by ``trigger.hold``).
 
     Attributes
     ----------
@@ -308,8 +308,11 @@ class LeaderFollowerLPhi:
     back to a Cartesian correction e = e_l r̂ + l_d e_φ t̂ (r̂, t̂ the radial and tangential
     unit vectors), and u = a_ref - k1 c_i0 e - k2 c_i0 (v̄_i - v̄_L). To first order this
     is eq. (11) with the leader alone; it differs for large errors, where it closes the
-    distance and the bearing separately (as the UWB feedback of eqs. (4)-(5) measures
-    them). Without a leader it falls back to the reference (x̄_L = 0).
+    distance and the bearing separately, the two quantities the UWB feedback of §2
+    gives. They are the centre distance |p| and the bearing φ of p from the reference
+    heading, not the l of eq. (4) (the distance from the baseline's line) or the θ of
+    eq. (5) (seen from module B). Without a leader it falls back to the reference
+    (x̄_L = 0).
     """
 
     name = "l-phi"

@@ -273,7 +273,7 @@ class Brain:
         #: the tracking filter of each neighbour's relative position, by robot
         self.tracks: dict[int, RelativeTrack] = {}
         self._t_fix: float | None = None
-        #: neighbours' last two broadcasts (the zero-order hold), newest last
+        #: neighbours' last two broadcasts (what :meth:`_held` holds), newest last
         self.held: dict[int, tuple[StateBroadcast | None, StateBroadcast]] = {}
         self.lost: set[int] = set()
         self._resync = False  #: a lost neighbour came back: broadcast at the next frame
@@ -380,13 +380,14 @@ class Brain:
 
         Notes
         -----
-        The zero-order hold between trigger instants of eq. (14) of the paper. Newer
-        means a higher sequence number *or* a later frame: a restarted agent numbers its
-        broadcasts from 1 again, and one broadcast with an absurd sequence number must
-        not silence its robot for good. The own broadcasts (echoed by the subscription)
-        are ignored; one from a robot outside the scenario, or dated more than
-        ``control.stale_s`` ahead of this robot's clock, is refused and counted in
-        :attr:`rejected_states`.
+        The held state between trigger instants of eq. (14) of the paper, held as
+        ``trigger.hold`` holds it (:meth:`_held`: zero-order in the paper, a follower's
+        decaying by default). Newer means a higher sequence number *or* a later frame: a
+        restarted agent numbers its broadcasts from 1 again, and one broadcast with an
+        absurd sequence number must not silence its robot for good. The own broadcasts
+        (echoed by the subscription) are ignored; one from a robot outside the scenario,
+        or dated more than ``control.stale_s`` ahead of this robot's clock, is refused and
+        counted in :attr:`rejected_states`.
         """
         j = msg.robot
         if j == self.robot:
@@ -443,7 +444,7 @@ class Brain:
 
         Notes
         -----
-        The zero-order hold of eq. (14) must hold the same values on every transport: a
+        The hold of eq. (14) (:meth:`_held`) must hold the same values on every transport: a
         neighbour's broadcast for frame k-1 is published before its command, but may
         arrive after the sim's frame k. Robots outside the scenario, this robot and lost
         robots are not waited for.
@@ -585,7 +586,11 @@ class Brain:
         return True
 
     def _estimated(self, frame: SensorFrame, ref: Reference) -> _Estimate:
-        """1. Estimation (§2): the own state in error coordinates (eq. (15)), with its σ."""
+        """1. Estimation (§2): the own state in error coordinates (eq. (15)), with its σ.
+
+        x̄ and v̄ are taken against ``ref``, the scenario's reference path plus the own
+        offset (x_0(t) + x_di, v_0(t) + ẋ_di), not against robot 0's state.
+        """
         self._estimate(frame, ref)
         ekf = self.ekf
         return _Estimate(
@@ -1045,8 +1050,10 @@ class Brain:
 
         Notes
         -----
-        Section 2 of the paper: four ranges per robot pair; their mean estimates |DC|
-        to within O(l0²/d) (the distance of eq. (4) is the well-determined part).
+        Section 2 of the paper: four ranges per robot pair; their mean estimates the
+        centre distance ρ = |DD'| (D' the peer's centre) to within O(l0²/ρ), the
+        well-determined part of a fix (not the l of eq. (4), the distance from the own
+        baseline's line).
         """
         if self._dist is None:  # once per frame: the topology and the estimator read it
             robots = self.scenario.robots

@@ -35,10 +35,12 @@ def consensus_errors(
     Parameters
     ----------
     x_bar, v_bar : (2,) [m], [m/s], world
-        Robot i's own state in error coordinates, eq. (15): x̄_i = x_i - x_0 - x_di,
-        v̄_i = v_i - v_0.
+        Robot i's own state in error coordinates, eq. (15), taken against the reference
+        path x_0(t): x̄_i = x_i - x_0 - x_di, v̄_i = v_i - v_0 - ẋ_di (ẋ_di = 0 unless
+        ``formation.rotate_with_path``).
     x_bar_nb, v_bar_nb : (K, 2)
-        Its neighbours' last broadcast states (zero-order hold), same coordinates.
+        Its neighbours' last broadcast states as ``trigger.hold`` holds them (zero-order
+        in the paper; a follower's decaying by default), same coordinates.
     weights : (K,)
         a_ij(t) of the neighbours, eq. (9).
     pinning : float
@@ -52,9 +54,11 @@ def consensus_errors(
     Notes
     -----
     Implements δ_ix = Σ_j a_ij ((x_i - x_di) - (x_j - x_dj)) + c_i0 (x_i - x_0 - x_di) of
-    eq. (11), written with eq. (15) as Σ_j a_ij (x̄_i - x̄_j) + c_i0 x̄_i. Two typos of the
-    paper are fixed: the neighbour's offset is x_dj (printed x_di), and the last term of
-    δ_iv is v_i - v_0 (printed v_i - x_0).
+    eq. (11), written with eq. (15) as Σ_j a_ij (x̄_i - x̄_j) + c_i0 x̄_i. Three typos of
+    the paper are fixed: the neighbour's offset is x_dj (printed x_di); the last term of
+    δ_iv is v_i - v_0 (printed v_i - x_0); and the pinning term stands outside the sum
+    over N_i(t), once, as in eq. (16) (the printed bracket opened after Σ_j closes after
+    it, in δ_ix and δ_iv).
     """
     w = np.asarray(weights, dtype=np.float64).reshape(-1, 1)
     dx = np.sum(w * (x_bar[None, :] - x_bar_nb), axis=0) + pinning * x_bar

@@ -3,7 +3,7 @@
 A lockstep frame k names the state broadcasts its robot must hold before it steps
 (:attr:`protocol.messages.SensorFrame.state_seqs`): the neighbours' broadcasts of frame
 k-1, published before their commands, may still arrive after the sim's frame k, and the
-zero-order hold of eq. (14) must hold the same values on every transport. So a frame
+hold between trigger instants (eq. (14)) must hold the same values on every transport. So a frame
 waits until its brain holds them (:meth:`agents.brain.Brain.holds`). It cannot wait for
 ever: a newer frame of a robot whose frame is waiting, or the shell's timeout, steps
 every waiting frame of the process as it is.

@@ -58,8 +58,9 @@ def held_velocity_sigma(sigma: float, age: float) -> float:
 
     Notes
     -----
-    Between trigger instants (eq. (14)) the held v̄_j is a zero-order hold; its error grows
-    with the robot's unannounced acceleration, ``σ + HELD_ACCEL_SIGMA · age``. The brain
+    Between trigger instants (eq. (14)) v̄_j is held as ``trigger.hold`` holds it
+    (zero-order in the paper; a follower's decaying by default); its error is taken to
+    grow with the robot's unannounced acceleration, ``σ + HELD_ACCEL_SIGMA · age``. The brain
     passes the leader's broadcast as one frame old (``Brain._age``): its track predicts it
     with the reference's velocity.
     """
@@ -258,11 +259,11 @@ class RelativeTrack:
 
         Notes
         -----
-        Section 2 of the paper: the distance of eq. (4)'s triangle and the foot l2 of
-        eq. (3), both from D, as an EKF update: ``z = (|p|, p_y)`` with ``p = r_b +
-        offset`` the measured point in the body frame, R = ``fix.measured_cov``. Unlike
-        the bearing of eq. (5), both are unbiased functions of the ranges, so averaging
-        many fixes converges on the truth; the mirror never enters.
+        Section 2 of the paper: the distance (from D, not the l of eq. (4)) and the foot
+        l2 of eq. (3), both in the form from D, as an EKF update: ``z = (|p|, p_y)`` with
+        ``p = r_b + offset`` the measured point in the body frame, R = ``fix.measured_cov``.
+        Unlike the bearing of eq. (5), both are unbiased functions of the ranges, so
+        averaging many fixes converges on the truth; the mirror never enters.
         """
         c, s = math.cos(heading), math.sin(heading)
         rx, ry = self._r

@@ -221,10 +221,11 @@ def fix_quality(
     Section 2 of the paper, eqs. (1)-(7). The bearing's information (1/σ²) is the fix's,
     from the Jacobian of eqs. (1)-(7) at σ (:func:`agents.uwb.relative_fix`); a fix
     clamped onto the baseline's line (the peer near its axis) gives no bearing. The
-    distance needs no pair: every delivered range that is not NLOS-flagged measures it to
-    within l0/2 (eq. (4)), so its information is their count over σ², and a single
-    range still counts where no fix can be made. A fix whose ranges violate the triangle
-    inequality by more than 3σ is rejected (an outlier) with its ranges.
+    distance needs no pair: every delivered range that is not NLOS-flagged measures the
+    centre distance ρ = |DD'| to within l0 (each module sits l0/2 from its robot's
+    centre; the triangle inequality), so its information is their count over σ², and a
+    single range still counts where no fix can be made. A fix whose ranges violate the
+    triangle inequality by more than 3σ is rejected (an outlier) with its ranges.
     """
     n = flagged = 0
     used: list[float] = []
@@ -308,13 +309,21 @@ class FixWindow:
 
     @property
     def distance_sigma(self) -> float:
-        """σ of the distance over the window [m] (``inf`` without information; eq. (4))."""
+        """σ of the centre distance ρ = |DD'| over the window [m] (``inf``: no information).
+
+        Section 2 of the paper reads the distance from eq. (4), l, the distance from the
+        own baseline's line; the run time uses ρ (:mod:`agents.uwb`).
+        """
         total = sum(q.distance_info for q in self._scored())
         return 1.0 / math.sqrt(total) if total > 0.0 else math.inf
 
     @property
     def bearing_sigma(self) -> float:
-        """σ of the bearing over the window [rad] (``inf`` without information; eq. (5))."""
+        """σ of the bearing φ from the own centre D over the window [rad] (``inf``: none).
+
+        Section 2 of the paper reads the angle θ of eq. (5), seen from module B; the run
+        time uses φ from D (:mod:`agents.uwb` gives the relation).
+        """
         total = sum(q.bearing_info for q in self._scored())
         return 1.0 / math.sqrt(total) if total > 0.0 else math.inf
 

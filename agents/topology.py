@@ -6,8 +6,9 @@ The followers 1..N form a time-varying weighted graph ``G(t)`` with adjacency ma
 attached to follower i with the pinning gain ``c_i0(t) >= 0``. No robot builds ``A(t)``:
 each computes its own row from the ranges it measured (:func:`edge_weights`), caps its
 total weight (:func:`cap_total_weight`) and may keep only its nearest neighbours
-(:func:`nearest_neighbours`). The matrix form (``L``, ``L̂ + C``, eq. (10)) is the tests'
-reference model (``tests/agents/graphs.py``).
+(:func:`nearest_neighbours`). The matrix form (the Laplacian ``L``, the paper's
+``L̂ = L + C`` of eq. (9), the convex mix of eq. (10)) is the tests' reference model
+(``tests/agents/graphs.py``).
 
 Pure numpy: ranges and weights are arguments.
 """

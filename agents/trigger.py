@@ -2,9 +2,11 @@
 
 The agent evaluates its trigger once per frame (every UWB refresh period ``h``) with a
 :class:`TriggerInput` and broadcasts its state only when :meth:`Trigger.decide` returns
-a :class:`Firing`. Neighbours hold the last broadcast value (zero-order hold) until the
-next one. When a trigger fires it has already recorded the input as the last broadcast
-``(t_k, δ(t_k), x̄(t_k), v̄(t_k))``.
+a :class:`Firing`. Neighbours hold the last broadcast value until the next one, as
+``trigger.hold`` holds it (:func:`hold`): zero-order in the paper (``"zero"``), a
+follower's decaying back to its slot by default (``"decay"``), and second-order while a
+robot announces a manoeuvre acceleration ū. When a trigger fires it has already recorded
+the input as the last broadcast ``(t_k, δ(t_k), x̄(t_k), v̄(t_k))``.
 
 Five rules share that interface:
 
@@ -115,10 +117,11 @@ class TriggerInput:
     delta_v : (2,) [m/s]
         ``δ_iv(t)``.
     state_x : (2,) [m, world]
-        ``x̄_i(t) = x_i - x_0(t) - x_di``, the error coordinates of eq. (15): what is
-        broadcast.
+        ``x̄_i(t) = x_i - x_0(t) - x_di(t)``, the error coordinates of eq. (15) taken against
+        the reference path x_0(t) (not robot 0's state): what is broadcast.
     state_v : (2,) [m/s, world]
-        ``v̄_i(t) = v_i - v_0(t)``.
+        ``v̄_i(t) = v_i - v_0(t) - ẋ_di(t)`` (ẋ_di = 0 unless
+        ``formation.rotate_with_path``).
     sigma_x : float [m]
         1-σ (per axis) uncertainty of the position estimate.
     sigma_v : float [m/s]
@@ -129,10 +132,11 @@ class TriggerInput:
     sigma_delta_v : float [m/s]
         1-σ (per axis) of ``δ_iv(t)`` likewise.
     state_u : (2,) [m/s², world] or None
-        ``ū_i``, the manoeuvre acceleration announced with the state (None: none, the
-        paper's zero-order hold). A robot that announces it is held to second order by
-        its neighbours (:func:`hold`), and the guarded and dynamic rules measure its hold
-        error against that same hold.
+        ``ū_i``, the manoeuvre acceleration announced with the state (None: none; the
+        state is then held zero-order as in the paper, or a follower's decaying with
+        ``trigger.hold = "decay"``, the default). A robot that announces it is held to
+        second order by its neighbours (:func:`hold`), and the guarded and dynamic rules
+        measure its hold error against that same hold.
 
     Notes
     -----

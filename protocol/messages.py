@@ -111,9 +111,11 @@ class StateBroadcast(_Wire, frozen=True, tag="state"):
     """A robot's state for its neighbours, sent only when its trigger fires (eq. (14)).
 
     In error coordinates, eq. (15): ``x_bar = x_i - x_ref_i(t)``, ``v_bar = v_i - v_ref_i(t)``,
-    where ``x_ref_i`` is the leader's reference plus robot i's formation offset. Every robot
-    knows ``x_ref`` from the scenario, so a held ``x_bar`` stays accurate while the robot
-    tracks (docs/design.md, "What to broadcast").
+    where ``x_ref_i = x_0(t) + x_di`` is the scenario's reference path (the paper's x_0 is
+    robot 0's state) plus robot i's formation offset, and ``v_ref_i = v_0(t) + ẋ_di``
+    (ẋ_di = 0 unless ``formation.rotate_with_path``). Every robot knows ``x_ref`` from the
+    scenario, so a held ``x_bar`` stays accurate while the robot tracks (docs/design.md,
+    "What to broadcast").
     """
 
     robot: RobotId
@@ -130,7 +132,8 @@ class StateBroadcast(_Wire, frozen=True, tag="state"):
     #: the manoeuvre acceleration ū = u - a_ref [m/s², world] while the leader avoids an
     #: obstacle (its own, and that of followers going with it; trigger.hold = "manoeuvre"):
     #: receivers hold this state to second order, and followers feed the leader's forward;
-    #: None: held zero-order (the paper's)
+    #: None: none; the state is held zero-order (the paper's), or decaying back to its slot
+    #: if a follower's with trigger.hold = "decay" (the default)
     u_bar: Vec2 | None = None
 
 

@@ -38,6 +38,7 @@ __all__ = [
     "NICE_ENV",
     "PARENT_ENV",
     "add_bus_arguments",
+    "config_file",
     "endpoint",
     "loss_percent",
     "run_participant",
@@ -148,6 +149,13 @@ def swarm_id(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
+def config_file(text: str) -> str:
+    """An argparse type: a zenoh config file that exists (else a usage error, not a bus one)."""
+    if not os.path.isfile(text):
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return text
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The transport options every participant process takes."""
     parser.add_argument(
@@ -173,6 +181,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zenoh-config",
         metavar="FILE",
+        type=config_file,
         default=os.environ.get(CONFIG_ENV),
         help="zenoh config file (json5) with this process's credentials and TLS files, "
         f"e.g. one written by `swarm secure credentials` (default: ${CONFIG_ENV}); a file, "
@@ -181,11 +190,35 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def watched_parent() -> int | None:
-    """The launcher's pid if this process is its child (``SWARM_PARENT_PID``), else None."""
+    """The launcher's pid if this process is its child (``SWARM_PARENT_PID``), else None.
+
+    Also when no process of that pid is left: the launcher died while this process was
+    still starting (importing, or waiting for the router the launcher ran), and watching
+    it ends at once. Before, such a child waited out its router's connect timeout (10 s).
+    """
     value = os.environ.get(PARENT_ENV, "")
-    if value.isdigit() and int(value) == os.getppid():
-        return int(value)
-    return None
+    if not value.isdigit():
+        return None
+    pid = int(value)
+    return pid if pid == os.getppid() or _gone(pid) else None
+
+
+def _gone(pid: int) -> bool:
+    """Whether no live process has this pid: none, or a zombie (killed, not yet reaped by
+    its own parent; ``kill(pid, 0)`` still finds it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(") ", 1)[-1].startswith(("Z", "X"))
+    except FileNotFoundError:
+        return True
+    except OSError:  # no /proc: ask the kernel (a zombie counts as alive there)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:  # another user's
+            return False
+        return False
 
 
 async def _watch_parent(parent: int | None) -> None:
@@ -195,7 +228,7 @@ async def _watch_parent(parent: int | None) -> None:
         await asyncio.sleep(0.5)
 
 
-async def _cancel_surely(work: asyncio.Task[Any]) -> None:
+async def _cancel_surely(work: asyncio.Future[Any]) -> None:
     """Cancel ``work`` and wait for it, cancelling again while it runs: on Python 3.11 an
     ``asyncio.wait_for`` whose inner wait completes in the same loop turn as the cancel
     swallows it (measured: a lockstep sim ignored SIGINT until it was SIGKILLed). The sim
@@ -230,11 +263,18 @@ async def _serve(
     bus: Bus | None = None
     work: asyncio.Task[int] | None = None
     try:
-        bus = await open_bus()
-        work = asyncio.create_task(main(bus))
-        done, _ = await asyncio.wait({work, parent}, return_when=asyncio.FIRST_COMPLETED)
-        if work in done:
-            return work.result()
+        # The parent may go while the session still waits for its router (which the
+        # parent ran): the open is raced against it too.
+        opening: asyncio.Future[Any] = asyncio.ensure_future(open_bus())
+        await asyncio.wait({opening, parent}, return_when=asyncio.FIRST_COMPLETED)
+        if opening.done():
+            bus = opening.result()
+            work = asyncio.create_task(main(bus))
+            await asyncio.wait({work, parent}, return_when=asyncio.FIRST_COMPLETED)
+            if work.done():
+                return work.result()
+        else:
+            await _cancel_surely(opening)
         print("parent process is gone; exiting", file=sys.stderr)
         return ExitCode.FAILED
     except asyncio.CancelledError:

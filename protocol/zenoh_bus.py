@@ -2,9 +2,10 @@
 
 Facts it relies on (docs/design.md, "Zenoh facts"; measured here): no asyncio API, so
 callbacks (on zenoh's threads) push into an :class:`~protocol.bus.Inbox` that wakes the
-loop once per burst; ``open``/``close`` go to a worker thread; never call zenoh from a
-zenoh callback; a session never closed hangs the process at exit, so every owner closes it
-in ``finally``; multicast scouting is off and endpoints are explicit.
+loop once per burst; ``open`` goes to a daemon thread and ``close`` to a worker thread;
+never call zenoh from a zenoh callback; a session never closed hangs the process at exit,
+so every owner closes it in ``finally``; multicast scouting is off and endpoints are
+explicit.
 """
 
 from __future__ import annotations
@@ -179,29 +180,49 @@ class ZenohBus(Bus):
         config_file: str | Path | None = None,
         root: str | Path | None = None,
     ) -> ZenohBus:
-        """Open a session (in a worker thread: it may take a while).
+        """Open a session (in a daemon thread: it may take a while).
 
         ``config_file``, ``root``: see :func:`make_config` (credentials, TLS, ACL).
 
-        Cancelled while the thread is still opening (Ctrl-C), the session it returns is
-        closed, by the thread itself or here: a session never closed hangs the exit.
+        Cancelled while the thread is still opening (Ctrl-C, the parent gone), the open
+        returns at once and the session the thread gets is closed, by the thread itself or
+        here: a session never closed hangs the exit.
         """
         conf = make_config(mode, connect, listen, extra, config_file, root)
         lock = threading.Lock()
         abandoned = False
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[Any] = loop.create_future()
 
-        def open_session() -> Any:
-            session = zenoh.open(conf)
+        def settle(session: Any, exc: BaseException | None) -> None:
+            if fut.cancelled():  # between the thread's hand-over and this turn
+                _close_quietly(session)
+            elif exc is not None:
+                fut.set_exception(exc)
+            else:
+                fut.set_result(session)
+
+        def open_session() -> None:
+            nonlocal abandoned
+            session: Any
+            try:
+                session, exc = zenoh.open(conf), None
+            except Exception as error:
+                session, exc = None, error
             with lock:
                 if not abandoned:
-                    return session
+                    with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+                        loop.call_soon_threadsafe(settle, session, exc)
+                        return
+                abandoned = True
             _close_quietly(session)
-            return None
 
-        loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(None, open_session)
+        # A daemon thread, not the loop's executor: an open that waits for a router
+        # (connect/timeout_ms) must not hold the process's exit after Ctrl-C or its
+        # parent's death; the executor's threads are joined at exit (8.5 s measured).
+        threading.Thread(target=open_session, name="zenoh-open", daemon=True).start()
         try:
-            session = await asyncio.shield(fut)
+            session = await fut
         except zenoh.ZError as exc:
             where = ", ".join(connect or listen) or "default endpoints"
             hint = ""
@@ -210,12 +231,10 @@ class ZenohBus(Bus):
                 hint = " (is the router up, and are this process's credentials right?)"
             raise BusError(f"cannot open a zenoh {mode} session on {where}{hint}: {exc}") from exc
         except asyncio.CancelledError:
-            with lock:
+            with lock:  # the thread closes what it opens from now on
                 abandoned = True
-            # The thread may still fail (a refused login times out): retrieve it quietly.
-            fut.add_done_callback(lambda f: f.cancelled() or f.exception())
             if fut.done() and not fut.cancelled() and fut.exception() is None:
-                _close_quietly(fut.result())
+                _close_quietly(fut.result())  # opened in the loop turn of the cancel
             raise
         return cls(session, loop)
 

@@ -6,7 +6,7 @@ Two models, chosen by ``dynamics.model``:
   zero-order-held input; the heading stays at ``dynamics.initial_heading_rad``.
 * ``omni``: the paper's 3-wheel omnidirectional robot (§5). The agent still commands an
   acceleration u [m/s², world]; the robot's low-level controller integrates it into a
-  velocity set-point (the "inner loop" of §2), converts that into wheel-speed targets by
+  velocity set-point (the "inner loop" of §3), converts that into wheel-speed targets by
   the inverse kinematics below, and its motors follow those targets with a first-order
   lag, limited in wheel speed and wheel acceleration.
 

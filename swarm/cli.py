@@ -20,6 +20,7 @@ from agents.accel import PURE_ENV
 from protocol.bus import Bus, BusError
 from protocol.exitcode import ExitCode, exit_code_table
 from protocol.runtime import (
+    config_file,
     endpoint,
     loss_percent,
     run_participant,
@@ -236,11 +237,12 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
     run.add_argument(
         "--paper-literal",
         action="store_true",
-        help="the paper's configuration as written: trigger.rule = paper (eqs. 12-14, no "
-        "noise term, no heartbeat), trigger.hold = zero (every state held zero-order), "
-        "control.sample = trigger (eq. 11: u from δ held at the "
-        "last trigger instant) and control.delay_s = h/2 (eq. 11's τ, 0 <= τ <= h). Not "
-        "with --rule or --trigger periodic",
+        help="the paper's trigger, hold, sampling and delay as written: trigger.rule = "
+        "paper (eqs. 12-14, no noise term, no heartbeat), trigger.hold = zero (every state "
+        "held zero-order), control.sample = trigger (eq. 11: u from δ held at the last "
+        "trigger instant) and control.delay_s = h/2 (eq. 11's τ, 0 <= τ <= h); nothing "
+        "else: the supervisor still switches the followers' law (l-φ, l-l), whose δ the "
+        "rule watches. Not with --rule or --trigger periodic",
     )
     run.add_argument("--seed", type=int, help="random seed (default: scenario's)")
     run.add_argument(
@@ -757,7 +759,7 @@ def _add_router(sub: _Commands) -> None:
     )
     router.add_argument(
         "--config",
-        type=Path,
+        type=config_file,
         metavar="FILE",
         help="zenoh router config (json5), e.g. deploy/router.json5: authentication, access "
         "control, TLS; the same file the compose router (zenohd) reads",
@@ -905,6 +907,11 @@ def _run_conflict(args: argparse.Namespace) -> str | None:
             "--credentials is for --connect; use --secure locally",
         ),
         (args.connect and args.transport == "memory", "--connect needs --transport zenoh"),
+        (
+            args.hosts_per_process and args.transport == "memory",
+            "--hosts-per-process groups robots into agent processes; --transport memory runs "
+            "them all in this one",
+        ),
         (
             args.paper_literal and (args.rule or args.trigger == "periodic"),
             "--paper-literal sets the rule itself; drop --rule / --trigger periodic",
@@ -1216,6 +1223,9 @@ def cmd_schema(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
+    if args.root and not args.config:
+        print("error: --root resolves the paths of a --config file: give one", file=sys.stderr)
+        return ExitCode.USAGE
     endpoints = args.listen or ([] if args.config else ["tcp/0.0.0.0:7447"])
     where = ", ".join(endpoints) or f"the endpoints in {args.config}"
     if args.config and endpoints:

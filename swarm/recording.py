@@ -316,7 +316,8 @@ def read_recording(path: Path) -> Recording:
     except OSError as exc:
         raise RecordingError(f"cannot read {path}: {exc.strerror or exc}") from exc
     except Exception as exc:  # the mcap reader raises its own and struct errors on bad files
-        raise RecordingError(f"{path} is not a readable MCAP recording: {exc}") from exc
+        why = str(exc) or ("empty file" if path.stat().st_size == 0 else type(exc).__name__)
+        raise RecordingError(f"{path} is not a readable MCAP recording: {why}") from exc
     if scenario is None:
         raise RecordingError(f"{path} has no {SCENARIO_ATTACHMENT} attachment: not a swarm run")
     return Recording(path, scenario, run)

@@ -9,8 +9,9 @@ For each case (scenario and swarm size) the same scenario runs once per configur
     eqs. (12)-(14) on the paper's ``e_ix`` plus the labelled noise term ε and a heartbeat
     (:class:`agents.trigger.Eq14Trigger`);
 ``paper-literal``
-    the paper as written (:func:`paper_literal`): eqs. (12)-(14) with no noise term and no
-    heartbeat, u held from the trigger instant, τ = h/2.
+    the paper's trigger as written (:func:`paper_literal`): eqs. (12)-(14) with no noise
+    term and no heartbeat, every state held zero-order, u held from the trigger instant,
+    τ = h/2; the supervisor and the laws it selects are the scenario's.
 
 Lockstep runs are deterministic, so messages and errors compare like with like; the
 table is printed as rows finish and written to ``DIR/trigger.json`` with every run's
@@ -64,7 +65,7 @@ RMSE exceed guarded's by at most this fraction."""
 
 
 def paper_literal(sc: Scenario) -> Scenario:
-    """The scenario as the paper writes eqs. (11)-(14) (``swarm run --paper-literal``).
+    """The scenario with the paper's trigger, hold, sampling and delay (``--paper-literal``).
 
     Parameters
     ----------
@@ -81,7 +82,11 @@ def paper_literal(sc: Scenario) -> Scenario:
 
     Notes
     -----
-    Eqs. (11)-(14) of the paper, literally.
+    Eqs. (12)-(14) of the paper literally, and the sampling and delay of eq. (11). The
+    law is whatever the supervisor selects: with ``supervisor.composite = true`` (the
+    default) followers run l-φ or l-l, and the rule watches that law's δ (in l-φ, c_i0
+    times the error against the leader alone), not the sum over N_i(t) of eq. (11). Eq.
+    (11) is the followers' nominal law with ``supervisor.composite = false``.
     """
     return sc.with_overrides(
         control={"sample": "trigger", "delay_s": sc.period_s / 2},

@@ -4,6 +4,7 @@ docker engine (`docker-compose config`, Debian's docker-compose 1.29, needs no d
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 from importlib.metadata import version
@@ -119,11 +120,22 @@ def test_tls_overlay_gives_each_service_only_its_own_certificate() -> None:
         assert same == base["services"][name]["command"], name
 
 
-_NO_COMPOSE = pytest.mark.skipif(
-    shutil.which("docker-compose") is None,
-    reason="docker-compose is not installed (Debian: apt-get install docker-compose; "
-    ".ci/run installs it), so `docker-compose config` cannot validate deploy/",
-)
+#: set (as .ci/run does once docker-compose is there), a missing docker-compose fails the
+#: tests that need it instead of skipping them
+REQUIRE_COMPOSE_ENV = "SWARM_REQUIRE_COMPOSE"
+
+
+@pytest.fixture
+def docker_compose() -> None:
+    """Skip without docker-compose, or fail if REQUIRE_COMPOSE_ENV says it must be there."""
+    if shutil.which("docker-compose") is None:
+        why = (
+            "docker-compose is not installed (Debian: apt-get install docker-compose; "
+            ".ci/run installs it), so `docker-compose config` cannot validate deploy/"
+        )
+        if os.environ.get(REQUIRE_COMPOSE_ENV):
+            pytest.fail(f"{REQUIRE_COMPOSE_ENV} is set and {why}")
+        pytest.skip(why)
 
 
 def _compose_config(*files: Path) -> dict[str, Any]:
@@ -136,7 +148,7 @@ def _compose_config(*files: Path) -> dict[str, Any]:
     return resolved
 
 
-@_NO_COMPOSE
+@pytest.mark.usefixtures("docker_compose")
 def test_docker_compose_config_accepts_the_tls_overlay() -> None:
     resolved = _compose_config(COMPOSE, TLS_OVERLAY)
     ours = load_compose(TLS_OVERLAY)
@@ -147,7 +159,7 @@ def test_docker_compose_config_accepts_the_tls_overlay() -> None:
     assert set(resolved["secrets"]) == set(ours["secrets"])
 
 
-@_NO_COMPOSE
+@pytest.mark.usefixtures("docker_compose")
 def test_docker_compose_config_accepts_the_file() -> None:
     resolved = _compose_config(COMPOSE)
     raw = load_compose()

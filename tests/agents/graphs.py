@@ -3,7 +3,7 @@
 The runtime never builds these matrices: each robot computes its own row of ``A(t)``
 (:func:`agents.topology.edge_weights`) and its own control. The tests use them as the
 reference model of the whole closed loop, to check what the robots do one by one against
-the paper's matrix statements (e.g. eq. (16) stable iff ``H = L̂ + C`` is positive
+the paper's matrix statements (e.g. eq. (16) stable iff ``H = L̂ = L + C`` is positive
 definite).
 
 Indices are 0-based follower indices: row ``i`` of an ``(N, N)`` matrix is the paper's
@@ -160,8 +160,9 @@ def laplacian(A: ArrayLike) -> NDArray[np.float64]:
 
     Notes
     -----
-    Implements the Laplacian ``L(t) = [l_ij(t)]`` defined below eq. (8) of the paper,
-    before the pinning term of eq. (9) is added (the paper's ``L̂(t)``).
+    Implements the Laplacian ``L(t) = [l_ij(t)]`` defined below eq. (8) of the paper, the
+    ``L`` of eq. (9), before the pinning term is added (:func:`pinned_laplacian` returns
+    the paper's ``L̂(t) = L(t) + C(t)``).
     """
     a = _adjacency_matrix(A)
     lap: NDArray[np.float64] = np.diag(a.sum(axis=1)) - a
@@ -196,7 +197,7 @@ def pinning_matrix(c: ArrayLike) -> NDArray[np.float64]:
 
 
 def pinned_laplacian(A: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
-    """Closed-loop coupling matrix ``H = L̂ + C`` of the error dynamics (16).
+    """Closed-loop coupling matrix ``H = L̂ = L + C`` of eq. (9) and the error dynamics (16).
 
     Parameters
     ----------
@@ -208,7 +209,7 @@ def pinned_laplacian(A: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
     Returns
     -------
     H : (N, N) float64
-        ``H = L̂ + C`` with ``L̂ = laplacian(A)``. With ``x̄``, ``v̄`` the stacked error
+        ``H = L + C`` with ``L = laplacian(A)``. With ``x̄``, ``v̄`` the stacked error
         coordinates of eq. (15), eq. (16) without delay and trigger error reads
         ``dv̄/dt = -k1 H x̄ - k2 H v̄`` (per spatial axis). For symmetric ``A``, ``H`` is
         positive definite iff every follower is connected to a pinned node
@@ -221,12 +222,10 @@ def pinned_laplacian(A: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
 
     Notes
     -----
-    Implements the matrix of eq. (9) of the paper as it is used by the closed loop
-    (16). The paper writes eq. (9) as ``L(t) = L̂(t) - C(t)``, but eq. (16) has
-    ``-k1 Σ_j a_ij (x̄_i - x̄_j) - k1 c_i0 x̄_i = -k1 [(L̂ + C) x̄]_i``, i.e. the pinning
-    enters with a *plus* sign (as in the standard pinning-consensus literature); with
-    ``-C`` the loop would be unstable for any positive gains. This function returns the
-    ``+C`` form that (16) needs and the name makes that explicit.
+    Implements the paper's ``L̂(t)`` of eq. (9): with ``L(t) = [l_ij(t)]`` the graph
+    Laplacian, ``L(t) = L̂(t) - C(t)`` gives ``L̂ = L + C``, the matrix of the closed loop
+    (16): ``-k1 Σ_j a_ij (x̄_i - x̄_j) - k1 c_i0 x̄_i = -k1 [(L + C) x̄]_i``. The pinning
+    enters with a plus sign, as in the standard pinning-consensus literature.
     """
     lap = laplacian(A)
     v = _pinning(c, lap.shape[0])
@@ -236,20 +235,22 @@ def pinned_laplacian(A: ArrayLike, c: ArrayLike) -> NDArray[np.float64]:
 def convex_laplacian(
     etas: ArrayLike, laplacians: Sequence[ArrayLike] | NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Convex combination ``L̂(t) = Σ_p η_p(t) L̂_p`` of known Laplacians.
+    """Convex combination ``L̂(t) = Σ_p η_p(t) L̂_p`` of known constant matrices.
 
     Parameters
     ----------
     etas : (m,)
         Weights ``η_p(t) > 0`` with ``Σ_p η_p = 1`` (to within 1e-9), ``m >= 1``.
     laplacians : (m, N, N) or sequence of m (N, N) arrays
-        The known constant matrices ``L̂_p`` (usually Laplacians of the graphs the swarm
-        switches between; their structure is not checked).
+        The known constant matrices ``L̂_p``: by eq. (9) each is ``L_p + C_p``, the
+        Laplacian and pinning matrix of a graph the swarm switches between (``C_p = 0``: a
+        plain Laplacian); their structure is not checked.
 
     Returns
     -------
     L_hat : (N, N) float64
-        ``Σ_p η_p L̂_p``. A convex combination of Laplacians is a Laplacian (zero row
+        ``Σ_p η_p L̂_p``. A convex combination of matrices ``L_p + C_p`` is again a
+        Laplacian plus a non-negative diagonal; one of Laplacians is a Laplacian (zero row
         sums; symmetric PSD if all ``L̂_p`` are).
 
     Raises
@@ -388,7 +389,7 @@ def is_connected_to_leader(A: ArrayLike, c: ArrayLike, alive: ArrayLike | None =
     Notes
     -----
     The connectivity condition the closed loop (16) of the paper needs: for symmetric
-    ``A`` it holds iff ``H = L̂ + C`` (:func:`pinned_laplacian`, eq. (9)) is positive
+    ``A`` it holds iff ``H = L̂ = L + C`` (:func:`pinned_laplacian`, eq. (9)) is positive
     definite, so every follower's error converges for suitable ``k1, k2 > 0``.
     """
     a = _adjacency_matrix(A)
@@ -403,7 +404,8 @@ def error_dynamics_matrix(H: FloatArray, k1: float, k2: float) -> FloatArray:
     Parameters
     ----------
     H : (N, N)
-        ``L + C``, the pinned Laplacian of the followers (:func:`pinned_laplacian`).
+        ``L + C``, the pinned Laplacian of the followers, the paper's ``L̂`` of eq. (9)
+        (:func:`pinned_laplacian`).
     k1, k2 : float
         Gains of eq. (11).
 

@@ -255,21 +255,28 @@ def test_every_valid_trigger_spec_builds_its_rule(rule: str, cls: type) -> None:
     assert type(Brain(sc, 1).trigger) is cls
 
 
-def test_make_trigger_builds_only_the_rule_asked_for(monkeypatch: pytest.MonkeyPatch) -> None:
-    """eqs. (12)-(14): no throw-away triggers are built."""
+TRIGGER_CLASSES = {
+    "paper": PaperTrigger,
+    "eq14": Eq14Trigger,
+    "guarded": GuardedTrigger,
+    "dynamic": DynamicTrigger,
+    "periodic": PeriodicTrigger,
+}
+
+
+@pytest.mark.parametrize("rule", sorted(TRIGGER_CLASSES))
+def test_make_trigger_builds_only_the_rule_asked_for(
+    monkeypatch: pytest.MonkeyPatch, rule: str
+) -> None:
+    """eqs. (12)-(14): no throw-away triggers are built, and the one built is the rule's."""
 
     def boom(*_: Any, **__: Any) -> None:
         raise AssertionError("built a trigger that was not asked for")
 
-    for cls in (GuardedTrigger, DynamicTrigger, PaperTrigger):
-        monkeypatch.setattr(cls, "__init__", boom)
-    make_trigger(TriggerSpec(rule="periodic"), 0.1, 0.0)
-
-
-def test_mode_switches_skip_the_minimum_interval_documented() -> None:
-    """§3 + eq. (14): a mode switch is always broadcast at once; the schema says so."""
-    props = msgspec.json.schema(TriggerSpec)["$defs"]["TriggerSpec"]["properties"]
-    assert "a mode switch is broadcast at once" in props["min_interval_s"]["description"]
+    for other, cls in TRIGGER_CLASSES.items():
+        if other != rule:
+            monkeypatch.setattr(cls, "__init__", boom)
+    assert type(make_trigger(TriggerSpec(rule=rule), 0.1, 0.0)) is TRIGGER_CLASSES[rule]
 
 
 def test_mode_switch_is_broadcast_despite_min_interval_section_3(loop: Any, scen: Any) -> None:

@@ -332,12 +332,20 @@ def test_neighbours() -> None:
 
 
 def test_edge_weights_one_row_of_the_adjacency_eq_9() -> None:
-    """eq. (9): a robot's own a_ij(t) from its measured ranges equal the adjacency's row."""
-    pos = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 7.0], [12.0, 0.0]])
-    for weight in ("binary", "distance"):
-        a = adjacency(pos, 10.0, weight=weight)  # type: ignore[arg-type]
-        d = np.linalg.norm(pos[1:] - pos[0], axis=1)
-        np.testing.assert_allclose(edge_weights(d, 10.0, weight), a[0, 1:])  # type: ignore[arg-type]
+    """eq. (9): a robot's own a_ij(t) from its measured ranges, against values by hand."""
+    pos = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 7.0], [12.0, 0.0], [0.0, -10.0]])
+    d = np.linalg.norm(pos[1:] - pos[0], axis=1)  # 3, 7, 12, 10 m; range 10 m
+    # binary: 1 within range (10 m included), 0 beyond
+    np.testing.assert_array_equal(edge_weights(d, 10.0, "binary"), [1.0, 1.0, 0.0, 1.0])
+    # distance: 1 up to r0 = 5 m; at 7 m s = (7 - 5) / (10 - 5) = 0.4 and
+    # (1 + cos(0.4 π)) / 2 = (1 + 0.309017) / 2 = 0.654508; 0 at and beyond the range
+    np.testing.assert_allclose(
+        edge_weights(d, 10.0, "distance"), [1.0, 0.6545084971874737, 0.0, 0.0], atol=1e-12
+    )
+    # inner_fraction 0.2: r0 = 2 m; at 3 m s = 1/8, (1 + cos(π/8)) / 2 = 0.961940
+    np.testing.assert_allclose(
+        edge_weights(d[:1], 10.0, "distance", inner_fraction=0.2), [0.9619397662556434]
+    )
     assert edge_weights(np.array([np.nan, np.inf]), 10.0, "binary").tolist() == [0.0, 0.0]
     with pytest.raises(ValueError, match="unknown weight"):
         edge_weights(np.ones(1), 1.0, "x")  # type: ignore[arg-type]

@@ -16,7 +16,6 @@ from numpy.typing import NDArray
 from agents.formation import consensus_errors
 from agents.trigger import (
     RULES,
-    TIME_EPS_S,
     DynamicTrigger,
     Eq14Trigger,
     Firing,
@@ -892,20 +891,24 @@ def test_firing_rejects_unknown_reason() -> None:
         Firing("bored")  # type: ignore[arg-type]
 
 
-def test_time_eps_is_small() -> None:
-    assert 0.0 < TIME_EPS_S < 1e-6
-
-
 @pytest.mark.parametrize("rule", RULES)
 def test_forced_mode_broadcast_is_a_trigger_instant(rule: str) -> None:
     """eq. (14) + §3: a supervisor switch broadcasts; the hold error restarts from it."""
     trig = make_trigger(TriggerSpec(rule=rule), H, 0.0)
-    trig.decide(inp(0.0, x=(0.0, 0.0)))
-    moved = inp(0.1, x=(0.001, 0.0), sx=0.01, sv=0.01)
-    if trig.decide(moved) is None:
-        f = trig.force(moved)
-        assert f.reason == "mode" and trig.counts["mode"] == 1
-    assert trig.last is not None and trig.last.t == 0.1
+    assert trig.decide(inp(0.0, x=(0.0, 0.0))) is not None  # "first"
+    moved = inp(0.1, dx=(1.0, 0.0), x=(1.0, 0.0), sx=0.01, sv=0.01)
+    f = trig.force(moved)  # called directly: every rule, whatever decide() would do
+    assert f.reason == "mode"
+    assert trig.counts["mode"] == 1 and trig.counts["first"] == 1
+    assert sum(trig.counts.values()) == 2
+    assert trig.last is moved
+    assert trig.frames == 1  # a forced broadcast is not a frame evaluated
+    if rule != "periodic":
+        # The hold error is now measured from the forced broadcast: the same 1 m step a
+        # frame later differs from it by nothing, so no rule fires (measured from the
+        # first broadcast at 0, every event rule would fire "threshold" on it).
+        assert trig.decide(inp(0.2, dx=(1.0, 0.0), x=(1.0, 0.0), sx=0.01, sv=0.01)) is None
+        assert trig.last is moved
 
 
 def test_brain_feeds_eq14_the_sigma_of_delta_from_its_held_neighbours(loop: Any, scen: Any) -> None:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from paper_equations import (
@@ -431,8 +431,7 @@ def test_multilaterate_exact_without_noise(seed: int, m: int, with_initial: bool
     target = points.mean(axis=0) + rng.uniform(-8, 8, 2)
     centre = points.mean(axis=0)
     spread = np.linalg.eigvalsh(np.cov((points - centre).T, bias=True))
-    if spread[0] < 0.05 * spread[1]:  # nearly collinear draws: too ill-posed for 1e-6
-        return
+    assume(spread[0] >= 0.05 * spread[1])  # nearly collinear draws: too ill-posed for 1e-6
     initial = target + rng.uniform(-1, 1, 2) if with_initial else None
     fix = multilaterate(points, true_ranges(points, target), 0.1, initial=initial)
     assert fix.ok
@@ -550,12 +549,16 @@ def test_multilaterate_modules_skips_missing_ranges() -> None:
     fix = multilaterate_modules(anchors, ranges, offsets, np.array([0.1, 0.1, 0.2, 0.1]))
     assert fix.ok
     np.testing.assert_allclose(fix.position, centre, atol=1e-6)
-    # One own module with zero offset is plain multilateration over the measured ranges.
+    # One own module with zero offset is plain multilateration over the measured ranges:
+    # it finds module A itself, with the Cramér-Rao covariance σ² (JᵀJ)⁻¹ of its three
+    # anchors (J's rows: unit vectors from each anchor to the module), computed here.
     one = multilaterate_modules(anchors, ranges[:1], np.zeros((1, 2)), 0.1)
-    ref = multilaterate(anchors[[0, 2, 3]], ranges[0, [0, 2, 3]], 0.1)
-    assert one.ok and ref.ok
-    np.testing.assert_allclose(one.position, ref.position, atol=1e-12)
-    np.testing.assert_allclose(one.covariance, ref.covariance, rtol=1e-9)
+    module_a = centre + offsets[0]
+    assert one.ok
+    np.testing.assert_allclose(one.position, module_a, atol=1e-6)
+    used = anchors[[0, 2, 3]]  # anchor 1 is missing for module A
+    jac = (module_a - used) / np.linalg.norm(module_a - used, axis=1)[:, None]
+    np.testing.assert_allclose(one.covariance, 0.1**2 * np.linalg.inv(jac.T @ jac), rtol=1e-6)
     # Fewer than three usable ranges: not ok.
     sparse = np.full_like(ranges, math.nan)
     sparse[0, 0] = ranges[0, 0]

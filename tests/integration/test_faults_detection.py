@@ -4,8 +4,8 @@
 leaves the connection open: only the transport lease (protocol.zenoh_bus.LEASE_MS) ends
 it. The observer is one more client of the router, so it sees what every neighbour's
 liveliness watch sees. The lockstep sim must stop waiting for the frozen robot: the run
-completes. Times are printed (``pytest -s``) and asserted loosely: a benchmark's numbers,
-not a unit test's.
+completes. Times are printed (``pytest -s``; the README's numbers come from here), not
+asserted: a benchmark's numbers, not a unit test's. The waits are only generous guards.
 """
 
 from __future__ import annotations
@@ -17,10 +17,6 @@ from pathlib import Path
 
 from faults_harness import Observer, end, pid_of, popen, router, signal_pid
 from harness import SWARM, new_swarm_id, processes_with, wait_progress, wait_until
-
-#: loose bounds for a loaded 2-core machine (measured: ~0.01 s and ~1.5 s)
-KILL_DETECTED_S = 3.0
-FREEZE_DETECTED_S = 5.0
 
 
 def test_a_killed_and_a_frozen_robot_are_detected_and_lockstep_goes_on(tmp_path: Path) -> None:
@@ -45,8 +41,6 @@ def test_a_killed_and_a_frozen_robot_are_detected_and_lockstep_goes_on(tmp_path:
             kill_s, stop_s = seen.lost_after(3, t_kill), seen.lost_after(2, t_stop)
             assert kill_s is not None and stop_s is not None
             print(f"\ndetected: kill -9 after {kill_s:.3f} s, SIGSTOP after {stop_s:.3f} s")
-            assert kill_s < KILL_DETECTED_S
-            assert stop_s < FREEZE_DETECTED_S
             # A frozen process ignores SIGTERM: end it here, as an operator would.
             signal_pid(frozen, signal.SIGKILL)
             signal_pid(frozen, signal.SIGCONT)

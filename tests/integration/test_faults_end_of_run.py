@@ -7,9 +7,10 @@ no process knew whether its last messages had been counted. Now the agents' fina
 statuses and the sim's report are requests the tap answers once it has counted them
 (``protocol.handshake.deliver``, retried), and a process closes only after the answer.
 
-10 short runs in a row, with two busy-looping processes loading both cores, must all
+6 short runs in a row, with two busy-looping processes loading both cores, must all
 complete with every robot's final status and the sim's report (``SWARM_END_OF_RUN_RUNS``
-asks for more: the suite keeps 10 to stay within its time budget; 20 took 79 s).
+asks for more: the suite keeps 6 to stay within its time budget; 10 took 29-34 s, 20 took
+79 s).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from protocol.scenario import load_scenario
 from swarm.launcher import RunOptions, run_swarm
 
 #: runs in a row (each 3-6 s on a loaded 2-core machine: tiny, but every process is real)
-RUNS = int(os.environ.get("SWARM_END_OF_RUN_RUNS", "10"))
+RUNS = int(os.environ.get("SWARM_END_OF_RUN_RUNS", "6"))
 
 
 def _busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
@@ -35,7 +36,7 @@ def _busy_loops(n: int) -> list[subprocess.Popen[bytes]]:
     ]
 
 
-def test_ten_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) -> None:
+def test_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) -> None:
     sc = load_scenario("circle")
     sc = sc.with_overrides(duration_s=0.5, warmup_s=0.2)
     load = _busy_loops(2)
@@ -43,7 +44,8 @@ def test_ten_short_runs_under_cpu_load_all_deliver_their_finals(tmp_path: Path) 
     try:
         for k in range(RUNS):
             # Most runs host the 4 robots in one agent process (a burst of finals at once,
-            # and two process starts a run instead of five); every fifth, one per robot.
+            # and two process starts a run instead of five); every fifth, one per robot
+            # (the first and the last of 6).
             opts = RunOptions(
                 out_dir=tmp_path / f"run{k}",
                 progress=False,

@@ -41,13 +41,14 @@ from swarm.summary import read_summary
 
 #: [s] of sim time, long enough that the attack (~10,000 messages, paced, ~5 s of wall
 #: time) ends well before the lockstep run, which on a quiet machine steps 4 robots at
-#: ~16x real time (60 s of sim took under 4 s and ended first): by frame 900 of 1600
-DURATION = 160.0
+#: ~16x real time (60 s of sim took under 4 s and ended first): by frame 740 of 1200
+DURATION = 120.0
 ROUNDS = 220
 #: the attack starts at this frame and sends one round every FRAMES_PER_ROUND frames: it
-#: is over by frame 900 of the run's 1600
+#: is over, its last round delivered, by frame 740 of the run's 1200 (the same share of
+#: the run as 980 of 1600 with a round every 4 frames, which took 25-33 s)
 FIRST_FRAME = 20
-FRAMES_PER_ROUND = 4
+FRAMES_PER_ROUND = 3
 GARBAGE = [b"", b"\xc1", b"\x93\xa5state\x01", b"not msgpack at all" * 10]
 
 

@@ -37,7 +37,9 @@ def test_lost_broadcasts_are_counted_and_the_run_is_deterministic(tmp_path: Path
     assert [{k: getattr(r, k) for k in keep} for r in z.robots] == [
         {k: getattr(r, k) for k in keep} for r in m.robots
     ]
-    assert (z.totals.follower_rmse_m or 0.0) < RMSE_BOUND_M
+    rmse = z.totals.follower_rmse_m
+    assert rmse is not None  # the followers' RMSE was measured
+    assert rmse < RMSE_BOUND_M
 
 
 def test_the_lossy_link_loses_its_share_seeded() -> None:

@@ -204,10 +204,12 @@ async def test_no_agent_reads_truth_and_only_the_sim_writes_it(
     buses["robot3"].publish(KEYS.clock, b"forged tick")
     buses["robot3"].publish(KEYS.truth, b"forged truth")
     buses["tap"].publish(KEYS.clock, b"tap tick")
-    await _until_seen(clock, lambda p: buses["sim"].publish(KEYS.clock, p), b"sim tick")
+    # Everything robot 0's clock subscription receives, from here to the end, is kept.
+    ticks = await _until_seen(clock, lambda p: buses["sim"].publish(KEYS.clock, p), b"sim tick")
     buses["sim"].publish(KEYS.sensors(1), b"robot 1's frame")
     buses["sim"].publish(KEYS.sensors(0), b"robot 0's frame")
-    await _until_seen(clock, lambda p: buses["sim"].publish(KEYS.clock, p), b"sim tick 2")
+    ticks += await _until_seen(clock, lambda p: buses["sim"].publish(KEYS.clock, p), b"sim tick 2")
+    ticks += await _received(clock)
     for i, spy in enumerate(spies):
         got = [s.payload for s in await _received(spy)]
         # robot 3's own put comes back to its own session locally, never via the router
@@ -220,8 +222,9 @@ async def test_no_agent_reads_truth_and_only_the_sim_writes_it(
     # an allowed one); robot 0's session still gets the clock it subscribed to by name, and
     # hands it to every local subscriber that matches, the wide one included.
     assert set(seen_wide) == {KEYS.clock}
-    assert [s.payload for s in await _received(clock)].count(b"forged tick") == 0
-    assert b"tap tick" not in [s.payload for s in await _received(clock)]
+    at_clock = [s.payload for s in ticks]
+    assert b"sim tick" in at_clock and b"sim tick 2" in at_clock  # the sim's ticks do arrive
+    assert b"forged tick" not in at_clock and b"tap tick" not in at_clock
 
 
 @pytest.mark.asyncio

@@ -1,6 +1,7 @@
 """The zenoh bus against a real zenoh router (in this process, loopback)."""
 
 import asyncio
+import threading
 from collections.abc import AsyncIterator
 
 import pytest
@@ -109,3 +110,17 @@ async def test_errors_are_translated_at_the_boundary() -> None:
     await bus.close()  # twice is fine
     with pytest.raises(BusError, match="closed"):
         bus.publish("k", b"")
+
+
+@pytest.mark.asyncio
+async def test_an_open_waiting_for_its_router_is_cancelled_without_holding_the_exit() -> None:
+    # Ctrl-C while a client waits for a router that is not up (connect/timeout_ms) took
+    # 8.5 s: the open's thread was the loop's executor's, which the exit joins.
+    opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
+    await asyncio.sleep(0.2)  # well inside the connect timeout
+    assert not opening.done()
+    opening.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await opening
+    waiting = [t for t in threading.enumerate() if t.name == "zenoh-open"]
+    assert waiting and all(t.daemon for t in waiting)  # still opening, and not joined

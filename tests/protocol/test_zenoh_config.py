@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -54,6 +56,18 @@ def test_only_a_launchers_child_watches_its_parent(monkeypatch: pytest.MonkeyPat
     assert watched_parent() is None
     monkeypatch.setenv(PARENT_ENV, "not a pid")
     assert watched_parent() is None
+    # A launcher gone before its child got here, reaped or a zombie still: watched, so
+    # that the child ends at once.
+    zombie = subprocess.Popen(["true"])
+    stat = Path(f"/proc/{zombie.pid}/stat")
+    for _ in range(1000):  # a hang guard of 10 s, not a timing check
+        if stat.read_text().split(") ")[1].startswith("Z"):
+            break
+        time.sleep(0.01)
+    monkeypatch.setenv(PARENT_ENV, str(zombie.pid))
+    assert watched_parent() == zombie.pid
+    zombie.wait()
+    assert watched_parent() == zombie.pid
 
 
 def test_a_setting_zenoh_refuses_is_a_bus_error() -> None:

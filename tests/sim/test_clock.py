@@ -229,12 +229,17 @@ async def test_realtime_on_the_wall_clock_integrates_h() -> None:
     """The one test on the real clock: it checks the integration, and timing only loosely."""
     sc = scenario(duration_s=0.3, warmup_s=0.1)
     hub = MemoryHub()
-    agents = _Agents(hub, Keys("clock-test"), [0.0, 0.005, 0.01], None)
+    delays = [0.0, 0.005, 0.01]
+    agents = _Agents(hub, Keys("clock-test"), [*delays], None)
     report, world = await _run(sc, [], time=WallTime(), hub=hub, agents=agents)  # type: ignore[arg-type]
     for pieces in world.frames:
         assert sum(dt for dt, _ in pieces) == pytest.approx(H, abs=1e-12)
-    assert 0.0 < report.delay_max_s < 10.0
-    assert report.wall_s > 0.0
+    # Lower bounds only, which load cannot break (it only lengthens delays and frames); the
+    # 1 µs covers asyncio firing a timer up to its clock resolution early.
+    # τ is measured from when a frame left: the slowest agent answers 10 ms after that.
+    assert report.delay_max_s >= max(delays) - 1e-6
+    # Realtime never runs ahead of the schedule: frame k ends no earlier than k h + h.
+    assert report.wall_s >= report.frames * H - 1e-6
 
 
 def test_odometry_is_rotated_by_the_measured_heading() -> None:

@@ -143,6 +143,30 @@ def test_exported_credentials_are_for_a_router_elsewhere_only(
     assert "$SWARM_CREDENTIALS" in capsys.readouterr().err
 
 
+def test_options_that_do_nothing_together_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Each was accepted and ignored: the run went on without what the user asked for.
+    hosted = ["run", "--transport", "memory", "--hosts-per-process", "2"]
+    assert main(hosted) == ExitCode.USAGE
+    assert "--hosts-per-process" in capsys.readouterr().err
+    assert main(["router", "--root", str(tmp_path)]) == ExitCode.USAGE
+    assert "--root resolves the paths of a --config file" in capsys.readouterr().err
+    # A config that is not there: a usage error naming the flag, not zenoh's Rust source line.
+    with pytest.raises(SystemExit) as exc:
+        main(["router", "--config", str(tmp_path / "none.json5")])
+    assert exc.value.code == ExitCode.USAGE
+    assert "argument --config: " in capsys.readouterr().err
+    agent = [sys.executable, "-m", "agents", "--id", "1", "--scenario", "circle"]
+    agent += ["--connect", "tcp/127.0.0.1:1"]
+    for extra, says in (
+        (["--zenoh-config", str(tmp_path / "none.json5")], "argument --zenoh-config: "),
+        (["--loss-window", "1:2"], "--loss-window limits the loss of --loss P"),
+    ):
+        done = subprocess.run([*agent, *extra], capture_output=True, text=True, timeout=60)
+        assert done.returncode == ExitCode.USAGE and says in done.stderr, done.stderr
+
+
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
     assert "circle" in capsys.readouterr().out

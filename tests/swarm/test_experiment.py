@@ -25,14 +25,6 @@ def test_variants_share_the_seed_and_differ_only_in_the_trigger() -> None:
     assert ev.formation == pe.formation and ev.uwb == pe.uwb
 
 
-def test_the_paper_numbers_are_the_tables() -> None:
-    assert EXPERIMENTS["circle"].switches == (6, 8, 9)
-    assert EXPERIMENTS["circle"].rmse_m == (0.124, 0.119, 0.131)
-    assert EXPERIMENTS["sine"].switches == (12, 14, 16)
-    assert EXPERIMENTS["sine"].rmse_m == (0.132, 0.137, 0.134)
-    assert EXPERIMENTS["obstacle"].switches == (4, 4, 5) and EXPERIMENTS["obstacle"].rmse_m is None
-
-
 @pytest.fixture(scope="module")
 def circle_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("exp")

@@ -49,6 +49,9 @@ def test_replay_of_a_bad_file_is_one_clear_line(
     (tmp_path / "bad.mcap").write_text("hello")
     assert main(["replay", str(tmp_path / "bad.mcap")]) == 2
     assert "not a readable MCAP recording" in capsys.readouterr().err
+    (tmp_path / "empty.mcap").write_bytes(b"")  # the reader's error says nothing
+    assert main(["replay", str(tmp_path / "empty.mcap")]) == 2
+    assert capsys.readouterr().err.strip().endswith("not a readable MCAP recording: empty file")
 
 
 def test_experiment_refuses_an_unknown_name() -> None:
