@@ -263,6 +263,12 @@ def main() -> None:
         if compiled_dir() is not None:
             print("swarm: compiled core up to date")
             return
+        # Silent for a minute otherwise: say what the wait is.
+        print(
+            "swarm: building the compiled core (mypyc, about a minute; again only when "
+            "agents/ or protocol/ change) ...",
+            flush=True,
+        )
         d = build()
     except Exception as exc:  # whatever it is, make goes on with pure Python
         print(f"swarm: compiled core not built ({exc}); the robots run as pure Python")

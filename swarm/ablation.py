@@ -215,7 +215,12 @@ def verdict(rows: list[dict[str, Any]]) -> str:
         return ""
     f = "beats" if b["switching_beats_formation"] else "does not beat"
     m = "beats" if b["switching_beats_messages"] else "does not beat"
+    by = {r["config"]: r for r in rows}
+    sw, bf, bm = by["switching"], by[b["formation"]], by[b["messages"]]
+    # To 0.1 mm: the table's 1 mm shows two RMSEs a hair apart as equal.
     return (
-        f"switching {f} the best single algorithm on formation RMSE ({b['formation']}) and "
-        f"{m} it on state messages ({b['messages']})"
+        f"switching {f} the best single algorithm on formation RMSE ({b['formation']}: "
+        f"{_num(sw['formation_rmse_m']):.4f} against {_num(bf['formation_rmse_m']):.4f} m) "
+        f"and {m} it on state messages ({b['messages']}: {sw['state_messages']} against "
+        f"{bm['state_messages']})"
     )

@@ -380,15 +380,18 @@ def format_report(faults: list[Fault]) -> str:
     def num(x: float | None, spec: str) -> str:
         return "-" if x is None else format(x, spec)
 
+    # The clocks differ: detection is timed on the wall, recovery in sim time.
     head = (
-        f"{'fault':<30} {'at_s':>5} {'detected_s':>10} {'recovered_s':>11} "
+        f"{'fault':<30} {'at_s':>5} {'detected_wall_s':>15} {'recovered_sim_s':>15} "
         f"{'rmse_before':>11} {'rmse_during':>11} {'rmse_after':>10}"
     )
     lines = [head, "-" * len(head)]
     for f in faults:
+        # A loss window is not recovered from: it ends (chaos.json keeps its length).
+        back = None if f.kind == "loss" else f.recovered_after_s
         lines.append(
-            f"{f.name:<30} {num(f.injected_s, '.1f'):>5} {num(f.detected_after_s, '.3f'):>10} "
-            f"{num(f.recovered_after_s, '.2f'):>11} {num(f.rmse_before_m, '.3f'):>11} "
+            f"{f.name:<30} {num(f.injected_s, '.1f'):>5} {num(f.detected_after_s, '.3f'):>15} "
+            f"{num(back, '.2f'):>15} {num(f.rmse_before_m, '.3f'):>11} "
             f"{num(f.rmse_during_m, '.3f'):>11} {num(f.rmse_after_m, '.3f'):>10}"
             + (f"  {f.note}" if f.note else "")
         )

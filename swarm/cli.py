@@ -8,6 +8,7 @@ import json
 import math
 import os
 import re
+import shutil
 import sys
 import textwrap
 from collections.abc import Awaitable, Callable
@@ -67,6 +68,13 @@ def _positive_float(text: str) -> float:
 
 #: the default of `swarm run --connect ... --credentials DIR`
 CREDENTIALS_ENV = "SWARM_CREDENTIALS"
+#: --hosts-per-process, wherever a command runs swarms of processes
+HOSTS_HELP = (
+    "robots per agent process (`python -m agents --ids`; default: 1 up to 32 robots, then as "
+    "many as keep about 16 agent processes)"
+)
+#: --duration of the benches that run a scenario as it is otherwise
+SCENARIO_DURATION_HELP = "run length [s] (default: the scenario's, 60 s for circle)"
 
 
 def _int_at_least(text: str, least: int) -> int:
@@ -218,7 +226,14 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "a .toml file",
     )
     run.add_argument("--robots", type=_positive_int, help="number of robots (default: scenario's)")
-    run.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
+    run.add_argument(
+        "--duration",
+        type=_positive_float,
+        metavar="S",
+        help="run length [s] (default: the scenario's, 60 s for circle); the RMSE leaves out "
+        "the scenario's warm-up, at most half the run (10 s of 60; 2.5 s of --duration 5), "
+        "which the run's first line says",
+    )
     run.add_argument(
         "--trigger",
         choices=["event", "periodic"],
@@ -345,10 +360,9 @@ def _add_run_output(run: argparse.ArgumentParser) -> None:
         "--hosts-per-process",
         type=_positive_int,
         metavar="K",
-        help="robots per agent process (`python -m agents --ids`; default: 1 up to 32 robots, "
-        "then as many as keep about 16 agent processes). On a machine with fewer cores than "
-        "robots, fewer and larger processes run faster (each robot stays its own zenoh "
-        "participant); the results are the same",
+        help=f"{HOSTS_HELP}. On a machine with fewer cores than robots, fewer and larger "
+        "processes run faster (each robot stays its own zenoh participant); the results are "
+        "the same",
     )
 
 
@@ -371,7 +385,10 @@ def _add_experiment(sub: _Commands) -> None:
         "DIR/report.md with the tables as markdown and links to the pictures.",
     )
     experiment.add_argument(
-        "name", choices=["circle", "sine", "obstacle", "all"], help="which experiment (or all)"
+        "name",
+        choices=["circle", "sine", "obstacle", "all"],
+        metavar="EXPERIMENT",
+        help="which experiment: circle, sine, obstacle, or all three",
     )
     _add_out(experiment, "runs/experiment")
     experiment.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
@@ -449,14 +466,14 @@ def _add_bench_sim(bench_sub: _Commands) -> None:
         nargs="+",
         default=[10, 100, 1_000, 10_000],
         metavar="N",
-        help="robot counts to time",
+        help="robot counts to time (default: 10 100 1000 10000)",
     )
     bench_sim.add_argument(
         "--min-time",
         type=_positive_float,
         default=1.0,
         metavar="S",
-        help="time each size for at least this long [s] (and at least 10 steps)",
+        help="time each size for at least this long [s] (and at least 10 steps; default: 1)",
     )
     bench_sim.set_defaults(func=cmd_bench_sim)
 
@@ -521,9 +538,7 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
     _add_setting_flag(bench_bw, "--deadband", TriggerSpec, "deadband_sigma", "trigger")
     _add_setting_flag(bench_bw, "--switch-broadcast", TriggerSpec, "switch_broadcast", "trigger")
     _add_transport(bench_bw)
-    bench_bw.add_argument(
-        "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
-    )
+    bench_bw.add_argument("--hosts-per-process", type=_positive_int, metavar="K", help=HOSTS_HELP)
     _add_out(bench_bw, "runs/bench-bandwidth")
     bench_bw.set_defaults(func=cmd_bench_bandwidth)
 
@@ -540,13 +555,22 @@ def _add_bench_transport(bench_sub: _Commands) -> None:
         "DIR/transport.json.",
     )
     bench_tr.add_argument(
-        "--messages", type=_positive_int, default=50_000, help="messages per throughput phase"
+        "--messages",
+        type=_positive_int,
+        default=50_000,
+        help="messages per throughput phase (default: 50000)",
     )
     bench_tr.add_argument(
-        "--pings", type=_pings, default=2_000, help="round trips per latency phase (>= 2)"
+        "--pings",
+        type=_pings,
+        default=2_000,
+        help="round trips per latency phase (>= 2; default: 2000)",
     )
     bench_tr.add_argument(
-        "--repeats", type=_positive_int, default=3, help="alternate raw and protocol this often"
+        "--repeats",
+        type=_positive_int,
+        default=3,
+        help="alternate raw and protocol this often (default: 3)",
     )
     _add_out(bench_tr, "runs/bench-transport")
     bench_tr.set_defaults(func=cmd_bench_transport)
@@ -569,11 +593,13 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
         "--robots", type=_int_list, default=[4, 30], metavar="N,N,...", help="default: 4,30"
     )
     bench_lat.add_argument(
-        "--duration", type=_positive_float, default=20.0, metavar="S", help="run length [s]"
+        "--duration",
+        type=_positive_float,
+        default=20.0,
+        metavar="S",
+        help="run length [s] (default: 20)",
     )
-    bench_lat.add_argument(
-        "--hosts-per-process", type=_positive_int, metavar="K", help="robots per agent process"
-    )
+    bench_lat.add_argument("--hosts-per-process", type=_positive_int, metavar="K", help=HOSTS_HELP)
     _add_out(bench_lat, "runs/bench-latency")
     bench_lat.set_defaults(func=cmd_bench_latency)
 
@@ -695,7 +721,9 @@ def _add_bench_loss(bench_sub: _Commands) -> None:
         metavar="P",
         help="loss rates [%%] (default: 0 10 30 50)",
     )
-    bench_loss.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
+    bench_loss.add_argument(
+        "--duration", type=_positive_float, metavar="S", help=SCENARIO_DURATION_HELP
+    )
     bench_loss.add_argument("--seed", type=int, help="random seed (default: scenario's)")
     _add_transport(bench_loss)
     _add_out(bench_loss, "runs/bench-loss")
@@ -708,7 +736,7 @@ def _add_bench_chaos(bench_sub: _Commands) -> None:
         help="one realtime run through a schedule of faults, and a fault report",
         description="A 90 s realtime run over a router this bench owns, through a schedule "
         "of faults: kill and restart a follower, freeze a follower for 4 s, restart the "
-        "router, 30%% loss of state broadcasts for 10 s, kill the leader. Prints a fault "
+        "router, 30% loss of state broadcasts for 10 s, kill the leader. Prints a fault "
         "report (when each was injected, detected and recovered from, the followers' RMSE "
         "before, during and after) and writes DIR/chaos.json and the run's summary.",
     )
@@ -733,7 +761,9 @@ def _add_bench_ablation(bench_sub: _Commands) -> None:
     bench_abl.add_argument(
         "scenario", nargs="?", default="circle", metavar="SCENARIO", help="default: circle"
     )
-    bench_abl.add_argument("--duration", type=_positive_float, metavar="S", help="run length [s]")
+    bench_abl.add_argument(
+        "--duration", type=_positive_float, metavar="S", help=SCENARIO_DURATION_HELP
+    )
     bench_abl.add_argument("--seed", type=int, help="random seed (default: scenario's)")
     _add_transport(bench_abl)
     bench_abl.add_argument(
@@ -866,6 +896,31 @@ def resolve_scenario(args: argparse.Namespace) -> Scenario:
     return sc.with_overrides(**changes, trigger={"rule": rule, **trigger})
 
 
+#: settings the run's header names already, or that a new size changes wholesale
+_SHOWN = {"name", "robots", "duration_s", "warmup_s", "seed", "clock.mode", "trigger.rule"}
+
+
+def changed_settings(base: Scenario, scenario: Scenario) -> list[str]:
+    """``section.field=value`` for every scalar setting the command line changed from the
+    scenario's file, beyond those the run's header names (so that two runs' headers tell
+    them apart: `--localisation anchors`, `--hold zero`, `--paper-literal` ...)."""
+
+    def leaves(obj: object, prefix: str = "") -> dict[str, object]:
+        if isinstance(obj, dict):
+            out: dict[str, object] = {}
+            for key, value in obj.items():
+                out.update(leaves(value, f"{prefix}{key}."))
+            return out
+        return {} if isinstance(obj, list) else {prefix[:-1]: obj}
+
+    before, after = leaves(msgspec.to_builtins(base)), leaves(msgspec.to_builtins(scenario))
+    return [
+        f"{key}={after[key]:g}" if isinstance(after[key], float) else f"{key}={after[key]}"
+        for key in after
+        if key not in _SHOWN and before.get(key) != after[key]
+    ]
+
+
 def _setting_overrides(args: argparse.Namespace) -> tuple[dict[str, object], dict[str, object]]:
     """The ``control`` and ``trigger`` overrides of the setting flags given (`swarm run`,
     `swarm bench bandwidth`): --neighbour-velocity, --hold, --deadband, --switch-broadcast."""
@@ -951,13 +1006,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         hosts_per_process=args.hosts_per_process,
         loss=args.loss,
     )
+    _replacing(out)
+    changed = changed_settings(load_scenario(args.scenario), scenario)
     print(
-        f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s, "
-        f"{scenario.trigger.rule} trigger, {args.transport} transport, "
-        f"{scenario.clock.mode} clock, seed {scenario.seed}"
-        + (f", {args.loss:g}% of state broadcasts lost" if args.loss else ""),
+        f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s "
+        f"(RMSE after {scenario.warmup_s:g} s), {scenario.trigger.rule} trigger, "
+        f"{args.transport} transport, {scenario.clock.mode} clock, seed {scenario.seed}"
+        + (f", {args.loss:g}% of state broadcasts lost" if args.loss else "")
+        + (f"; set: {', '.join(changed)}" if changed else ""),
         file=sys.stderr,
     )
+    if not scenario.arena.anchors:
+        print(
+            "swarm: warning: no arena anchors: absolute positions are unobservable, so "
+            "rmse_m includes the swarm's drift from the reference path (form_m does not)",
+            file=sys.stderr,
+        )
     summary = asyncio.run(run_swarm(scenario, opts))
     path = write_summary(summary, out)
     print(format_table(summary))
@@ -965,6 +1029,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     if opts.record:
         print(f"recording: {out / RECORDING}")
     return ExitCode.OK
+
+
+def _replacing(out: Path) -> None:
+    """Say so when a run replaces an earlier one in ``out`` (``swarm run circle`` and
+    ``swarm run circle --localisation anchors`` share runs/circle), and remove the replay
+    of the earlier run's recording, which would stand beside this run's summary."""
+    if not (out / "summary.json").exists():
+        return
+    stale = out / "replay"
+    if stale.is_dir():
+        shutil.rmtree(stale)
+    print(f"swarm: replacing the earlier run in {out} (--out DIR keeps it)", file=sys.stderr)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -1135,7 +1211,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     summary, _, recording = replay(args.recording)
     out = args.out or args.recording.parent / "replay"
     path = write_summary(summary, out)
-    print(format_table(summary))
+    print(format_table(summary, recorded=True))
     print(f"summary: {path}")
     if not recording.run:  # no run facts: the run never finished (Ctrl-C, a crash)
         print(

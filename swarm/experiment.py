@@ -261,7 +261,8 @@ def write_report(
             f"![{r.name} events]({rel}/events.png)",
             "",
             f"Files: [summary.json]({rel}/summary.json), [run.mcap]({rel}/{RECORDING}) "
-            f"(open in Foxglove, or `swarm replay {rel}/{RECORDING}`); periodic baseline: "
+            f"(open in Foxglove, or `swarm replay {r.out_dir / RECORDING}` from where the "
+            "experiment ran); periodic baseline: "
             f"[summary.json]({rel}/periodic/summary.json), "
             f"[trajectories]({rel}/periodic/trajectories.png), "
             f"[errors]({rel}/periodic/error.png), [events]({rel}/periodic/events.png), "

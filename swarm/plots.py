@@ -208,6 +208,32 @@ def switch_times(log: list[str]) -> list[tuple[float, str]]:
     return out
 
 
+def switch_labels(
+    switches: list[tuple[float, str]], gap_s: float
+) -> list[tuple[float, float, str]]:
+    """One label per run of switches less than ``gap_s`` apart: ``(first t, last t, text)``,
+    the text the mode the run ends in and how many switches it took (labels side by side
+    ran into each other)."""
+    runs: list[list[tuple[float, str]]] = []
+    for t, change in switches:
+        if runs and t - runs[-1][-1][0] < gap_s:
+            runs[-1].append((t, change))
+        else:
+            runs.append([(t, change)])
+    return [
+        (
+            run[0][0],
+            run[-1][0],
+            ("" if len(run) == 1 else f"{len(run)}x ") + "→ " + run[-1][1].partition("->")[2],
+        )
+        for run in runs
+    ]
+
+
+def _count(switches: int | None) -> str:
+    return "1 switch" if switches == 1 else f"{switches or 0} switches"
+
+
 def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: Summary) -> Path:
     """Each robot's state broadcasts (ticks, by reason) and mode switches (labelled)."""
     n = scenario.robots
@@ -222,20 +248,25 @@ def plot_events(scenario: Scenario, tap: Tap, path: Path, summary: Summary) -> P
             ts = [t for t, r in by_robot[i] if r == reason]
             ax.vlines(ts, y - 0.3, y + 0.3, color=_REASON_COLOURS.get(reason, "black"), lw=1.0)
             reasons_seen.add(reason)
-        for t, change in switch_times(summary.robots[i].switch_log):
+        switches = switch_times(summary.robots[i].switch_log)
+        for t, _ in switches:
             ax.plot(t, y + 0.38, "v", color="black", ms=6)
+        for first, last, text in switch_labels(switches, 0.06 * scenario.duration_s):
+            # After the run's last marker; near the right edge, before its first instead.
+            right = last > 0.85 * scenario.duration_s
             ax.annotate(
-                "→ " + change.partition("->")[2],
-                (t, y + 0.38),
-                xytext=(4, 0),
+                text,
+                (first if right else last, y + 0.38),
+                xytext=(-4 if right else 4, 0),
                 textcoords="offset points",
                 fontsize=7,
                 va="center",
+                ha="right" if right else "left",
             )
     ax.set_yticks(
         range(n),
         [
-            f"{_label(i)}\n{len(by_robot[i])} sent, {summary.robots[i].mode_switches or 0} switches"
+            f"{_label(i)}\n{len(by_robot[i])} sent, {_count(summary.robots[i].mode_switches)}"
             for i in reversed(range(n))
         ],
         fontsize=8,

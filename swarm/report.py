@@ -184,11 +184,17 @@ def _round3(x: float | None) -> float | None:
     return None if x is None else round(x, 3)
 
 
-def format_cpu(summary: Summary) -> str | None:
-    """One line: what a frame cost in CPU, by process kind; None if not measured."""
+def format_cpu(summary: Summary, recorded: bool = False) -> str | None:
+    """One line: what a frame cost in CPU, by process kind; None if not measured.
+
+    ``recorded``: the figures are the recorded run's (a replay's summary carries them
+    from the recording), and the line says so.
+    """
     tot = summary.totals
     if tot.cpu_ms_per_frame is None:
         return None
+    if recorded:
+        return "recorded run: " + (format_cpu(summary) or "")
     f, n = tot.frames, summary.robots_count
     step = f"Brain.step {cell(tot.step_cpu_ms, '.2f')} ms per robot"
     rtf = f"rtf {cell(tot.rtf, '.3f')}"
@@ -228,8 +234,9 @@ ROBOT_COLUMNS = (
 )
 
 
-def format_table(summary: Summary) -> str:
-    """A fixed-width per-robot table with the totals underneath."""
+def format_table(summary: Summary, recorded: bool = False) -> str:
+    """A fixed-width per-robot table with the totals underneath (``recorded``: see
+    :func:`format_cpu`)."""
     rows = [
         (
             r.id,
@@ -260,6 +267,6 @@ def format_table(summary: Summary) -> str:
             f"{cell(tot.follower_formation_rmse_m, '.3f')} m "
             f"[{summary.trigger_rule} trigger, {summary.transport}, {summary.clock}, "
             f"seed {summary.seed}]",
-            *filter(None, [format_cpu(summary)]),
+            *filter(None, [format_cpu(summary, recorded)]),
         ]
     )

@@ -56,7 +56,10 @@ def test_best_single_and_verdict() -> None:
         "switching_beats_formation": True,
         "switching_beats_messages": False,
     }
-    assert verdict(rows).startswith("switching beats the best single algorithm on formation")
+    assert verdict(rows) == (
+        "switching beats the best single algorithm on formation RMSE (l-phi: 0.0500 against "
+        "0.0600 m) and does not beat it on state messages (l-phi: 100 against 90)"
+    )
 
 
 def test_cli_refuses_an_unknown_scenario(capsys: pytest.CaptureFixture[str]) -> None:

@@ -41,3 +41,11 @@ def test_bench_chaos_writes_every_fault_and_fact_in_its_type(
     assert [f.name for f in report.faults] == [f.name for f in faults]
     assert report.faults[0].recovered_after_s == 3.9 and report.faults[1].injected_s is None
     assert {k: doc[k] for k in facts} == facts
+
+
+def test_the_table_names_each_columns_clock_and_a_loss_window_has_no_recovery() -> None:
+    loss = chaos.Fault("30% loss", "loss", 57.0, None, 10.0, injected_s=57.0)
+    loss.recovered_after_s = 10.0  # chaos.json keeps the window's length there
+    head, _, row = chaos.format_report([loss]).splitlines()
+    assert "detected_wall_s" in head and "recovered_sim_s" in head
+    assert row.split()[3:5] == ["-", "-"], row

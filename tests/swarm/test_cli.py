@@ -167,6 +167,42 @@ def test_options_that_do_nothing_together_are_refused(
         assert done.returncode == ExitCode.USAGE and says in done.stderr, done.stderr
 
 
+def test_a_runs_first_line_names_its_warm_up_and_every_setting_changed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = ["run", "--transport", "memory", "--duration", "3", "--quiet", "--no-record"]
+    assert main([*run, "--out", str(tmp_path / "a"), "--localisation", "anchors"]) == 0
+    first = capsys.readouterr().err.splitlines()[0]
+    assert "3 s (RMSE after 1.5 s)" in first and first.endswith(
+        "; set: localisation.followers=anchors"
+    ), first
+    assert main([*run, "--out", str(tmp_path / "b"), "--paper-literal"]) == 0
+    first = capsys.readouterr().err.splitlines()[0]
+    assert first.endswith(
+        "; set: control.delay_s=0.05, control.sample=trigger, trigger.hold=zero"
+    ), first
+    # A second run into the same directory says that it replaces the first, and the
+    # first's replay goes with it.
+    (tmp_path / "a" / "replay").mkdir()
+    assert main([*run, "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert f"swarm: replacing the earlier run in {tmp_path / 'a'}" in err
+    assert not (tmp_path / "a" / "replay").exists() and "; set:" not in err
+    assert "no arena anchors" not in err  # circle has them
+
+
+def test_a_scenario_without_anchors_says_what_its_rmse_then_measures(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bare = tmp_path / "bare.toml"
+    bare.write_text('name = "bare"\nduration_s = 2.0\nwarmup_s = 1.0\n')
+    run = ["run", str(bare), "--transport", "memory", "--quiet", "--no-record"]
+    assert main([*run, "--out", str(tmp_path / "run")]) == 0
+    assert "warning: no arena anchors: absolute positions are unobservable" in (
+        capsys.readouterr().err
+    )
+
+
 def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
     assert "circle" in capsys.readouterr().out

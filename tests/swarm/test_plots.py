@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +59,25 @@ def test_figures_have_units_legends_and_obstacles(
     events = figs["events.png"].axes[0]
     labels = [t.get_text() for t in events.texts]
     switches = sum(r.mode_switches for r in summary.robots)
-    assert switches > 0 and len(labels) == switches, labels
-    assert all(label.startswith("→ ") for label in labels)
+    markers = [ln for ln in events.lines if ln.get_marker() == "v"]
+    assert switches > 0 and len(markers) == switches, markers
+    gap = 0.06 * sc.duration_s
+    runs = [plots.switch_labels(plots.switch_times(r.switch_log), gap) for r in summary.robots]
+    assert labels == [text for run in runs for _, _, text in run]
+    assert all(re.fullmatch(r"(\d+x )?→ \S+", label) for label in labels), labels
+
+
+def test_switches_close_together_share_one_label() -> None:
+    switches = [(10.0, "l-phi->l-l"), (11.0, "l-l->l-phi"), (30.0, "l-phi->l-l")]
+    assert plots.switch_labels(switches, 3.0) == [
+        (10.0, 11.0, "2x → l-phi"),
+        (30.0, 30.0, "→ l-l"),
+    ]
+    assert plots.switch_labels(switches, 0.5) == [
+        (10.0, 10.0, "→ l-l"),
+        (11.0, 11.0, "→ l-phi"),
+        (30.0, 30.0, "→ l-l"),
+    ]
 
 
 def test_switch_times_parse_the_supervisor_log() -> None:

@@ -35,6 +35,7 @@ def test_run_records_by_default_and_no_record_skips_it(
     assert main(["replay", str(tmp_path / "a" / "run.mcap")]) == 0
     out = capsys.readouterr().out
     assert "state messages" in out and "summary:" in out
+    assert "\nrecorded run: CPU per frame" in out  # the live run's figures, not the replay's
     live = read_summary(tmp_path / "a" / "summary.json")
     again = read_summary(str(tmp_path / "a" / "replay" / "summary.json"))  # a str path too
     assert again.robots == live.robots
