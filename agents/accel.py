@@ -263,10 +263,12 @@ def main() -> None:
         if compiled_dir() is not None:
             print("swarm: compiled core up to date")
             return
-        # Silent for a minute otherwise: say what the wait is.
+        # Silent for a minute otherwise: say what the wait is (on stderr: the one line of
+        # stdout is the outcome).
         print(
             "swarm: building the compiled core (mypyc, about a minute; again only when "
             "agents/ or protocol/ change) ...",
+            file=sys.stderr,
             flush=True,
         )
         d = build()

@@ -206,19 +206,19 @@ def watched_parent() -> int | None:
 def _gone(pid: int) -> bool:
     """Whether no live process has this pid: none, or a zombie (killed, not yet reaped by
     its own parent; ``kill(pid, 0)`` still finds it)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(") ", 1)[-1].startswith(("Z", "X"))
-    except FileNotFoundError:
-        return True
-    except OSError:  # no /proc: ask the kernel (a zombie counts as alive there)
+    if os.path.exists("/proc/self/stat"):
         try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(") ", 1)[-1].startswith(("Z", "X"))
+        except FileNotFoundError:
             return True
-        except PermissionError:  # another user's
-            return False
+    try:  # no /proc: ask the kernel (a zombie counts as alive there)
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # another user's
         return False
+    return False
 
 
 async def _watch_parent(parent: int | None) -> None:
@@ -262,10 +262,11 @@ async def _serve(
     parent = asyncio.create_task(_watch_parent(watched_parent()))
     bus: Bus | None = None
     work: asyncio.Task[int] | None = None
+    opening: asyncio.Future[Any] | None = None
     try:
         # The parent may go while the session still waits for its router (which the
         # parent ran): the open is raced against it too.
-        opening: asyncio.Future[Any] = asyncio.ensure_future(open_bus())
+        opening = asyncio.ensure_future(open_bus())
         await asyncio.wait({opening, parent}, return_when=asyncio.FIRST_COMPLETED)
         if opening.done():
             bus = opening.result()
@@ -281,6 +282,11 @@ async def _serve(
         return ExitCode.INTERRUPTED if stop else ExitCode.FAILED
     finally:
         parent.cancel()
+        if bus is None and opening is not None:
+            # A signal between the open's end and this task's turn: its session is ours.
+            await _cancel_surely(opening)
+            if not opening.cancelled() and opening.exception() is None:
+                bus = opening.result()
         if work is not None:
             await _cancel_surely(work)
         if bus is not None:

@@ -207,7 +207,7 @@ class ZenohBus(Bus):
             session: Any
             try:
                 session, exc = zenoh.open(conf), None
-            except Exception as error:
+            except BaseException as error:  # a Rust panic is one: the future must settle
                 session, exc = None, error
             with lock:
                 if not abandoned:

@@ -8,7 +8,6 @@ import json
 import math
 import os
 import re
-import shutil
 import sys
 import textwrap
 from collections.abc import Awaitable, Callable
@@ -39,7 +38,14 @@ from protocol.scenario import (
 )
 from protocol.zenoh_bus import ZenohBus
 from swarm import INTERRUPTED_LINE
-from swarm.launcher import RECORDING, RunError, RunOptions, fit_to_size, run_swarm
+from swarm.launcher import (
+    RECORDING,
+    REPLAY_DIR,
+    RunError,
+    RunOptions,
+    fit_to_size,
+    run_swarm,
+)
 from swarm.recording import RecordingError
 from swarm.report import format_table, write_summary
 from swarm.step_bench import DEFAULT_DURATION_S, DEFAULT_REPEATS, DEFAULT_ROBOTS
@@ -73,7 +79,12 @@ HOSTS_HELP = (
     "robots per agent process (`python -m agents --ids`; default: 1 up to 32 robots, then as "
     "many as keep about 16 agent processes)"
 )
-#: --duration of the benches that run a scenario as it is otherwise
+#: --hosts-per-process with --transport memory, refused: it would be ignored
+HOSTS_WITH_MEMORY = (
+    "--hosts-per-process groups robots into agent processes; --transport memory runs them "
+    "all in this one"
+)
+#: --duration of the commands that run a scenario otherwise as it is
 SCENARIO_DURATION_HELP = "run length [s] (default: the scenario's, 60 s for circle)"
 
 
@@ -230,9 +241,9 @@ def _add_run_scenario(run: argparse.ArgumentParser) -> None:
         "--duration",
         type=_positive_float,
         metavar="S",
-        help="run length [s] (default: the scenario's, 60 s for circle); the RMSE leaves out "
-        "the scenario's warm-up, at most half the run (10 s of 60; 2.5 s of --duration 5), "
-        "which the run's first line says",
+        help=f"{SCENARIO_DURATION_HELP}; the RMSE leaves out the scenario's warm-up, at "
+        "most half the run (10 s of 60; 2.5 s of --duration 5), which the run's header line "
+        "says",
     )
     run.add_argument(
         "--trigger",
@@ -527,9 +538,9 @@ def _add_bench_bandwidth(bench_sub: _Commands) -> None:
         "--duration",
         type=_positive_float,
         metavar="S",
-        help="run length [s] (default: the scenario's, 60 s for circle: a shorter run counts "
-        "mostly the first broadcasts and the warm-up, and flatters the event trigger's "
-        "accuracy; --duration 20 for a quick look)",
+        help=f"{SCENARIO_DURATION_HELP}: a shorter run counts mostly the first broadcasts "
+        "and the warm-up, and flatters the event trigger's accuracy; --duration 20 for a "
+        "quick look",
     )
     _add_setting_flag(
         bench_bw, "--neighbour-velocity", ControlSpec, "neighbour_velocity", "control"
@@ -962,11 +973,7 @@ def _run_conflict(args: argparse.Namespace) -> str | None:
             "--credentials is for --connect; use --secure locally",
         ),
         (args.connect and args.transport == "memory", "--connect needs --transport zenoh"),
-        (
-            args.hosts_per_process and args.transport == "memory",
-            "--hosts-per-process groups robots into agent processes; --transport memory runs "
-            "them all in this one",
-        ),
+        (args.hosts_per_process and args.transport == "memory", HOSTS_WITH_MEMORY),
         (
             args.paper_literal and (args.rule or args.trigger == "periodic"),
             "--paper-literal sets the rule itself; drop --rule / --trigger periodic",
@@ -1006,7 +1013,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         hosts_per_process=args.hosts_per_process,
         loss=args.loss,
     )
-    _replacing(out)
     changed = changed_settings(load_scenario(args.scenario), scenario)
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s "
@@ -1022,6 +1028,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             "rmse_m includes the swarm's drift from the reference path (form_m does not)",
             file=sys.stderr,
         )
+    if (out / "summary.json").exists():  # `swarm run circle` and its variants share one
+        print(f"swarm: replacing the earlier run in {out} (--out DIR keeps it)", file=sys.stderr)
     summary = asyncio.run(run_swarm(scenario, opts))
     path = write_summary(summary, out)
     print(format_table(summary))
@@ -1029,18 +1037,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     if opts.record:
         print(f"recording: {out / RECORDING}")
     return ExitCode.OK
-
-
-def _replacing(out: Path) -> None:
-    """Say so when a run replaces an earlier one in ``out`` (``swarm run circle`` and
-    ``swarm run circle --localisation anchors`` share runs/circle), and remove the replay
-    of the earlier run's recording, which would stand beside this run's summary."""
-    if not (out / "summary.json").exists():
-        return
-    stale = out / "replay"
-    if stale.is_dir():
-        shutil.rmtree(stale)
-    print(f"swarm: replacing the earlier run in {out} (--out DIR keeps it)", file=sys.stderr)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -1061,6 +1057,9 @@ def cmd_bench_bandwidth(args: argparse.Namespace) -> int:
             "give one",
             file=sys.stderr,
         )
+        return ExitCode.USAGE
+    if args.hosts_per_process and args.transport == "memory":
+        print(f"error: {HOSTS_WITH_MEMORY}", file=sys.stderr)
         return ExitCode.USAGE
     scenario = load_scenario(args.scenario_arg or args.scenario or "circle").with_overrides(
         control=control, trigger=trigger
@@ -1209,7 +1208,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from swarm.replay import replay
 
     summary, _, recording = replay(args.recording)
-    out = args.out or args.recording.parent / "replay"
+    out = args.out or args.recording.parent / REPLAY_DIR
     path = write_summary(summary, out)
     print(format_table(summary, recorded=True))
     print(f"summary: {path}")

@@ -48,6 +48,7 @@ from swarm.tap import Tap
 
 __all__ = [
     "RECORDING",
+    "REPLAY_DIR",
     "Progress",
     "RunError",
     "RunOptions",
@@ -60,6 +61,8 @@ __all__ = [
 
 #: the recording's file name in the run's output directory
 RECORDING = "run.mcap"
+#: where `swarm replay` writes the summary it recomputes, beside the recording
+REPLAY_DIR = "replay"
 
 #: wall seconds to wait for every agent's final status once the sim has ended the run
 FINALS_WAIT_S = 15.0
@@ -138,6 +141,16 @@ def fit_to_size(scenario: Scenario, *, announce: bool = False) -> Scenario:
             file=sys.stderr,
         )
     return sc
+
+
+def _remove_stale_replay(out_dir: Path) -> None:
+    """Remove the summary ``swarm replay`` made of an earlier run's recording here (and its
+    directory, if nothing else is in it): it would stand beside this run's summary."""
+    replay = out_dir / REPLAY_DIR
+    with contextlib.suppress(FileNotFoundError):
+        (replay / "summary.json").unlink()
+    with contextlib.suppress(OSError):  # not there, not empty, or not a directory
+        replay.rmdir()
 
 
 def hosts_per_process(robots: int, requested: int | None = None) -> int:
@@ -228,6 +241,7 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, 
             "(this run is not recorded)",
             file=sys.stderr,
         )
+    _remove_stale_replay(opts.out_dir)
     facts: dict[str, Any] | None = None  # written only for a run that finished
     try:
         summary = await _run(scenario, opts, keys, tap)

@@ -125,7 +125,9 @@ def test_a_build_is_renamed_into_place_whole_and_clears_older_ones(
     accel.main()
     built = accel.compiled_dir()
     assert built is not None and not older.exists()
-    assert capsys.readouterr().out.startswith("swarm: compiled core built in ")
+    said = capsys.readouterr()
+    assert said.out.startswith("swarm: compiled core built in ")
+    assert said.err.startswith("swarm: building the compiled core")  # what the wait is
     assert [p.name for p in accel._store().iterdir()] == [built.name]  # no staging left
     accel.main()
     assert capsys.readouterr().out == "swarm: compiled core up to date\n"

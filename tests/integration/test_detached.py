@@ -10,10 +10,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 from harness import SWARM, running, wait_until
 
+from protocol.exitcode import ExitCode
 from protocol.runtime import PARENT_ENV
 from protocol.zenoh_bus import free_endpoint
 
@@ -60,3 +62,20 @@ def _stop(pids: list[int]) -> None:
         for pid in pids:
             if running(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_a_child_whose_launcher_died_while_it_started_ends_at_once() -> None:
+    # The launcher killed while its children still imported or waited for its router:
+    # they used to wait out the connect timeout (10 s) and fail on the bus (exit 4).
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # reaped: no process has this pid now
+    argv = ["-m", "agents", "--id", "1", "--scenario", "circle", "--connect", free_endpoint()]
+    agent = subprocess.run(
+        [sys.executable, *argv],
+        env={**os.environ, PARENT_ENV: str(gone.pid)},
+        capture_output=True,
+        text=True,
+        timeout=60,  # a hang guard
+    )
+    assert agent.returncode == ExitCode.FAILED, agent.stderr
+    assert agent.stderr.strip().endswith("parent process is gone; exiting"), agent.stderr

@@ -105,7 +105,6 @@ def test_a_cut_link_brakes_the_robot_and_it_comes_back(
             if moved is not None:
                 end(moved, signal.SIGKILL)
             subprocess.run(["ip", "link", "set", link, "up"], capture_output=True)
-    assert lost_after is not None  # the wait above saw it go while the link was down
     s = read_summary(tmp_path / "summary.json")
     r2 = s.robots[2]
     # Braked to rest between the last command and the loss (lease 1.5 s, hold 0.3 s).

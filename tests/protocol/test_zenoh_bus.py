@@ -112,15 +112,62 @@ async def test_errors_are_translated_at_the_boundary() -> None:
         bus.publish("k", b"")
 
 
+class _SlowOpen:
+    """``zenoh.open`` that returns a fake session once released: an open waiting for its
+    router, under the test's control."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.started = threading.Event()
+        self.closed = threading.Event()
+
+    def __call__(self, conf: object) -> object:
+        self.started.set()
+        self.release.wait(10.0)  # a hang guard
+        slow = self
+
+        class Session:
+            def close(self) -> None:
+                slow.closed.set()
+
+        return Session()
+
+
 @pytest.mark.asyncio
-async def test_an_open_waiting_for_its_router_is_cancelled_without_holding_the_exit() -> None:
-    # Ctrl-C while a client waits for a router that is not up (connect/timeout_ms) took
-    # 8.5 s: the open's thread was the loop's executor's, which the exit joins.
+async def test_a_cancelled_open_returns_at_once_and_closes_the_session_it_gets_later(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Ctrl-C while a client waited for a router that is not up (connect/timeout_ms) took
+    # 8.5 s: the open's thread was the loop's executor's, which the exit joins. The thread
+    # is a daemon now, and a session it gets after the cancel is closed, by the thread.
+    slow = _SlowOpen()
+    monkeypatch.setattr(zenoh, "open", slow)
     opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
-    await asyncio.sleep(0.2)  # well inside the connect timeout
-    assert not opening.done()
+    while not slow.started.is_set():
+        await asyncio.sleep(0.001)
     opening.cancel()
     with pytest.raises(asyncio.CancelledError):
         await opening
-    waiting = [t for t in threading.enumerate() if t.name == "zenoh-open"]
-    assert waiting and all(t.daemon for t in waiting)  # still opening, and not joined
+    (thread,) = [t for t in threading.enumerate() if t.name == "zenoh-open"]
+    assert thread.daemon  # not joined at exit
+    slow.release.set()
+    thread.join(10.0)
+    assert slow.closed.is_set()
+
+
+@pytest.mark.asyncio
+async def test_a_session_handed_over_as_the_open_is_cancelled_is_closed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    slow = _SlowOpen()
+    monkeypatch.setattr(zenoh, "open", slow)
+    opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
+    while not slow.started.is_set():
+        await asyncio.sleep(0.001)
+    (thread,) = [t for t in threading.enumerate() if t.name == "zenoh-open"]
+    slow.release.set()
+    thread.join(10.0)  # blocking the loop: the hand-over is queued, not yet run
+    opening.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await opening
+    assert slow.closed.is_set()  # by the hand-over, in the loop turn after the cancel
