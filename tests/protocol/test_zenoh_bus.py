@@ -133,6 +133,18 @@ class _SlowOpen:
         return Session()
 
 
+async def _start_opening(
+    slow: _SlowOpen, monkeypatch: pytest.MonkeyPatch
+) -> tuple[asyncio.Task[ZenohBus], threading.Thread]:
+    """An open of a client session under way in its thread, inside ``slow``."""
+    monkeypatch.setattr(zenoh, "open", slow)
+    opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
+    while not slow.started.is_set():
+        await asyncio.sleep(0.001)
+    (thread,) = [t for t in threading.enumerate() if t.name == "zenoh-open"]
+    return opening, thread
+
+
 @pytest.mark.asyncio
 async def test_a_cancelled_open_returns_at_once_and_closes_the_session_it_gets_later(
     monkeypatch: pytest.MonkeyPatch,
@@ -141,14 +153,10 @@ async def test_a_cancelled_open_returns_at_once_and_closes_the_session_it_gets_l
     # 8.5 s: the open's thread was the loop's executor's, which the exit joins. The thread
     # is a daemon now, and a session it gets after the cancel is closed, by the thread.
     slow = _SlowOpen()
-    monkeypatch.setattr(zenoh, "open", slow)
-    opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
-    while not slow.started.is_set():
-        await asyncio.sleep(0.001)
+    opening, thread = await _start_opening(slow, monkeypatch)
     opening.cancel()
     with pytest.raises(asyncio.CancelledError):
         await opening
-    (thread,) = [t for t in threading.enumerate() if t.name == "zenoh-open"]
     assert thread.daemon  # not joined at exit
     slow.release.set()
     thread.join(10.0)
@@ -160,11 +168,7 @@ async def test_a_session_handed_over_as_the_open_is_cancelled_is_closed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     slow = _SlowOpen()
-    monkeypatch.setattr(zenoh, "open", slow)
-    opening = asyncio.create_task(ZenohBus.open("client", connect=[free_endpoint()]))
-    while not slow.started.is_set():
-        await asyncio.sleep(0.001)
-    (thread,) = [t for t in threading.enumerate() if t.name == "zenoh-open"]
+    opening, thread = await _start_opening(slow, monkeypatch)
     slow.release.set()
     thread.join(10.0)  # blocking the loop: the hand-over is queued, not yet run
     opening.cancel()
