@@ -147,7 +147,7 @@ def _remove_stale_replay(out_dir: Path) -> None:
     """Remove the summary ``swarm replay`` made of an earlier run's recording here (and its
     directory, if nothing else is in it): it would stand beside this run's summary."""
     replay = out_dir / REPLAY_DIR
-    with contextlib.suppress(FileNotFoundError):
+    with contextlib.suppress(FileNotFoundError, NotADirectoryError):
         (replay / "summary.json").unlink()
     with contextlib.suppress(OSError):  # not there, not empty, or not a directory
         replay.rmdir()

@@ -189,6 +189,10 @@ def test_a_runs_first_line_names_its_warm_up_and_every_setting_changed(
     assert f"swarm: replacing the earlier run in {tmp_path / 'a'}" in err
     assert not (tmp_path / "a" / "replay").exists() and "; set:" not in err
     assert "no arena anchors" not in err  # circle has them
+    # Only what `swarm replay` wrote goes: a file of the user's by that name stays.
+    (tmp_path / "a" / "replay").write_text("mine")
+    assert main([*run, "--out", str(tmp_path / "a")]) == 0
+    assert (tmp_path / "a" / "replay").read_text() == "mine"
 
 
 def test_a_scenario_without_anchors_says_what_its_rmse_then_measures(
