@@ -154,6 +154,18 @@ def _num(x: Any) -> float:
     return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else math.inf
 
 
+def _picks(rows: list[dict[str, Any]]) -> tuple[dict[str, Any], ...] | None:
+    """(switching's row, the pinned row of least formation RMSE, the pinned row of fewest
+    messages), or None without switching or a pinned run."""
+    singles = [r for r in rows if r["config"] != "switching"]
+    sw = next((r for r in rows if r["config"] == "switching"), None)
+    if not singles or sw is None:
+        return None
+    bf = min(singles, key=lambda r: _num(r["formation_rmse_m"]))
+    bm = min(singles, key=lambda r: r["state_messages"])
+    return sw, bf, bm
+
+
 def best_single(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The best single algorithm on formation RMSE and on messages, and switching beside.
 
@@ -165,12 +177,13 @@ def best_single(rows: list[dict[str, Any]]) -> dict[str, Any]:
         ``switching_beats_formation`` / ``switching_beats_messages``: whether the
         switching run is strictly better than that best single algorithm.
     """
-    singles = [r for r in rows if r["config"] != "switching"]
-    sw = next((r for r in rows if r["config"] == "switching"), None)
-    if not singles or sw is None:
+    return _best(_picks(rows))
+
+
+def _best(picks: tuple[dict[str, Any], ...] | None) -> dict[str, Any]:
+    if picks is None:
         return {}
-    bf = min(singles, key=lambda r: _num(r["formation_rmse_m"]))
-    bm = min(singles, key=lambda r: r["state_messages"])
+    sw, bf, bm = picks
     return {
         "formation": bf["config"],
         "messages": bm["config"],
@@ -210,13 +223,12 @@ def format_table(rows: list[dict[str, Any]], header: bool = True) -> str:
 
 def verdict(rows: list[dict[str, Any]]) -> str:
     """One line: does switching beat the best single algorithm, on what."""
-    b = best_single(rows)
-    if not b:
+    picks = _picks(rows)
+    if picks is None:
         return ""
+    b, (sw, bf, bm) = _best(picks), picks
     f = "beats" if b["switching_beats_formation"] else "does not beat"
     m = "beats" if b["switching_beats_messages"] else "does not beat"
-    by = {r["config"]: r for r in rows}
-    sw, bf, bm = by["switching"], by[b["formation"]], by[b["messages"]]
     # To 0.1 mm: the table's 1 mm shows two RMSEs a hair apart as equal.
     return (
         f"switching {f} the best single algorithm on formation RMSE ({b['formation']}: "

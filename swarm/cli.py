@@ -877,9 +877,10 @@ def _add_schema(sub: _Commands) -> None:
     schema.set_defaults(func=cmd_schema)
 
 
-def resolve_scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario with the command line's overrides applied."""
-    sc = load_scenario(args.scenario)
+def resolve_scenario(args: argparse.Namespace, base: Scenario | None = None) -> Scenario:
+    """The scenario with the command line's overrides applied (to ``base``, the scenario
+    ``args`` names, if it is loaded already)."""
+    sc = base if base is not None else load_scenario(args.scenario)
     if args.robots is not None and args.robots != sc.robots:
         sc = resize(sc, args.robots)
         sc = fit_to_size(sc, announce=True)
@@ -998,7 +999,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if conflict:
         print(f"error: {conflict}", file=sys.stderr)
         return ExitCode.USAGE
-    scenario = resolve_scenario(args)
+    base = load_scenario(args.scenario)
+    scenario = resolve_scenario(args, base)
     out = args.out or _runs_dir(scenario.name)
     opts = RunOptions(
         transport=args.transport,
@@ -1013,7 +1015,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         hosts_per_process=args.hosts_per_process,
         loss=args.loss,
     )
-    changed = changed_settings(load_scenario(args.scenario), scenario)
+    changed = changed_settings(base, scenario)
     print(
         f"swarm: {scenario.name}, {scenario.robots} robots, {scenario.duration_s:g} s "
         f"(RMSE after {scenario.warmup_s:g} s), {scenario.trigger.rule} trigger, "
