@@ -665,6 +665,15 @@ def _add_bench_step(bench_sub: _Commands) -> None:
         help="also replay once in pure Python under cProfile and print the N functions with "
         "the largest share of the step's time",
     )
+    bench_step.add_argument(
+        "--idle",
+        type=_positive_float,
+        default=0.0,
+        metavar="MS",
+        help="sleep MS milliseconds after every timed step, as a live agent waits for its "
+        "next frame, so that each step starts with cooled caches, as live (default: back "
+        "to back)",
+    )
     _add_out(bench_step, "runs/bench-step")
     bench_step.set_defaults(func=cmd_bench_step)
 
@@ -1168,7 +1177,7 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
         )
         run_once(scenario, run_dir, "memory")
         recording = run_dir / RECORDING
-    report = run_step_bench(recording, args.repeat, args.out, args.profile)
+    report = run_step_bench(recording, args.repeat, args.out, args.profile, args.idle)
     print(format_steps(report))
     if any(r.commands_differing or r.broadcasts_differing for r in report.rows):
         print(

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import functools
 import os
 import pstats
 import subprocess
@@ -118,6 +119,10 @@ class StepReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.ste
         float | None,
         Meta(description="mean step CPU, compiled / pure; None unless both builds ran"),
     ] = None
+    idle_ms: Annotated[
+        float,
+        Meta(ge=0, description="[ms] the sleep after each timed step (--idle); 0: back to back"),
+    ] = 0.0
 
 
 class Replayed(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.step-pass/1"):
@@ -200,9 +205,11 @@ def _replay_once(
     inputs: Inputs,
     timed: Callable[[float, float], None] | None = None,
     profiler: cProfile.Profile | None = None,
+    pause: Callable[[], None] | None = None,
 ) -> tuple[int, int]:
     """Feed every input into fresh brains once; give each step's wall and CPU time [s] to
-    ``timed``; profile the steps (only) with ``profiler``.
+    ``timed``; profile the steps (only) with ``profiler``; call ``pause`` after each step,
+    outside its timing (:func:`replay`'s ``idle_s``).
 
     Returns
     -------
@@ -234,6 +241,8 @@ def _replay_once(
         took, took_cpu = wall() - start, cpu() - start_cpu
         if profiler is not None:
             profiler.disable()
+        if pause is not None:
+            pause()
         if out is None:
             return
         if timed is not None:
@@ -296,12 +305,26 @@ def _where(func: tuple[str, int, str]) -> str:
     return f"{path.parent.name}/{path.name}:{line}({name})"
 
 
-def replay(inputs: Inputs, repeats: int, profile: int = 0) -> Replayed:
+def replay(
+    inputs: Inputs,
+    repeats: int,
+    profile: int = 0,
+    idle_s: float = 0.0,
+    sleep: Callable[[float], None] = time.sleep,
+) -> Replayed:
     """This process's build replaying ``inputs``: one checking pass, ``repeats`` timed,
     and with ``profile`` > 0 one more under cProfile (:func:`profile_steps`).
 
     The checking pass counts what differs from the recording; the timed passes run with
-    the collector as the agents run it (:func:`settle_gc`).
+    the collector as the agents run it (:func:`settle_gc`), and ``sleep`` ``idle_s`` [s]
+    after each step if it is > 0.
+
+    Notes
+    -----
+    A live agent sleeps between its frames (in realtime, most of a 100 ms frame), and its
+    next step starts with caches that the sleep, the idle core and other processes have
+    cooled; back to back, as replayed without ``idle_s``, each step finds the last one's
+    code and data still cached. ``idle_s`` measures what that costs.
     """
     from agents.accel import running_compiled
 
@@ -314,8 +337,9 @@ def replay(inputs: Inputs, repeats: int, profile: int = 0) -> Replayed:
         wall_ms.append(took * 1e3)
         cpu_ms.append(took_cpu * 1e3)
 
+    pause = functools.partial(sleep, idle_s) if idle_s > 0 else None
     for _ in range(repeats):
-        _replay_once(inputs, timed)
+        _replay_once(inputs, timed, pause=pause)
     return Replayed(
         build="compiled" if running_compiled() else "pure",
         wall_ms=wall_ms,
@@ -354,12 +378,18 @@ def summarise(inputs: Inputs, replays: Sequence[Replayed]) -> BuildSteps:
     )
 
 
-def replay_steps(inputs: Inputs, repeats: int, profile: int = 0) -> BuildSteps:
+def replay_steps(
+    inputs: Inputs,
+    repeats: int,
+    profile: int = 0,
+    idle_s: float = 0.0,
+    sleep: Callable[[float], None] = time.sleep,
+) -> BuildSteps:
     """:func:`replay` in this process, as its row."""
-    return summarise(inputs, [replay(inputs, repeats, profile)])
+    return summarise(inputs, [replay(inputs, repeats, profile, idle_s, sleep)])
 
 
-def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
+def _child_replay(recording: Path, pure: bool, profile: int = 0, idle_ms: float = 0.0) -> Replayed:
     """One timed pass (:func:`replay`) in a child process: pure Python, or the compiled
     core if built (else pure, which ``build`` says).
 
@@ -374,6 +404,7 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
     env = {**os.environ, PURE_ENV: "1" if pure else "0"}
     args = [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
     args += ["--profile", str(profile)] if profile else []
+    args += ["--idle-ms", repr(idle_ms)] if idle_ms > 0 else []
     done = subprocess.run(args, env=env, capture_output=True, check=False)
     why = done.stderr.decode(errors="replace").strip().splitlines()
     if done.returncode != 0:
@@ -385,10 +416,13 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0) -> Replayed:
         raise RunError(f"the replay of {recording} said no result: {exc}") from exc
 
 
-def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -> StepReport:
+def run_step_bench(
+    recording: Path, repeats: int, out: Path, profile: int = 0, idle_ms: float = 0.0
+) -> StepReport:
     """Replay ``recording`` ``repeats`` times with the compiled core (if built) and with
     pure Python, alternating ABBA..., each pass in a child process of its own; profile
-    the last pure pass if ``profile`` > 0.
+    the last pure pass if ``profile`` > 0; with ``idle_ms`` > 0, sleep that long after
+    every timed step (:func:`replay`).
 
     Parameters
     ----------
@@ -400,6 +434,8 @@ def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -
         Where step.json goes (created).
     profile : int
         How many functions :func:`profile_steps` names; 0: no profile.
+    idle_ms : float
+        [ms] the sleep after each timed step, >= 0; 0: back to back.
 
     Raises
     ------
@@ -413,7 +449,8 @@ def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
     print(
         f"bench: step, replaying {recording} ({inputs.scenario.robots} robots, {frames} "
-        f"sensor frames), {repeats} pass{'es' if repeats > 1 else ''} per build",
+        f"sensor frames), {repeats} pass{'es' if repeats > 1 else ''} per build"
+        + (f", each step {idle_ms:g} ms after the last" if idle_ms > 0 else ""),
         file=sys.stderr,
         flush=True,
     )
@@ -421,7 +458,8 @@ def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -
     order = [False, True]
     for k in range(repeats):
         for pure in order if k % 2 == 0 else order[::-1]:
-            r = _child_replay(recording, pure, profile if pure and k == repeats - 1 else 0)
+            prof = profile if pure and k == repeats - 1 else 0
+            r = _child_replay(recording, pure, prof, idle_ms)
             if not pure and r.build == "pure":
                 print(
                     "bench: step: no compiled core for these sources (make builds it); "
@@ -437,7 +475,9 @@ def run_step_bench(recording: Path, repeats: int, out: Path, profile: int = 0) -
     ratio = None
     if "compiled" in by and by["pure"].cpu_ms > 0:
         ratio = round(by["compiled"].cpu_ms / by["pure"].cpu_ms, 3)
-    report = StepReport(str(recording), inputs.scenario.robots, frames, repeats, rows, ratio)
+    report = StepReport(
+        str(recording), inputs.scenario.robots, frames, repeats, rows, ratio, idle_ms
+    )
     (out / "step.json").write_bytes(msgspec.json.format(msgspec.json.encode(report)) + b"\n")
     return report
 
@@ -480,6 +520,8 @@ def format_table(report: StepReport) -> str:
     )
     if report.compiled_over_pure is not None:
         table += f"\ncompiled / pure, mean step CPU: {report.compiled_over_pure:.2f}"
+    if report.idle_ms > 0:
+        table += f"\neach timed step {report.idle_ms:g} ms after the last (--idle)"
     for r in report.rows:
         if r.profile:
             table += (
@@ -500,9 +542,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("recording", type=Path)
     parser.add_argument("repeats", type=int)
     parser.add_argument("--profile", type=int, default=0)
+    parser.add_argument("--idle-ms", type=float, default=0.0)
     args = parser.parse_args(argv)
     single_thread_blas()
-    done = replay(load_inputs(args.recording), args.repeats, args.profile)
+    inputs = load_inputs(args.recording)
+    done = replay(inputs, args.repeats, args.profile, args.idle_ms / 1e3, time.sleep)
     sys.stdout.buffer.write(msgspec.json.encode(done))
 
 

@@ -3,6 +3,7 @@ and counts what does not (the timings are the benchmark's, not checked here)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import msgspec
@@ -11,10 +12,18 @@ import pytest
 from protocol.exitcode import ExitCode
 from protocol.messages import SensorFrame, StateBroadcast
 from protocol.scenario import load_scenario
+from swarm import step_bench
 from swarm.cli import main
 from swarm.launcher import RunError
 from swarm.recording import Recorder, RecordingError
-from swarm.step_bench import Inputs, _child_replay, load_inputs, replay_steps
+from swarm.step_bench import (
+    Inputs,
+    Replayed,
+    StepReport,
+    _child_replay,
+    load_inputs,
+    replay_steps,
+)
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +137,40 @@ def test_a_frame_waits_for_the_broadcasts_it_names_as_in_the_shell(recording: Pa
     moved = Inputs(inputs.scenario, msgs, inputs.commands, inputs.broadcasts)
     row = replay_steps(moved, repeats=1)
     assert (row.commands_differing, row.broadcasts_differing) == (0, 0)
+
+
+def test_idle_sleeps_after_every_timed_step_outside_its_timing(recording: Path) -> None:
+    inputs = load_inputs(recording)
+    naps: list[float] = []
+    row = replay_steps(inputs, repeats=2, idle_s=0.25, sleep=naps.append)
+    frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
+    # after each step of the two timed passes, none in the checking pass
+    assert naps == [0.25] * (2 * frames) and row.steps == 2 * frames
+    # a quarter of a second a step inside the timing would put p50 above 250 ms
+    assert row.p99_ms < 250.0
+    assert replay_steps(inputs, repeats=1, sleep=naps.append).steps == frames
+    assert len(naps) == 2 * frames  # no idle, no sleep
+
+
+def test_bench_step_idle_reaches_the_children_and_step_json(
+    recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["bench", "step", "--recording", str(recording), "--repeat", "1", "--idle", "0.5"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    report = msgspec.json.decode((tmp_path / "step.json").read_bytes(), type=StepReport)
+    assert report.idle_ms == 0.5
+    assert "each timed step 0.5 ms after the last (--idle)" in capsys.readouterr().out
+    assert all(r.steps > 0 and r.commands_differing == 0 for r in report.rows)
+
+
+def test_the_child_sleeps_the_idle_it_is_given(
+    recording: Path, monkeypatch: pytest.MonkeyPatch, capsysbinary: pytest.CaptureFixture[bytes]
+) -> None:
+    naps: list[float] = []
+    monkeypatch.setattr(time, "sleep", naps.append)
+    step_bench.main([str(recording), "1", "--idle-ms", "0.5"])
+    done = msgspec.json.decode(capsysbinary.readouterr().out, type=Replayed)
+    assert naps == [0.0005] * len(done.cpu_ms) and done.cpu_ms
 
 
 def test_a_child_that_fails_is_one_line(tmp_path: Path) -> None:
