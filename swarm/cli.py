@@ -72,6 +72,13 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _non_negative_float(text: str) -> float:
+    v = float(text)
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
 #: the default of `swarm run --connect ... --credentials DIR`
 CREDENTIALS_ENV = "SWARM_CREDENTIALS"
 #: --hosts-per-process, wherever a command runs swarms of processes
@@ -667,12 +674,11 @@ def _add_bench_step(bench_sub: _Commands) -> None:
     )
     bench_step.add_argument(
         "--idle",
-        type=_positive_float,
+        type=_non_negative_float,
         default=0.0,
         metavar="MS",
-        help="sleep MS milliseconds after every timed step, as a live agent waits for its "
-        "next frame, so that each step starts with cooled caches, as live (default: back "
-        "to back)",
+        help="sleep MS ms after each timed step, as a live agent waits for its next frame, "
+        "so that each step starts with cooled caches (default: 0, back to back)",
     )
     _add_out(bench_step, "runs/bench-step")
     bench_step.set_defaults(func=cmd_bench_step)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import functools
+import math
 import os
 import pstats
 import subprocess
@@ -208,8 +209,8 @@ def _replay_once(
     pause: Callable[[], None] | None = None,
 ) -> tuple[int, int]:
     """Feed every input into fresh brains once; give each step's wall and CPU time [s] to
-    ``timed``; profile the steps (only) with ``profiler``; call ``pause`` after each step,
-    outside its timing (:func:`replay`'s ``idle_s``).
+    ``timed``; profile the steps (only) with ``profiler``; call ``pause`` after each
+    timed step and its check (:func:`replay`'s ``idle_s``).
 
     Returns
     -------
@@ -241,8 +242,6 @@ def _replay_once(
         took, took_cpu = wall() - start, cpu() - start_cpu
         if profiler is not None:
             profiler.disable()
-        if pause is not None:
-            pause()
         if out is None:
             return
         if timed is not None:
@@ -251,6 +250,8 @@ def _replay_once(
         commands.see((c.robot, c.frame), c)
         if b is not None:
             broadcasts.see((b.robot, b.seq), b)
+        if pause is not None:  # last: the check's encoding warms the caches too
+            pause()
 
     # One gate a robot: each robot in a process of its own, as the recording does not say
     # which robots shared one.
@@ -310,17 +311,30 @@ def replay(
     repeats: int,
     profile: int = 0,
     idle_s: float = 0.0,
-    sleep: Callable[[float], None] = time.sleep,
+    sleep: Callable[[float], None] | None = None,
 ) -> Replayed:
     """This process's build replaying ``inputs``: one checking pass, ``repeats`` timed,
     and with ``profile`` > 0 one more under cProfile (:func:`profile_steps`).
 
-    The checking pass counts what differs from the recording; the timed passes run with
-    the collector as the agents run it (:func:`settle_gc`), and ``sleep`` ``idle_s`` [s]
-    after each step if it is > 0.
+    Parameters
+    ----------
+    inputs : Inputs
+        A recording's messages (:func:`load_inputs`).
+    repeats : int
+        Timed passes, >= 1.
+    profile : int
+        How many functions :func:`profile_steps` names; 0: no profiled pass.
+    idle_s : float
+        [s] slept after each timed step, >= 0; 0: back to back. The checking and the
+        profiled pass never sleep.
+    sleep : callable, optional
+        How to sleep (default ``time.sleep``, looked up when called; a test's fake).
 
     Notes
     -----
+    The checking pass counts what differs from the recording; the timed passes run with
+    the collector as the agents run it (:func:`settle_gc`).
+
     A live agent sleeps between its frames (in realtime, most of a 100 ms frame), and its
     next step starts with caches that the sleep, the idle core and other processes have
     cooled; back to back, as replayed without ``idle_s``, each step finds the last one's
@@ -337,7 +351,7 @@ def replay(
         wall_ms.append(took * 1e3)
         cpu_ms.append(took_cpu * 1e3)
 
-    pause = functools.partial(sleep, idle_s) if idle_s > 0 else None
+    pause = functools.partial(sleep or time.sleep, idle_s) if idle_s > 0 else None
     for _ in range(repeats):
         _replay_once(inputs, timed, pause=pause)
     return Replayed(
@@ -383,15 +397,16 @@ def replay_steps(
     repeats: int,
     profile: int = 0,
     idle_s: float = 0.0,
-    sleep: Callable[[float], None] = time.sleep,
+    sleep: Callable[[float], None] | None = None,
 ) -> BuildSteps:
-    """:func:`replay` in this process, as its row."""
+    """:func:`replay` in this process, as its row (the same parameters)."""
     return summarise(inputs, [replay(inputs, repeats, profile, idle_s, sleep)])
 
 
 def _child_replay(recording: Path, pure: bool, profile: int = 0, idle_ms: float = 0.0) -> Replayed:
     """One timed pass (:func:`replay`) in a child process: pure Python, or the compiled
-    core if built (else pure, which ``build`` says).
+    core if built (else pure, which ``build`` says); ``profile`` and ``idle_ms`` [ms] as
+    :func:`run_step_bench` takes them.
 
     Raises
     ------
@@ -444,13 +459,15 @@ def run_step_bench(
     swarm.launcher.RunError
         A child failed.
     """
+    if not (idle_ms >= 0 and math.isfinite(idle_ms)):
+        raise ValueError(f"idle_ms must be a finite number >= 0, got {idle_ms}")
     inputs = load_inputs(recording)  # here: a clear error before any child starts
     out.mkdir(parents=True, exist_ok=True)
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
     print(
         f"bench: step, replaying {recording} ({inputs.scenario.robots} robots, {frames} "
         f"sensor frames), {repeats} pass{'es' if repeats > 1 else ''} per build"
-        + (f", each step {idle_ms:g} ms after the last" if idle_ms > 0 else ""),
+        + (f", a {idle_ms:g} ms sleep after each timed step" if idle_ms > 0 else ""),
         file=sys.stderr,
         flush=True,
     )
@@ -521,7 +538,7 @@ def format_table(report: StepReport) -> str:
     if report.compiled_over_pure is not None:
         table += f"\ncompiled / pure, mean step CPU: {report.compiled_over_pure:.2f}"
     if report.idle_ms > 0:
-        table += f"\neach timed step {report.idle_ms:g} ms after the last (--idle)"
+        table += f"\na {report.idle_ms:g} ms sleep after each timed step (--idle)"
     for r in report.rows:
         if r.profile:
             table += (
@@ -546,7 +563,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     single_thread_blas()
     inputs = load_inputs(args.recording)
-    done = replay(inputs, args.repeats, args.profile, args.idle_ms / 1e3, time.sleep)
+    done = replay(inputs, args.repeats, args.profile, args.idle_ms / 1e3)
     sys.stdout.buffer.write(msgspec.json.encode(done))
 
 

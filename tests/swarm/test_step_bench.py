@@ -3,8 +3,10 @@ and counts what does not (the timings are the benchmark's, not checked here)."""
 
 from __future__ import annotations
 
+import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
@@ -139,28 +141,52 @@ def test_a_frame_waits_for_the_broadcasts_it_names_as_in_the_shell(recording: Pa
     assert (row.commands_differing, row.broadcasts_differing) == (0, 0)
 
 
-def test_idle_sleeps_after_every_timed_step_outside_its_timing(recording: Path) -> None:
-    inputs = load_inputs(recording)
+def test_idle_sleeps_after_every_timed_step_outside_its_timing(
+    recording: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A fake sleep that moves the wall clock: a sleep inside the timing would show in it.
+    real, slept = time.perf_counter, [0.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: real() + slept[0])
     naps: list[float] = []
-    row = replay_steps(inputs, repeats=2, idle_s=0.25, sleep=naps.append)
+
+    def nap(s: float) -> None:
+        naps.append(s)
+        slept[0] += s
+
+    inputs = load_inputs(recording)
+    row = replay_steps(inputs, repeats=2, profile=1, idle_s=0.25, sleep=nap)
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
-    # after each step of the two timed passes, none in the checking pass
+    # after each step of the two timed passes; none in the checking or the profiled pass
     assert naps == [0.25] * (2 * frames) and row.steps == 2 * frames
-    # a quarter of a second a step inside the timing would put p50 above 250 ms
-    assert row.p99_ms < 250.0
-    assert replay_steps(inputs, repeats=1, sleep=naps.append).steps == frames
+    assert row.p99_ms < 250.0  # the quarter second of each sleep is not in a step's time
+    assert replay_steps(inputs, repeats=1, sleep=nap).steps == frames
     assert len(naps) == 2 * frames  # no idle, no sleep
 
 
 def test_bench_step_idle_reaches_the_children_and_step_json(
-    recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    recording: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
+    children: list[list[str]] = []
+    run = subprocess.run
+
+    def spy(args: list[str], **kwargs: Any) -> Any:
+        children.append(args)
+        return run(args, **kwargs)
+
+    monkeypatch.setattr(subprocess, "run", spy)
     args = ["bench", "step", "--recording", str(recording), "--repeat", "1", "--idle", "0.5"]
     assert main([*args, "--out", str(tmp_path)]) == 0
+    assert children and all(a[-2:] == ["--idle-ms", "0.5"] for a in children)
     report = msgspec.json.decode((tmp_path / "step.json").read_bytes(), type=StepReport)
     assert report.idle_ms == 0.5
-    assert "each timed step 0.5 ms after the last (--idle)" in capsys.readouterr().out
+    assert "a 0.5 ms sleep after each timed step (--idle)" in capsys.readouterr().out
     assert all(r.steps > 0 and r.commands_differing == 0 for r in report.rows)
+    with pytest.raises(SystemExit) as refused:
+        main(["bench", "step", "--idle", "-1"])
+    assert refused.value.code == ExitCode.USAGE
 
 
 def test_the_child_sleeps_the_idle_it_is_given(
@@ -168,6 +194,7 @@ def test_the_child_sleeps_the_idle_it_is_given(
 ) -> None:
     naps: list[float] = []
     monkeypatch.setattr(time, "sleep", naps.append)
+    monkeypatch.setattr(step_bench, "single_thread_blas", lambda: None)  # not this process's
     step_bench.main([str(recording), "1", "--idle-ms", "0.5"])
     done = msgspec.json.decode(capsysbinary.readouterr().out, type=Replayed)
     assert naps == [0.0005] * len(done.cpu_ms) and done.cpu_ms
