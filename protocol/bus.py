@@ -18,8 +18,10 @@ import contextlib
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Generic, TypeVar
+
+import msgspec
 
 __all__ = [
     "Bus",
@@ -39,15 +41,20 @@ class BusError(RuntimeError):
     """A transport failure, translated at the boundary (the backend's error is the cause)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One message as it came off the bus."""
+class Sample(msgspec.Struct, frozen=True, gc=False):
+    """One message as it came off the bus.
+
+    A struct, not a dataclass: a zenoh callback makes one per message while it holds the
+    GIL, and a frozen dataclass took 1.0 µs to make against 0.08 µs
+    (docs/performance.md, "Transport: what the Python work per message is"). ``gc=False``:
+    its fields are a str, bytes and a float, which make no cycles.
+    """
 
     key: str
     payload: bytes
     #: when this process got it [s, ``time.monotonic()``; 0.0: not stamped]: a duration
-    #: measured from here counts the hop into asyncio (:class:`Inbox`); not compared
-    received: float = field(default=0.0, compare=False)
+    #: measured from here counts the hop into asyncio (:class:`Inbox`)
+    received: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,7 +2,7 @@ import asyncio
 
 import pytest
 
-from protocol.bus import BusError, LivelinessEvent, Sample
+from protocol.bus import BusError, LivelinessEvent
 from protocol.memory_bus import MemoryHub
 
 
@@ -17,7 +17,7 @@ async def test_one_ordered_stream_over_several_expressions() -> None:
     b.publish("y/0/s", b"not for us")
     got = await asyncio.wait_for(sub.batch(), 1.0)
     assert [s.key for s in got] == [k for i in range(5) for k in (f"x/{i}/s", "x/clock")]
-    assert got[0] == Sample("x/0/s", b"\x00")
+    assert (got[0].key, got[0].payload) == ("x/0/s", b"\x00") and got[0].received > 0
     sub.close()
     b.publish("x/1/s", b"after close")
     assert await sub.batch() == []
