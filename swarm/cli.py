@@ -680,6 +680,12 @@ def _add_bench_step(bench_sub: _Commands) -> None:
         help="sleep MS ms after each timed step, as a live agent waits for its next frame, "
         "so that each step starts with cooled caches (default: 0, back to back)",
     )
+    bench_step.add_argument(
+        "--instructions",
+        action="store_true",
+        help="also count the instructions of a compiled step under valgrind's callgrind "
+        "(one more replay, about 50x slower): a figure the machine's speed does not move",
+    )
     _add_out(bench_step, "runs/bench-step")
     bench_step.set_defaults(func=cmd_bench_step)
 
@@ -1183,7 +1189,9 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
         )
         run_once(scenario, run_dir, "memory")
         recording = run_dir / RECORDING
-    report = run_step_bench(recording, args.repeat, args.out, args.profile, args.idle)
+    report = run_step_bench(
+        recording, args.repeat, args.out, args.profile, args.idle, args.instructions
+    )
     print(format_steps(report))
     if any(r.commands_differing or r.broadcasts_differing for r in report.rows):
         print(

@@ -24,8 +24,11 @@ import functools
 import math
 import os
 import pstats
+import re
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -44,11 +47,14 @@ __all__ = [
     "DEFAULT_DURATION_S",
     "DEFAULT_REPEATS",
     "DEFAULT_ROBOTS",
+    "STEP_SYMBOL",
     "BuildSteps",
     "FunctionShare",
     "Inputs",
     "Replayed",
     "StepReport",
+    "collected",
+    "count_instructions",
     "format_table",
     "load_inputs",
     "main",
@@ -124,6 +130,17 @@ class StepReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.ste
         float,
         Meta(ge=0, description="[ms] the sleep after each timed step (--idle); 0: back to back"),
     ] = 0.0
+    compiled_instructions_per_step: (
+        Annotated[
+            int,
+            Meta(
+                ge=0,
+                description="instructions the compiled Brain.step executes per step, "
+                "counted by valgrind's callgrind (--instructions)",
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Replayed(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.step-pass/1"):
@@ -235,13 +252,15 @@ def _replay_once(
     wall, cpu = time.perf_counter, time.thread_time
 
     def step_released(item: Release[None]) -> None:
+        # The profile holds the step alone: reading the thread's CPU clock can wait for a
+        # core on a busy machine, and inside the profile it once took 72 % of the time.
+        start, start_cpu = wall(), cpu()
         if profiler is not None:
             profiler.enable()
-        start, start_cpu = wall(), cpu()
         out = brains[item.robot].step(item.frame)
-        took, took_cpu = wall() - start, cpu() - start_cpu
         if profiler is not None:
             profiler.disable()
+        took, took_cpu = wall() - start, cpu() - start_cpu
         if out is None:
             return
         if timed is not None:
@@ -431,8 +450,84 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0, idle_ms: float 
         raise RunError(f"the replay of {recording} said no result: {exc}") from exc
 
 
+#: the C entry of the compiled ``Brain.step`` (mypyc's wrapper): callgrind counts inside it
+STEP_SYMBOL = "CPyPy_brain___Brain___step"
+_COLLECTED = re.compile(r"Collected\s*:\s*([0-9]+)")
+
+
+def collected(valgrind_stderr: str) -> int | None:
+    """The instruction count callgrind's summary on stderr gives (``Collected : N``), or None."""
+    found = _COLLECTED.findall(valgrind_stderr)
+    return int(found[-1]) if found else None
+
+
+def _valgrind() -> str:
+    """valgrind's path, if it and a compiled core are here.
+
+    Raises
+    ------
+    swarm.launcher.RunError
+        Either is missing.
+    """
+    from agents.accel import compiled_dir
+    from swarm.launcher import RunError
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        raise RunError("--instructions needs valgrind (Debian: apt install valgrind)")
+    if compiled_dir() is None:
+        raise RunError("--instructions counts the compiled core, and none is built (make)")
+    return valgrind
+
+
+def count_instructions(recording: Path) -> int:
+    """The instructions the compiled ``Brain.step`` executes per step on ``recording``.
+
+    One child replays it (a checking pass and a timed one) under valgrind's callgrind,
+    counting only inside the compiled step (:data:`STEP_SYMBOL`, everything it calls
+    included), with ``PYTHONHASHSEED=0``; the count is divided by the steps of both
+    passes.
+
+    Raises
+    ------
+    swarm.launcher.RunError
+        valgrind is not installed, there is no compiled core, or the child failed.
+
+    Notes
+    -----
+    An instruction count does not drift with the machine's speed, which wall and CPU
+    times do by up to 2x within minutes here: two runs give the same count to the
+    instruction. It does not see what a cold cache costs (``--idle``), only the work.
+    """
+    from agents.accel import PURE_ENV
+    from swarm.launcher import RunError
+
+    valgrind = _valgrind()
+    env = {**os.environ, PURE_ENV: "0", "PYTHONHASHSEED": "0"}
+    with tempfile.TemporaryDirectory() as tmp:
+        args = [valgrind, "--tool=callgrind", f"--toggle-collect={STEP_SYMBOL}"]
+        args += [f"--callgrind-out-file={tmp}/callgrind.out"]
+        args += [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
+        done = subprocess.run(args, env=env, capture_output=True, check=False)
+    err = done.stderr.decode(errors="replace")
+    count = collected(err)
+    if done.returncode != 0 or count is None:
+        last = (err.strip().splitlines() or ["no message"])[-1]
+        raise RunError(f"the callgrind replay of {recording} failed: {last}")
+    try:
+        steps = len(msgspec.json.decode(done.stdout, type=Replayed).cpu_ms)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise RunError(f"the callgrind replay of {recording} said no result: {exc}") from exc
+    return round(count / (2 * steps)) if steps else 0
+
+
 def run_step_bench(
-    recording: Path, repeats: int, out: Path, profile: int = 0, idle_ms: float = 0.0
+    recording: Path,
+    repeats: int,
+    out: Path,
+    profile: int = 0,
+    idle_ms: float = 0.0,
+    instructions: bool = False,
 ) -> StepReport:
     """Replay ``recording`` ``repeats`` times with the compiled core (if built) and with
     pure Python, alternating ABBA..., each pass in a child process of its own; profile
@@ -451,6 +546,8 @@ def run_step_bench(
         How many functions :func:`profile_steps` names; 0: no profile.
     idle_ms : float
         [ms] the sleep after each timed step, >= 0; 0: back to back.
+    instructions : bool
+        Also count the compiled step's instructions (:func:`count_instructions`).
 
     Raises
     ------
@@ -461,6 +558,8 @@ def run_step_bench(
     """
     if not (idle_ms >= 0 and math.isfinite(idle_ms)):
         raise ValueError(f"idle_ms must be a finite number >= 0, got {idle_ms}")
+    if instructions:
+        _valgrind()  # here: what is missing, before the passes
     inputs = load_inputs(recording)  # here: a clear error before any child starts
     out.mkdir(parents=True, exist_ok=True)
     frames = sum(isinstance(m, SensorFrame) for m in inputs.messages)
@@ -492,8 +591,12 @@ def run_step_bench(
     ratio = None
     if "compiled" in by and by["pure"].cpu_ms > 0:
         ratio = round(by["compiled"].cpu_ms / by["pure"].cpu_ms, 3)
+    counted = None
+    if instructions:
+        print("bench: step, counting instructions under callgrind ...", file=sys.stderr)
+        counted = count_instructions(recording)
     report = StepReport(
-        str(recording), inputs.scenario.robots, frames, repeats, rows, ratio, idle_ms
+        str(recording), inputs.scenario.robots, frames, repeats, rows, ratio, idle_ms, counted
     )
     (out / "step.json").write_bytes(msgspec.json.format(msgspec.json.encode(report)) + b"\n")
     return report
@@ -539,6 +642,9 @@ def format_table(report: StepReport) -> str:
         table += f"\ncompiled / pure, mean step CPU: {report.compiled_over_pure:.2f}"
     if report.idle_ms > 0:
         table += f"\na {report.idle_ms:g} ms sleep after each timed step (--idle)"
+    if report.compiled_instructions_per_step is not None:
+        n = report.compiled_instructions_per_step
+        table += f"\ncompiled step: {n:,} instructions (callgrind, PYTHONHASHSEED=0)"
     for r in report.rows:
         if r.profile:
             table += (

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,7 @@ from harness import REQUIRE_ENV, run_swarm
 
 from agents.accel import COMPILED, PURE_ENV, compiled_dir
 from swarm.recording import read_recording
+from swarm.step_bench import count_instructions
 
 pytestmark = pytest.mark.integration
 
@@ -131,3 +134,17 @@ def test_compiled_and_pure_runs_agree_to_the_bit(tmp_path: Path, args: tuple[str
         assert sent == outputs[True][key], key
     assert runs[False] == runs[True]
     assert sum(r["triggers"] for r in runs[False]["robots"]) > 0  # the runs did something
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_the_compiled_step_s_instruction_count_repeats_to_the_instruction(
+    tmp_path: Path,
+) -> None:
+    # `swarm bench step --instructions`: the figure that does not drift with the machine.
+    out = tmp_path / "run"
+    run = [sys.executable, "-m", "swarm", "run", "circle", "--duration", "1", "--quiet"]
+    subprocess.run([*run, "--transport", "memory", "--out", str(out)], check=True)
+    with ThreadPoolExecutor(2) as pool:  # two children side by side: one per core
+        first, second = pool.map(count_instructions, [out / "run.mcap"] * 2)
+    # a step is hundreds of thousands of instructions (4 robots: about 1.35 million)
+    assert first == second and 10**5 < first < 10**8

@@ -3,6 +3,7 @@ and counts what does not (the timings are the benchmark's, not checked here)."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ from swarm.step_bench import (
     Replayed,
     StepReport,
     _child_replay,
+    collected,
     load_inputs,
     replay_steps,
 )
@@ -198,6 +200,26 @@ def test_the_child_sleeps_the_idle_it_is_given(
     step_bench.main([str(recording), "1", "--idle-ms", "0.5"])
     done = msgspec.json.decode(capsysbinary.readouterr().out, type=Replayed)
     assert naps == [0.0005] * len(done.cpu_ms) and done.cpu_ms
+
+
+def test_callgrind_s_summary_is_read_and_its_absence_is_none() -> None:
+    err = "==1== Events    : Ir\n==1== Collected : 3246445182\n==1==\n==1== I   refs: 3,246\n"
+    assert collected(err) == 3246445182
+    assert collected("valgrind: command not found") is None
+
+
+def test_instructions_without_valgrind_is_one_line_before_any_replay(
+    recording: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr(shutil, "which", lambda _name: None)
+    args = ["bench", "step", "--recording", str(recording), "--instructions"]
+    assert main([*args, "--out", str(tmp_path)]) == ExitCode.FAILED
+    err = capsys.readouterr().err
+    assert "--instructions needs valgrind" in err and "pass 1" not in err
+    assert not (tmp_path / "step.json").exists()
 
 
 def test_a_child_that_fails_is_one_line(tmp_path: Path) -> None:
