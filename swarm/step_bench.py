@@ -496,8 +496,10 @@ def count_instructions(recording: Path) -> int:
     Notes
     -----
     An instruction count does not drift with the machine's speed, which wall and CPU
-    times do by up to 2x within minutes here: two runs give the same count to the
-    instruction. It does not see what a cold cache costs (``--idle``), only the work.
+    times do by up to 2x within minutes here: two runs of the same command give the same
+    count to the instruction (another command line or environment moves the addresses,
+    and the count by up to 0.2 %). It does not see what a cold cache costs (``--idle``),
+    only the work.
     """
     from agents.accel import PURE_ENV
     from swarm.launcher import RunError
