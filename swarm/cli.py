@@ -47,7 +47,7 @@ from swarm.launcher import (
     run_swarm,
 )
 from swarm.recording import RecordingError
-from swarm.report import format_table, write_summary
+from swarm.report import SUMMARY_FILE, format_table, write_summary
 from swarm.step_bench import DEFAULT_DURATION_S, DEFAULT_REPEATS, DEFAULT_ROBOTS
 from swarm.table import Column, format_rows
 from swarm.trigger_bench import (
@@ -65,18 +65,22 @@ __all__ = ["build_parser", "main", "run_command"]
 _Commands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
-def _positive_float(text: str) -> float:
+def _finite_float(text: str, zero: bool) -> float:
+    """An argparse type: a finite number > 0, or >= 0 with ``zero``."""
     v = float(text)
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    if not (math.isfinite(v) and (v > 0 or (zero and v == 0))):
+        raise argparse.ArgumentTypeError(
+            f"must be a finite number {'>=' if zero else '>'} 0, got {text}"
+        )
     return v
+
+
+def _positive_float(text: str) -> float:
+    return _finite_float(text, zero=False)
 
 
 def _non_negative_float(text: str) -> float:
-    v = float(text)
-    if not (v >= 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return v
+    return _finite_float(text, zero=True)
 
 
 #: the default of `swarm run --connect ... --credentials DIR`
@@ -1051,7 +1055,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             "rmse_m includes the swarm's drift from the reference path (form_m does not)",
             file=sys.stderr,
         )
-    if (out / "summary.json").exists():  # `swarm run circle` and its variants share one
+    if (out / SUMMARY_FILE).exists():  # `swarm run circle` and its variants share one
         print(f"swarm: replacing the earlier run in {out} (--out DIR keeps it)", file=sys.stderr)
     summary = asyncio.run(run_swarm(scenario, opts))
     path = write_summary(summary, out)

@@ -41,7 +41,7 @@ from protocol.scenario import Scenario, encode_scenario, limit_neighbourhood
 from protocol.zenoh_bus import ZenohBus, free_endpoint
 from sim.shell import run_sim
 from swarm.recording import Recorder
-from swarm.report import build_summary
+from swarm.report import SUMMARY_FILE, build_summary
 from swarm.secure import render_json5, router_config, write_credentials
 from swarm.summary import Summary
 from swarm.tap import Tap
@@ -148,7 +148,7 @@ def _remove_stale_replay(out_dir: Path) -> None:
     directory, if nothing else is in it): it would stand beside this run's summary."""
     replay = out_dir / REPLAY_DIR
     with contextlib.suppress(FileNotFoundError, NotADirectoryError):
-        (replay / "summary.json").unlink()
+        (replay / SUMMARY_FILE).unlink()
     with contextlib.suppress(OSError):  # not there, not empty, or not a directory
         replay.rmdir()
 

@@ -13,7 +13,10 @@ from swarm.summary import RobotResult, Summary, Totals, encode_summary
 from swarm.table import Column, cell, format_rows
 from swarm.tap import Tap
 
-__all__ = ["build_summary", "format_table", "write_summary"]
+__all__ = ["SUMMARY_FILE", "build_summary", "format_table", "write_summary"]
+
+#: the summary's file name in a run's (or a replay's) output directory
+SUMMARY_FILE = "summary.json"
 
 
 def _num(x: float) -> float | None:
@@ -211,7 +214,7 @@ def format_cpu(summary: Summary, recorded: bool = False) -> str | None:
 def write_summary(summary: Summary, out_dir: Path) -> Path:
     """``out_dir/summary.json``; returns its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "summary.json"
+    path = out_dir / SUMMARY_FILE
     path.write_bytes(encode_summary(summary))
     return path
 

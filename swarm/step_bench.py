@@ -436,7 +436,7 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0, idle_ms: float 
     from swarm.launcher import RunError
 
     env = {**os.environ, PURE_ENV: "1" if pure else "0"}
-    args = [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
+    args = _child_argv(recording)
     args += ["--profile", str(profile)] if profile else []
     args += ["--idle-ms", repr(idle_ms)] if idle_ms > 0 else []
     done = subprocess.run(args, env=env, capture_output=True, check=False)
@@ -444,10 +444,22 @@ def _child_replay(recording: Path, pure: bool, profile: int = 0, idle_ms: float 
     if done.returncode != 0:
         last = why[-1] if why else "no message"
         raise RunError(f"the replay of {recording} failed (exit {done.returncode}): {last}")
+    return _replayed(done.stdout, f"the replay of {recording}")
+
+
+def _child_argv(recording: Path) -> list[str]:
+    """The command of one child's pass over ``recording`` (:func:`main`)."""
+    return [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
+
+
+def _replayed(stdout: bytes, what: str) -> Replayed:
+    """A child's result from its stdout; :class:`swarm.launcher.RunError` if it has none."""
+    from swarm.launcher import RunError
+
     try:
-        return msgspec.json.decode(done.stdout, type=Replayed)
+        return msgspec.json.decode(stdout, type=Replayed)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise RunError(f"the replay of {recording} said no result: {exc}") from exc
+        raise RunError(f"{what} said no result: {exc}") from exc
 
 
 #: the C entry of the compiled ``Brain.step`` (mypyc's wrapper): callgrind counts inside it
@@ -509,17 +521,14 @@ def count_instructions(recording: Path) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         args = [valgrind, "--tool=callgrind", f"--toggle-collect={STEP_SYMBOL}"]
         args += [f"--callgrind-out-file={tmp}/callgrind.out"]
-        args += [sys.executable, "-P", "-m", "swarm.step_bench", str(recording), "1"]
+        args += _child_argv(recording)
         done = subprocess.run(args, env=env, capture_output=True, check=False)
     err = done.stderr.decode(errors="replace")
     count = collected(err)
     if done.returncode != 0 or count is None:
         last = (err.strip().splitlines() or ["no message"])[-1]
         raise RunError(f"the callgrind replay of {recording} failed: {last}")
-    try:
-        steps = len(msgspec.json.decode(done.stdout, type=Replayed).cpu_ms)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise RunError(f"the callgrind replay of {recording} said no result: {exc}") from exc
+    steps = len(_replayed(done.stdout, f"the callgrind replay of {recording}").cpu_ms)
     return round(count / (2 * steps)) if steps else 0
 
 
