@@ -23,7 +23,6 @@ Pure numpy; no clock, no I/O.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import msgspec
@@ -89,8 +88,7 @@ class Peer(msgspec.Struct, frozen=True):
         return np.asarray(self.x_bar + self.ref, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class Gains:
+class Gains(msgspec.Struct, frozen=True):
     """The laws' constant parameters, read once from the scenario.
 
     Attributes
@@ -115,7 +113,7 @@ class Gains:
     tangential_gain: float
     robot_safety: float
     robot_gain: float
-    weights: FloatArray = field(repr=False)
+    weights: FloatArray
 
     @classmethod
     def from_spec(cls, control: ControlSpec, avoidance: AvoidanceSpec) -> Gains:
@@ -141,8 +139,7 @@ class Gains:
         )
 
 
-@dataclass(frozen=True)
-class Context:
+class Context(msgspec.Struct, frozen=True):
     """What an algorithm sees of robot i at one frame.
 
     Attributes
@@ -181,8 +178,7 @@ class Context:
         return np.asarray(self.x_bar + self.ref, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class Output:
+class Output(msgspec.Struct, frozen=True):
     """An algorithm's result.
 
     Attributes

@@ -15,8 +15,7 @@ Pure numpy: scans, positions and parameters are arguments.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,8 +29,7 @@ FloatArray = NDArray[np.float64]
 _MIN_DISTANCE = 0.05
 
 
-@dataclass(frozen=True)
-class Obstacle:
+class Obstacle(msgspec.Struct, frozen=True):
     """What a lidar scan says about the obstacles near a robot.
 
     Attributes
@@ -166,7 +164,7 @@ def obstacle_control(
         return np.zeros(2)
     n = obstacle.away
     t = np.array([-n[1], n[0]])
-    if float(t @ travel) < 0.0:
+    if float(t.dot(travel)) < 0.0:
         t = -t
     return np.asarray(mag * (n + tangential_gain * t), dtype=np.float64)
 

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, KeysView
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import msgspec
@@ -118,8 +117,7 @@ TRACK_MARGIN = 2
 TRACK_HOLD_S = 2.0
 
 
-@dataclass(frozen=True)
-class Step:
+class Step(msgspec.Struct, frozen=True):
     """What one frame produced.
 
     Attributes
@@ -136,12 +134,11 @@ class Step:
 
     command: Command
     broadcast: StateBroadcast | None
-    x_bar: FloatArray = field(repr=False)
+    x_bar: FloatArray
     switch: Switch | None = None
 
 
-@dataclass(frozen=True)
-class _Estimate:
+class _Estimate(msgspec.Struct, frozen=True):
     """The own state of this frame in error coordinates (eq. (15)) and its 1-σ."""
 
     x_bar: FloatArray  #: (2,) [m, world]
@@ -646,7 +643,8 @@ class Brain:
         # N_i(t) and a pinning leader hold fresh states (_peers): _fresh's, remembered.
         held_sx = [m.state.sigma_x for m in nb]
         pinned = topo.leader is not None and self.mode != "virtual_structure"
-        pin_sx = getattr(self._fresh(0, frame), "sigma_x", 0.0) if pinned else 0.0
+        lead = self._fresh(0, frame) if pinned else None
+        pin_sx = 0.0 if lead is None else lead.sigma_x
         pin = self.scenario.control.pinning
         sv = est.sigma_v
         return (
@@ -1433,7 +1431,7 @@ class Brain:
             held = self.held_state(j, frame.frame)
             u_l = np.asarray(self._ref(0).position) - own
             u_j = np.asarray(self._ref(j).position) - own
-            cos = float(u_l @ u_j) / max(float(np.hypot(*u_l) * np.hypot(*u_j)), 1e-12)
+            cos = float(u_l.dot(u_j)) / max(float(np.hypot(*u_l) * np.hypot(*u_j)), 1e-12)
             # l-l steers on j's held state: its σ grown by the trigger's dead-band
             # (as the estimator does for a held neighbour, _held_peer).
             d2 = sc.trigger.deadband_sigmas**2

@@ -34,6 +34,10 @@ def _constant(a: FloatArray) -> FloatArray:
     return a
 
 
+# Products are ``a.dot(b)``, not ``a @ b``: the same BLAS call (dgemm, dgemv, ddot) on these
+# float64 arrays, so the same bits (tests/agents/test_estimation.py compares them), at half
+# the cost of matmul's generalised-ufunc machinery on a 4 x 4 (0.44 against 1.02 µs).
+
 # The filter's constant matrices, built once (numpy's constructors cost more than the
 # 4 x 4 arithmetic of a frame).
 _EYE4 = _constant(np.eye(4))
@@ -93,12 +97,12 @@ class RangeEkf:
         -----
         Feeds the guarded trigger's dead-band (eqs. (12)-(14)).
         """
-        return float(np.sqrt(max(eigvalsh(self.P[:2, :2]).max(), 0.0)))
+        return math.sqrt(max(float(np.maximum.reduce(eigvalsh(self.P[:2, :2]))), 0.0))
 
     @property
     def sigma_velocity(self) -> float:
         """1-σ of the velocity estimate [m/s]; the dead-band of eq. (13)'s guarded form."""
-        return float(np.sqrt(max(eigvalsh(self.P[2:, 2:]).max(), 0.0)))
+        return math.sqrt(max(float(np.maximum.reduce(eigvalsh(self.P[2:, 2:]))), 0.0))
 
     def predict(self, u: FloatArray, h: float) -> None:
         """Propagate over ``h`` seconds with the commanded acceleration ``u`` (2,) [m/s²].
@@ -110,8 +114,8 @@ class RangeEkf:
         if not self.initialised:
             return
         F, G, Q = self._transition(h)
-        self.x = F @ self.x + G @ u
-        self.P = F @ self.P @ F.T + Q
+        self.x = F.dot(self.x) + G.dot(u)
+        self.P = F.dot(self.P).dot(F.T) + Q
 
     def _transition(self, h: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """F, G and Q = σ_a² G Gᵀ of eq. (8)'s double integrator over ``h`` (built once
@@ -221,7 +225,7 @@ class RangeEkf:
         innov = np.asarray(position, dtype=np.float64) - self.x[:2]
         R = np.asarray(cov, dtype=np.float64)
         S = self.P[:2, :2] + R
-        if float(innov @ solve(S, innov)) > self.gate_sigmas**2:
+        if float(innov.dot(solve(S, innov))) > self.gate_sigmas**2:
             self.rejected += 1
             return False
         self._correct_part(innov, _POSITION, R, S)
@@ -339,16 +343,17 @@ class RangeEkf:
         """
         P = self.P
         K = solve(S, P[part, :]).T
-        self.x = self.x + K @ innov
+        self.x = self.x + K.dot(innov)
         IKH = _EYE4.copy()
         IKH[:, part] -= K
         # Joseph form: keeps P symmetric positive definite.
-        self.P = IKH @ P @ IKH.T + K @ R @ K.T
+        self.P = IKH.dot(P).dot(IKH.T) + K.dot(R).dot(K.T)
 
     def _correct(self, innov: FloatArray, H: FloatArray, R: FloatArray) -> None:
-        S = H @ self.P @ H.T + R
-        K = solve(S, H @ self.P).T
-        self.x = self.x + K @ innov
-        IKH = _EYE4 - K @ H
+        HP = H.dot(self.P)
+        S = HP.dot(H.T) + R
+        K = solve(S, HP).T
+        self.x = self.x + K.dot(innov)
+        IKH = _EYE4 - K.dot(H)
         # Joseph form: keeps P symmetric positive definite.
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        self.P = IKH.dot(self.P).dot(IKH.T) + K.dot(R).dot(K.T)

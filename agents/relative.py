@@ -346,7 +346,7 @@ def rotate_cov(cov: FloatArray, angle: float) -> FloatArray:
     """``R(angle) C R(angle)ᵀ`` for a (2, 2) covariance [m²]."""
     c, s = math.cos(angle), math.sin(angle)
     rot = np.array([[c, -s], [s, c]])
-    return np.asarray(rot @ cov @ rot.T, dtype=np.float64)
+    return np.asarray(rot.dot(cov).dot(rot.T), dtype=np.float64)  # = rot @ cov @ rot.T
 
 
 def _wrap(a: float) -> float:

@@ -53,8 +53,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
 from typing import Final, cast
+
+import msgspec
 
 from agents.uwb import PendingFix, RelativeFix
 from protocol.messages import RobotRange
@@ -90,8 +91,7 @@ LEADERLESS: Final[frozenset[str]] = frozenset({"virtual_structure", "new_leader"
 """Modes without the leader."""
 
 
-@dataclass(frozen=True)
-class Situation:
+class Situation(msgspec.Struct, frozen=True):
     """Composite information for one decision (§3: sensors + robot state).
 
     Attributes
@@ -145,7 +145,7 @@ class Situation:
     leader_distance: float = math.inf
     formation_error: float = 0.0
     nearest_robot: float = math.inf
-    neighbour_modes: dict[int, str] = field(default_factory=dict)
+    neighbour_modes: dict[int, str] = {}  # msgspec copies an empty default per instance
     comm_range: float = math.inf
     lphi_sigma: float = 0.0
     ll_sigma: float = math.inf
@@ -156,8 +156,7 @@ class Situation:
     ll_blocked: str = ""
 
 
-@dataclass(frozen=True)
-class Switch:
+class Switch(msgspec.Struct, frozen=True):
     """One mode switch: when, from, to, why."""
 
     t: float
@@ -169,8 +168,7 @@ class Switch:
         return f"{self.t:.1f} {self.old}->{self.new}: {self.reason}"
 
 
-@dataclass(frozen=True)
-class FixQuality:
+class FixQuality(msgspec.Struct, frozen=True):
     """How well one frame's UWB ranges fix another robot (:func:`fix_quality`).
 
     Attributes

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Final, Literal, Protocol, get_args, get_type_hints
 
 import msgspec
@@ -85,10 +84,15 @@ RULES: Final[tuple[str, ...]] = get_args(get_type_hints(TriggerSpec)["rule"])
 """Rule names accepted by :func:`make_trigger` (those of ``TriggerSpec.rule``)."""
 
 
-def _vector(value: ArrayLike, name: str) -> NDArray[np.float64]:
+def _vector(
+    value: ArrayLike, name: str, shape: tuple[int, ...] | None = None
+) -> NDArray[np.float64]:
+    """A read-only copy of ``value``, a finite non-empty 1-D vector (of ``shape`` if given)."""
     arr = np.array(value, dtype=np.float64)  # a private copy: the caller may reuse its buffer
     if arr.ndim != 1 or arr.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D vector, got shape {arr.shape}")
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
     if not all(map(math.isfinite, arr.tolist())):  # a (2,) vector: np.all costs 10x more
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     arr.setflags(write=False)
@@ -102,7 +106,6 @@ def _nonneg(value: float, name: str, unit: str) -> float:
     return v
 
 
-@dataclass(frozen=True)
 class TriggerInput:
     """What the trigger sees at one frame.
 
@@ -146,42 +149,50 @@ class TriggerInput:
     the trigger. Raises ``ValueError`` on bad shapes or non-finite values.
     """
 
-    t: float
-    delta_x: NDArray[np.float64]
-    delta_v: NDArray[np.float64]
-    state_x: NDArray[np.float64]
-    state_v: NDArray[np.float64]
-    sigma_x: float = 0.0
-    sigma_v: float = 0.0
-    sigma_delta_x: float = 0.0
-    sigma_delta_v: float = 0.0
-    state_u: NDArray[np.float64] | None = None
+    t: Final[float]
+    delta_x: Final[NDArray[np.float64]]
+    delta_v: Final[NDArray[np.float64]]
+    state_x: Final[NDArray[np.float64]]
+    state_v: Final[NDArray[np.float64]]
+    sigma_x: Final[float]
+    sigma_v: Final[float]
+    sigma_delta_x: Final[float]
+    sigma_delta_v: Final[float]
+    state_u: Final[NDArray[np.float64] | None]
 
-    def __post_init__(self) -> None:
-        t = float(self.t)
-        if not math.isfinite(t):
-            raise ValueError(f"t must be finite [s], got {self.t!r}")
-        object.__setattr__(self, "t", t)
-        shape: tuple[int, ...] | None = None
-        for name in ("delta_x", "delta_v", "state_x", "state_v"):
-            arr = _vector(getattr(self, name), name)
-            if shape is not None and arr.shape != shape:
-                raise ValueError(f"{name} has shape {arr.shape}, expected {shape}")
-            shape = arr.shape
-            object.__setattr__(self, name, arr)
-        if self.state_u is not None:
-            arr = _vector(self.state_u, "state_u")
-            if arr.shape != shape:
-                raise ValueError(f"state_u has shape {arr.shape}, expected {shape}")
-            object.__setattr__(self, "state_u", arr)
-        object.__setattr__(self, "sigma_x", _nonneg(self.sigma_x, "sigma_x", "m"))
-        object.__setattr__(self, "sigma_v", _nonneg(self.sigma_v, "sigma_v", "m/s"))
-        for name, unit in (("sigma_delta_x", "m"), ("sigma_delta_v", "m/s")):
-            object.__setattr__(self, name, _nonneg(getattr(self, name), name, unit))
+    def __init__(
+        self,
+        t: float,
+        delta_x: ArrayLike,
+        delta_v: ArrayLike,
+        state_x: ArrayLike,
+        state_v: ArrayLike,
+        sigma_x: float = 0.0,
+        sigma_v: float = 0.0,
+        sigma_delta_x: float = 0.0,
+        sigma_delta_v: float = 0.0,
+        state_u: ArrayLike | None = None,
+    ) -> None:
+        # A plain class, not a frozen dataclass: mypyc compiles this __init__, where a
+        # dataclass's is generated Python that sets each field through object.__setattr__
+        # (3.9 % of a compiled step's instructions at 4 robots went to it).
+        tt = float(t)
+        if not math.isfinite(tt):
+            raise ValueError(f"t must be finite [s], got {t!r}")
+        self.t = tt
+        self.delta_x = _vector(delta_x, "delta_x")
+        shape = self.delta_x.shape
+        self.delta_v = _vector(delta_v, "delta_v", shape)
+        self.state_x = _vector(state_x, "state_x", shape)
+        self.state_v = _vector(state_v, "state_v", shape)
+        self.state_u = None if state_u is None else _vector(state_u, "state_u", shape)
+        self.sigma_x = _nonneg(sigma_x, "sigma_x", "m")
+        self.sigma_v = _nonneg(sigma_v, "sigma_v", "m/s")
+        self.sigma_delta_x = _nonneg(sigma_delta_x, "sigma_delta_x", "m")
+        self.sigma_delta_v = _nonneg(sigma_delta_v, "sigma_delta_v", "m/s")
 
 
-@dataclass(frozen=True)
-class Firing:
+class Firing(msgspec.Struct, frozen=True):
     """A decision to broadcast.
 
     Parameters

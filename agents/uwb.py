@@ -69,7 +69,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import msgspec
 import numpy as np
@@ -104,8 +103,7 @@ _ROUNDING = 1.0e-12
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class PositionFix:
+class PositionFix(msgspec.Struct, frozen=True):
     """A position estimated from ranges to known points.
 
     Attributes

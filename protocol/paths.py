@@ -46,8 +46,13 @@ class Reference(NamedTuple):
     heading: FloatArray
 
 
+def _scalar(x: object) -> bool:
+    """``np.ndim(x) == 0`` for a number or an array, without np.ndim's Python-level call."""
+    return not isinstance(x, np.ndarray) or x.ndim == 0
+
+
 def _stack(x: FloatArray, y: FloatArray) -> FloatArray:
-    if np.ndim(x) == 0 and np.ndim(y) == 0:  # one t (every frame): np.stack costs 3x more
+    if _scalar(x) and _scalar(y):  # one t (every frame): np.stack costs 3x more
         return np.array([x, y], dtype=np.float64)
     return np.stack([x, y], axis=-1)
 
@@ -237,7 +242,7 @@ def formation_references(
     pos, vel, acc, psi = _offset(sample_path(scenario, t) if sample is None else sample, d)
     if vel.ndim == 1:  # a formation that does not turn: every robot has the path's v and a
         n = len(d)
-        vel, acc = np.repeat(vel[None, :], n, axis=0), np.repeat(acc[None, :], n, axis=0)
+        vel, acc = vel[None, :].repeat(n, axis=0), acc[None, :].repeat(n, axis=0)
     return Reference(pos, vel, acc, psi)
 
 

@@ -3,11 +3,10 @@ follower l-φ and l-l, behaviour-based, virtual structure) and eq. (11), each us
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import msgspec
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from agents.algorithms import (
     ALGORITHMS,

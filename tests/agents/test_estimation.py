@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.estimation import RangeEkf
+from agents.linalg import solve
 from protocol.robot import module_offsets
 from protocol.scenario import EstimatorSpec
 
@@ -143,3 +144,28 @@ def test_odometry_alone_is_the_general_update_with_no_anchor_ranges() -> None:
     before = b.x.copy()
     b.update_odometry(np.array([np.nan, 0.0]))
     assert b.x.tobytes() == before.tobytes()
+
+
+def test_the_filters_products_are_matmul_to_the_bit() -> None:
+    """The filter multiplies with ``a.dot(b)``, half the cost of ``a @ b`` on a 4 x 4: the
+    same BLAS calls, so a prediction (eq. (8)) and a Joseph-form correction give what
+    their ``@`` forms give, bit for bit, on random filters."""
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        a = rng.normal(size=(4, 4)) * rng.choice([1e-3, 1.0, 30.0])
+        P = a @ a.T + 1e-6 * np.eye(4)
+        x, u, innov = rng.normal(size=4), rng.normal(size=2), rng.normal(size=3)
+        H = rng.normal(size=(3, 4))
+        b = rng.normal(size=(3, 3)) * 0.1
+        R = b @ b.T + 1e-4 * np.eye(3)
+        ekf = RangeEkf(0.1, 0.02, 0.1, GATE)
+        ekf.x, ekf.P, ekf.initialised = x.copy(), P.copy(), True
+        F, G, Q = ekf._transition(0.1)
+        ekf.predict(u, 0.1)
+        x, P = F @ x + G @ u, F @ P @ F.T + Q
+        assert ekf.x.tobytes() == x.tobytes() and ekf.P.tobytes() == P.tobytes()
+        ekf._correct(innov, H, R)
+        K = solve(H @ P @ H.T + R, H @ P).T
+        IKH = np.eye(4) - K @ H
+        x, P = x + K @ innov, IKH @ P @ IKH.T + K @ R @ K.T
+        assert ekf.x.tobytes() == x.tobytes() and ekf.P.tobytes() == P.tobytes()
