@@ -311,6 +311,10 @@ class Brain:
         self._ll_refs: dict[int, int | None] = {}
         #: :meth:`_hold` of this frame, by robot: (the broadcast held, its held floats)
         self._holds: dict[int, tuple[StateBroadcast, tuple[float, float, float, float]]] = {}
+        #: what :meth:`_hold` reads of the scenario for every neighbour, looked up once:
+        #: the horizon [s] and the decay T [s] of the leader's and the followers' holds
+        self._hold_horizon_s = scenario.trigger.hold_horizon_s
+        self._hold_decay_s = (hold_decay(scenario.trigger, 0), hold_decay(scenario.trigger, 1))
         #: :meth:`_fresh` of this frame, by robot
         self._fresh_frame: SensorFrame | None = None
         self._fresh_states: dict[int, StateBroadcast | None] = {}
@@ -505,8 +509,8 @@ class Brain:
         once a frame for the robots of the process)."""
         assert self._t is not None
         pos, vel = self._references.floats_at(self._t)  # kept there for the frame's t
-        (x, y), (vx, vy) = pos[robot], vel[robot]
-        return x, y, vx, vy
+        p, v = pos[robot], vel[robot]  # indexed: compiled, unpacking a list iterates it
+        return p[0], p[1], v[0], v[1]
 
     def _every_ref(self) -> Reference:
         """Every robot's reference at this frame, (N, 2) rows, in one pass (once a frame)."""
@@ -1331,15 +1335,14 @@ class Brain:
         memo = self._holds.get(st.robot)
         if memo is not None and memo[0] is st:
             return memo[1]
-        sc = self.scenario
         held = held_floats(
             st.x_bar,
             st.v_bar,
             st.u_bar,
             self._since(st),
-            sc.trigger.hold_horizon_s,
-            hold_decay(sc.trigger, st.robot),
-            sc.period_s,
+            self._hold_horizon_s,
+            self._hold_decay_s[st.robot != 0],
+            self.scenario.period_s,
         )
         self._holds[st.robot] = (st, held)
         return held

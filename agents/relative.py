@@ -74,10 +74,11 @@ def ranges_by_peer(ranges: list[RobotRange], own: int) -> dict[int, list[RobotRa
     """
     out: dict[int, list[RobotRange]] = {}
     for r in ranges:
-        if r.peer != own:
-            group = out.get(r.peer)
+        peer = r.peer  # each field read once: a message's attribute is a generic lookup
+        if peer != own:
+            group = out.get(peer)
             if group is None:
-                out[r.peer] = [r]
+                out[peer] = [r]
             else:
                 group.append(r)
     return out
@@ -91,10 +92,11 @@ def range_row(group: list[RobotRange]) -> list[float] | None:
     """
     row: list[float] | None = None
     for r in group:
-        if r.module < 2 and r.peer_module < 2 and math.isfinite(r.range_m) and not r.nlos:
+        m, n, d = r.module, r.peer_module, r.range_m  # read once: generic lookups
+        if m < 2 and n < 2 and math.isfinite(d) and not r.nlos:
             if row is None:
                 row = [math.nan, math.nan, math.nan, math.nan]
-            row[2 * r.module + r.peer_module] = r.range_m
+            row[2 * m + n] = d
     return row
 
 

@@ -232,8 +232,10 @@ def fix_quality(
             n += 1
             if r.nlos:
                 flagged += 1
-            elif math.isfinite(r.range_m):
-                used.append(r.range_m)
+            else:
+                d = r.range_m  # read once: a message's attribute is a generic lookup
+                if math.isfinite(d):
+                    used.append(d)
     sig2 = max(sigma, 1e-3) ** 2
     rejected, bearing_info = 0, 0.0
     if fix is not None and fix.inconsistency > 3.0 * math.sqrt(sig2):
