@@ -31,7 +31,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 
 import msgspec
 import zenoh
@@ -44,6 +44,7 @@ from protocol.runtime import single_thread_blas
 from protocol.zenoh_bus import ZenohBus, free_endpoint, make_config
 
 __all__ = [
+    "Arrival",
     "ArrivalLog",
     "TransportReport",
     "TransportRuns",
@@ -332,26 +333,46 @@ def measure(messages: int = 50_000, pings: int = 2_000, repeats: int = 3) -> dic
     }
 
 
+class Arrival(NamedTuple):
+    """One sample the :class:`ArrivalLog` observer saw."""
+
+    key: str
+    #: when the observer's callback ran [s, ``time.monotonic()``]
+    observed: float
+    payload: bytes
+    #: when the router took the sample in [ns, its HLC: the system clock], or None if the
+    #: sample came stamped by another node (a session with timestamping on)
+    routed_ns: int | None
+
+
 class ArrivalLog:
     """A zenoh router, and a client of it that records when samples on some keys arrive.
 
-    For ``swarm bench latency``: the swarm's processes join this router, and the arrival
-    time (``time.monotonic()`` in zenoh's callback, before any asyncio hop) of every
-    matching sample at the observing client is kept with its key and payload until
-    :meth:`close`. The observer is a client rather than a subscriber of the router
-    itself, so that its Python callback (which needs the GIL) never sits in the router's
-    forwarding path; its router -> client hop is the same for a frame and its command.
+    For ``swarm bench latency``: the swarm's processes join this router, and every
+    matching sample the observing client receives is kept (:class:`Arrival`) until
+    :meth:`close`, with two times: the router's own timestamp, which zenoh's router puts
+    on a sample as it takes it in (timestamping is on for routers by default), and the
+    observer callback's ``time.monotonic()``. The router's stamp is taken in its Rust
+    threads, so it never waits for this process's GIL, which the tap beside it holds
+    while it decodes a frame's messages; the callback's does. The observer is a client
+    rather than a subscriber of the router itself, so that its Python callback never sits
+    in the router's forwarding path.
     """
 
     def __init__(self, endpoint: str, exprs: list[str]) -> None:
-        self.records: list[tuple[str, float, bytes]] = []
+        self.records: list[Arrival] = []
         self._router = zenoh.open(make_config("router", listen=[endpoint]))
         self._session = zenoh.open(make_config("client", connect=[endpoint]))
+        router = str(self._router.zid())
         lock = threading.Lock()
 
         def on_sample(sample: Any) -> None:
             now = time.monotonic()
-            item = (str(sample.key_expr), now, bytes(sample.payload.to_bytes()))
+            stamp = sample.timestamp
+            routed = None
+            if stamp is not None and str(stamp.get_id()) == router:
+                routed = int(stamp.get_time_as_ntp64().as_nanos())
+            item = Arrival(str(sample.key_expr), now, bytes(sample.payload.to_bytes()), routed)
             with lock:
                 self.records.append(item)
 

@@ -608,7 +608,9 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
         "(and the sim's own maximum), the robots' Brain.step times and their turnarounds "
         "(a frame's arrival in the agent's process to its command's publication: the rest of "
         "the latency is the network's; median robot's median, slowest robot's p99) and "
-        "writes DIR/latency.json.",
+        "writes DIR/latency.json. The times are the router's own stamps of each arrival; "
+        "observer_p99_ms is the same tail by the observing client's Python callback, which "
+        "waits for the GIL the tap in this process holds.",
     )
     bench_lat.add_argument("--scenario", default="circle", help="scenario (default: circle)")
     bench_lat.add_argument(

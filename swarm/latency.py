@@ -1,12 +1,14 @@
 """``swarm bench latency``: sensor frame to command, on the realtime clock.
 
 For each swarm size the scenario runs on the realtime clock as real processes over zenoh,
-joined to a router in this process, whose observing client timestamps every sensor frame
-and every command (:class:`protocol.transport_bench.ArrivalLog`). The latency of robot i
-at frame k is the time from its sensor frame's arrival to its command's arrival for frame
-k: the agent's receive, estimation, control and send, plus the hops router → agent →
-router. The sim → router hop of the frame and the router → sim hop of the command (one
-loopback hop each, ~0.1 ms) are outside it; the sim's own measure,
+joined to a router in this process, whose observing client records every sensor frame
+and every command (:class:`protocol.transport_bench.ArrivalLog`) with the router's own
+timestamp of its arrival (zenoh's router stamps every sample it takes in, in its Rust
+threads). The latency of robot i at frame k is the time from its sensor frame's arrival
+at the router to its command's arrival there for frame k: the hop router → agent, the
+agent's receive, estimation, control and send, and the hop agent → router. The sim →
+router hop of the frame and the router → sim hop of the command (one loopback hop each,
+~0.1 ms) are outside it; the sim's own measure,
 from just before it publishes the frames of all robots to each command's arrival
 (``command_delay_max_s`` in summary.json), is reported beside it, and so are the robots'
 own steps (``step_p50_ms``: the median robot's median ``Brain.step``; ``step_p99_ms``: the
@@ -15,6 +17,12 @@ their turnarounds alike (``turnaround_p50_ms``, ``turnaround_p99_ms``: a frame's
 its agent's process to its command's publication, the step included). What the latency
 has beyond the turnaround is the network's: the hops router → agent and agent → router,
 with the waits for a core of the threads that carry them.
+
+The same pairs timed by the observer's Python callback are reported as
+``observer_p50_ms`` and ``observer_p99_ms``: what this bench measured before it read the
+router's stamps. The callback needs this process's GIL, which the tap holds while it
+decodes a frame's messages, so a command's callback can run late, and that inflates the
+tail.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from msgspec import Meta
 from protocol.keys import Keys, robot_of
 from protocol.messages import Command, SensorFrame
 from protocol.scenario import Scenario
-from protocol.transport_bench import ArrivalLog
+from protocol.transport_bench import Arrival, ArrivalLog
 from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
@@ -53,6 +61,9 @@ __all__ = [
 
 #: issue 9's goal: sensor-to-command p99 at 4 robots [ms]
 GOAL_P99_MS = 2.0
+
+Clock = Literal["router", "observer"]
+"""Whose times a latency is taken from (:func:`latencies_ms`)."""
 
 
 class LatencyRow(msgspec.Struct, frozen=True):
@@ -118,6 +129,29 @@ class LatencyRow(msgspec.Struct, frozen=True):
         ]
         | None
     )
+    clock: Annotated[
+        Clock,
+        Meta(
+            description="whose times p50/p99/max are: the router's stamps of each frame's and "
+            "command's arrival, or the observing client's callback (files before the "
+            "router's stamps were read: observer)"
+        ),
+    ] = "observer"
+    observer_p50_ms: (
+        Annotated[float, Meta(ge=0, description="[ms] the median by the observer's callback")]
+        | None
+    ) = None
+    observer_p99_ms: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description="[ms] the 99th percentile by the observer's callback, which waits "
+                "for the GIL the tap beside it holds",
+            ),
+        ]
+        | None
+    ) = None
 
 
 class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.latency/1"):
@@ -129,23 +163,32 @@ class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.
     clock: Annotated[Literal["realtime"], Meta(description="the sim's clock mode")]
 
 
-def latencies_ms(records: list[tuple[str, float, bytes]]) -> list[float]:
-    """Sensor frame → command latency of every (robot, frame) seen both ways [ms]."""
+def latencies_ms(records: Sequence[Arrival], clock: Clock = "router") -> list[float]:
+    """Sensor frame → command latency of every (robot, frame) seen both ways [ms].
+
+    ``clock``: "router", the router's stamps of the frame's and the command's arrival
+    (pairs either of which the router did not stamp are left out); "observer", the
+    observing client's callback times.
+    """
     frames, cmds = msgspec.msgpack.Decoder(SensorFrame), msgspec.msgpack.Decoder(Command)
     sent: dict[tuple[int, int], float] = {}
     back: dict[tuple[int, int], float] = {}
-    for key, t, payload in records:
-        robot = robot_of(key)
-        if robot is None:
+    # The router's stamps stay integers [ns], so that a difference of two is exact.
+    by_router = clock == "router"
+    for rec in records:
+        robot = robot_of(rec.key)
+        t = rec.routed_ns if by_router else rec.observed
+        if robot is None or t is None:
             continue
         try:
-            if key.endswith("/sensors"):
-                sent.setdefault((robot, frames.decode(payload).frame), t)
-            elif key.endswith("/cmd"):
-                back.setdefault((robot, cmds.decode(payload).frame), t)
+            if rec.key.endswith("/sensors"):
+                sent.setdefault((robot, frames.decode(rec.payload).frame), t)
+            elif rec.key.endswith("/cmd"):
+                back.setdefault((robot, cmds.decode(rec.payload).frame), t)
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue
-    return [1e3 * (back[k] - t0) for k, t0 in sent.items() if k in back and back[k] >= t0]
+    to_ms = 1e-6 if by_router else 1e3
+    return [to_ms * (back[k] - t0) for k, t0 in sent.items() if k in back and back[k] >= t0]
 
 
 def run_latency(
@@ -159,7 +202,8 @@ def run_latency(
     """Run every size on the realtime clock; return one row per size."""
     rows = []
     # The tap's loop shares this process with the observer's callbacks: hand the GIL
-    # over every 0.2 ms rather than 5 ms, so that arrivals are stamped when they arrive.
+    # over every 0.2 ms rather than 5 ms, so that the callbacks' times (observer_p*_ms)
+    # are taken near the arrivals (the router's stamps need no GIL).
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0002)
     try:
@@ -212,7 +256,10 @@ def _measure(
         print(f"bench: {n} robots: {error}; latencies from the observer only", file=sys.stderr)
     finally:
         log.close()
-    lat = np.array(latencies_ms(log.records))
+    observed = np.array(latencies_ms(log.records, "observer"))
+    routed = np.array(latencies_ms(log.records, "router"))
+    clock: Clock = "router" if routed.size else "observer"  # a router stamping nothing
+    lat = routed if routed.size else observed
     if not lat.size:
         raise RunError(f"{n} robots: no sensor frame was seen with its command")
 
@@ -231,6 +278,9 @@ def _measure(
         **_agent_quantiles(robots, "step"),
         **_agent_quantiles(robots, "turnaround"),
         "run_error": error,
+        "clock": clock,
+        "observer_p50_ms": round(float(np.percentile(observed, 50)), 3),
+        "observer_p99_ms": round(float(np.percentile(observed, 99)), 3),
     }
 
 
@@ -258,6 +308,7 @@ COLUMNS = (
     (Column("step_p99_ms", ".3f"), "step_p99_ms"),
     (Column("turn_p50_ms", ".3f"), "turnaround_p50_ms"),
     (Column("turn_p99_ms", ".3f"), "turnaround_p99_ms"),
+    (Column("observer_p99_ms", ".3f"), "observer_p99_ms"),
 )
 
 

@@ -44,6 +44,10 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
     # tests/swarm/test_latency.py's.
     assert 3 <= row["samples"] <= 3 * 21
     assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
+    # Timed by the router's own stamps (zenoh's router stamps what it takes in), with the
+    # observing client's callback times beside them.
+    assert row["clock"] == "router"
+    assert 0 < row["observer_p50_ms"] <= row["observer_p99_ms"]
     # The robots' own steps, from their final statuses (all three reported one).
     assert 0 < row["step_p50_ms"] <= row["step_p99_ms"]
     # and their turnarounds, which hold the steps

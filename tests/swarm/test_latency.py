@@ -12,6 +12,7 @@ from protocol.codec import encode
 from protocol.keys import Keys
 from protocol.messages import Command, SensorFrame
 from protocol.scenario import Scenario, load_scenario
+from protocol.transport_bench import Arrival
 from swarm import latency
 from swarm.latency import LatencyReport, latencies_ms
 from swarm.schemas import ReportError
@@ -23,32 +24,52 @@ def _frame(robot: int, frame: int) -> bytes:
     return encode(SensorFrame(robot, frame, 0.1 * frame, [], [], (0.0, 0.0), 0.0))
 
 
+def _at(key: str, t: float, payload: bytes, routed: bool = True) -> Arrival:
+    """A sample the router stamped at ``t`` [s] and the observer's callback saw 1 ms after it,
+    plus 3 ms more for a command (the callback waiting for the GIL)."""
+    late = 0.001 + (0.003 if key.endswith("/cmd") else 0.0)
+    return Arrival(key, t + late, payload, round(t * 1e9) + 10**18 if routed else None)
+
+
 def test_each_frame_is_paired_with_the_first_command_for_it() -> None:
     """Latency = first arrival of the command for (robot, frame) minus the first arrival of
-    that frame; frames without a command, commands without a frame, junk and other keys
-    are left out."""
+    that frame, by the router's stamps; frames without a command, commands without a
+    frame, junk and other keys are left out."""
     records = [
-        (KEYS.sensors(1), 0.000, _frame(1, 1)),
-        (KEYS.sensors(1), 0.100, _frame(1, 2)),  # skipped by the agent: no command
-        (KEYS.sensors(1), 0.200, _frame(1, 3)),
-        (KEYS.sensors(1), 0.250, _frame(1, 3)),  # a duplicate: the first arrival counts
-        (KEYS.sensors(2), 0.000, _frame(2, 1)),
-        (KEYS.cmd(1), 0.002, encode(Command(1, 1, (0.0, 0.0)))),
-        (KEYS.cmd(1), 0.205, encode(Command(1, 3, (0.0, 0.0)))),
-        (KEYS.cmd(1), 0.300, encode(Command(1, 3, (0.1, 0.0)))),  # a later one: ignored
-        (KEYS.cmd(2), 0.004, encode(Command(2, 1, (0.0, 0.0)))),
-        (KEYS.cmd(2), 0.500, encode(Command(2, 9, (0.0, 0.0)))),  # no such frame seen
-        (KEYS.cmd(1), 0.600, b"\xc1 junk"),
-        (KEYS.clock, 0.700, b"not a robot key"),
+        _at(KEYS.sensors(1), 0.000, _frame(1, 1)),
+        _at(KEYS.sensors(1), 0.100, _frame(1, 2)),  # skipped by the agent: no command
+        _at(KEYS.sensors(1), 0.200, _frame(1, 3)),
+        _at(KEYS.sensors(1), 0.250, _frame(1, 3)),  # a duplicate: the first arrival counts
+        _at(KEYS.sensors(2), 0.000, _frame(2, 1)),
+        _at(KEYS.cmd(1), 0.002, encode(Command(1, 1, (0.0, 0.0)))),
+        _at(KEYS.cmd(1), 0.205, encode(Command(1, 3, (0.0, 0.0)))),
+        _at(KEYS.cmd(1), 0.300, encode(Command(1, 3, (0.1, 0.0)))),  # a later one: ignored
+        _at(KEYS.cmd(2), 0.004, encode(Command(2, 1, (0.0, 0.0)))),
+        _at(KEYS.cmd(2), 0.500, encode(Command(2, 9, (0.0, 0.0)))),  # no such frame seen
+        _at(KEYS.cmd(1), 0.600, b"\xc1 junk"),
+        _at(KEYS.clock, 0.700, b"not a robot key"),
     ]
     assert sorted(latencies_ms(records)) == pytest.approx([2.0, 4.0, 5.0])
+    # The observer's callback times, each command's 3 ms later than the router's.
+    assert sorted(latencies_ms(records, "observer")) == pytest.approx([5.0, 7.0, 8.0])
+
+
+def test_a_sample_the_router_did_not_stamp_leaves_its_pair_to_the_observer() -> None:
+    """A command stamped by another node (its session had timestamping on) has no router
+    time: by the router's clock its frame has no latency, by the observer's it has."""
+    records = [
+        _at(KEYS.sensors(1), 0.000, _frame(1, 1)),
+        _at(KEYS.cmd(1), 0.002, encode(Command(1, 1, (0.0, 0.0))), routed=False),
+    ]
+    assert latencies_ms(records) == []
+    assert latencies_ms(records, "observer") == pytest.approx([5.0])
 
 
 def test_a_command_seen_before_its_frame_is_not_a_latency() -> None:
-    """Observer clocks are one process's; a command stamped before its frame is refused."""
+    """A command stamped before its frame is refused."""
     records = [
-        (KEYS.cmd(1), 0.000, encode(Command(1, 1, (0.0, 0.0)))),
-        (KEYS.sensors(1), 0.010, _frame(1, 1)),
+        _at(KEYS.cmd(1), 0.000, encode(Command(1, 1, (0.0, 0.0)))),
+        _at(KEYS.sensors(1), 0.010, _frame(1, 1)),
     ]
     assert latencies_ms(records) == []
 
@@ -70,6 +91,9 @@ def _fake_row(n: int) -> dict[str, Any]:
         "turnaround_p50_ms": 0.3 if ok else None,
         "turnaround_p99_ms": 0.6 if ok else None,
         "run_error": None if ok else "the sim's report never arrived",
+        "clock": "router",
+        "observer_p50_ms": 1.1,
+        "observer_p99_ms": 2.5,
     }
 
 
