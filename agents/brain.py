@@ -1332,7 +1332,8 @@ class Brain:
     def _hold(self, st: StateBroadcast) -> tuple[float, float, float, float]:
         """:meth:`_held` as floats (:func:`agents.trigger.held_floats`), once per frame and
         broadcast: a neighbour's track and the laws both read it."""
-        memo = self._holds.get(st.robot)
+        j = st.robot
+        memo = self._holds.get(j)
         if memo is not None and memo[0] is st:
             return memo[1]
         held = held_floats(
@@ -1341,10 +1342,10 @@ class Brain:
             st.u_bar,
             self._since(st),
             self._hold_horizon_s,
-            self._hold_decay_s[st.robot != 0],
+            self._hold_decay_s[j != 0],
             self.scenario.period_s,
         )
-        self._holds[st.robot] = (st, held)
+        self._holds[j] = (st, held)
         return held
 
     def _situation(self, frame: SensorFrame, x_bar: FloatArray, topo: _Topology) -> Situation:

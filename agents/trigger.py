@@ -462,6 +462,8 @@ def held_floats(
 
 def _pair(a: Vector) -> tuple[float, float]:
     """A (2,) vector (array, tuple or list) as two Python floats."""
+    if isinstance(a, tuple) and len(a) == 2:  # a message's Vec2: indexed, compiled, not iterated
+        return float(a[0]), float(a[1])
     ax, ay = a.tolist() if isinstance(a, np.ndarray) else a
     return float(ax), float(ay)
 
