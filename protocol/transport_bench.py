@@ -340,8 +340,8 @@ class Arrival(NamedTuple):
     #: when the observer's callback ran [s, ``time.monotonic()``]
     observed: float
     payload: bytes
-    #: when the router took the sample in [ns, its HLC: the system clock], or None if the
-    #: sample came stamped by another node (a session with timestamping on)
+    #: when the router took the sample in [ns, its HLC: the system clock]; None if the
+    #: sample has no stamp or another node's (a session with timestamping on)
     routed_ns: int | None
 
 

@@ -21,8 +21,8 @@ with the waits for a core of the threads that carry them.
 The same pairs timed by the observer's Python callback are reported as
 ``observer_p50_ms`` and ``observer_p99_ms``: what this bench measured before it read the
 router's stamps. The callback needs this process's GIL, which the tap holds while it
-decodes a frame's messages, so a command's callback can run late, and that inflates the
-tail.
+decodes a frame's messages, so it can run late; measured, its 99th percentile was within
+0.3 ms of the router's in most runs (docs/performance.md).
 """
 
 from __future__ import annotations
