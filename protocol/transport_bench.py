@@ -349,40 +349,51 @@ class ArrivalLog:
     """A zenoh router, and a client of it that records when samples on some keys arrive.
 
     For ``swarm bench latency``: the swarm's processes join this router, and every
-    matching sample the observing client receives is kept (:class:`Arrival`) until
-    :meth:`close`, with two times: the router's own timestamp, which zenoh's router puts
-    on a sample as it takes it in (timestamping is on for routers by default), and the
-    observer callback's ``time.monotonic()``. The router's stamp is taken in its Rust
-    threads, so it never waits for this process's GIL, which the tap beside it holds
-    while it decodes a frame's messages; the callback's does. The observer is a client
-    rather than a subscriber of the router itself, so that its Python callback never sits
-    in the router's forwarding path.
+    matching sample the observing client receives is kept, and :meth:`close` makes the
+    :attr:`records` of them (:class:`Arrival`), with two times: the router's own
+    timestamp, which zenoh's router puts on a sample as it takes it in (timestamping is on
+    for routers by default), and the observer callback's ``time.monotonic()``. The
+    router's stamp is taken in its Rust threads, so it never waits for this process's
+    GIL, which the tap beside it holds while it decodes a frame's messages; the
+    callback's does. The observer is a client rather than a subscriber of the router
+    itself, so that its Python callback never sits in the router's forwarding path.
     """
 
     def __init__(self, endpoint: str, exprs: list[str]) -> None:
+        #: every arrival, in order, once :meth:`close` has run
         self.records: list[Arrival] = []
         self._router = zenoh.open(make_config("router", listen=[endpoint]))
         self._session = zenoh.open(make_config("client", connect=[endpoint]))
-        router = str(self._router.zid())
+        self._raw: list[tuple[str, float, bytes, Any]] = []
         lock = threading.Lock()
 
         def on_sample(sample: Any) -> None:
+            # The least work here, with the GIL held: the stamp is read at close.
             now = time.monotonic()
-            stamp = sample.timestamp
-            routed = None
-            if stamp is not None and str(stamp.get_id()) == router:
-                routed = int(stamp.get_time_as_ntp64().as_nanos())
-            item = Arrival(str(sample.key_expr), now, bytes(sample.payload.to_bytes()), routed)
+            item = (str(sample.key_expr), now, bytes(sample.payload.to_bytes()), sample.timestamp)
             with lock:
-                self.records.append(item)
+                self._raw.append(item)
 
         self._subs = [self._session.declare_subscriber(e, on_sample) for e in exprs]
 
     def close(self) -> None:
+        """Stop observing and fill :attr:`records`."""
         for sub in self._subs:
             sub.undeclare()  # type: ignore[no-untyped-call]
+        router = str(self._router.zid())
         _close(self._session)
         _close(self._router)
+        self.records = [
+            Arrival(key, now, payload, _routed_ns(stamp, router))
+            for key, now, payload, stamp in self._raw
+        ]
+
+
+def _routed_ns(stamp: Any, router: str) -> int | None:
+    """A zenoh timestamp's time [ns] if the router ``router`` (its zid) made it, else None."""
+    if stamp is None or str(stamp.get_id()) != router:
+        return None
+    return int(stamp.get_time_as_ntp64().as_nanos())
 
 
 if __name__ == "__main__":
