@@ -29,7 +29,16 @@ from protocol.codec import TypedSubscription
 from protocol.messages import Command
 from sim.world import World
 
-__all__ = ["Clock", "FakeTime", "Lockstep", "Realtime", "TimeSource", "WallTime", "make_clock"]
+__all__ = [
+    "DEFER_PERIODS",
+    "Clock",
+    "FakeTime",
+    "Lockstep",
+    "Realtime",
+    "TimeSource",
+    "WallTime",
+    "make_clock",
+]
 
 Commands = TypedSubscription[Command]
 T = TypeVar("T")
@@ -248,6 +257,11 @@ class Lockstep:
         return set()
 
 
+#: how far into a realtime frame its world may go unstepped while commands come [periods]:
+#: the frames' latency windows are the first few ms of each period
+DEFER_PERIODS = 0.5
+
+
 class Realtime:
     """Frame k is integrated over exactly h of sim time, on the wall clock.
 
@@ -333,6 +347,15 @@ class Realtime:
         self._brake_silent(k, world, u)
         late: set[int] = set()
         done = 0.0  # sim time of this frame integrated so far [s]
+        # The pieces between arrivals, (commands, seconds), integrated once every command of
+        # the frame is in: stepping the world at each arrival took a core from the agents
+        # still computing theirs (docs/performance.md, "The latency window, core by core").
+        # The same steps in the same order, so the same world. Past DEFER_PERIODS of the
+        # frame the backlog is stepped and each arrival as it comes, as before: a frame
+        # whose commands straggle (30 robots on two cores) must not carry it to its end,
+        # which delayed the next frame.
+        pieces: list[tuple[np.ndarray, float]] = []
+        defer_until = start + DEFER_PERIODS * h
         while True:
             remaining = frame_end - self.time.now()
             if remaining > 0:
@@ -345,11 +368,14 @@ class Realtime:
                 break
             now = self.time.now()
             at = min(max(now - start, done), h)
-            world.step(u, at - done)
+            pieces.append((u.copy(), at - done))
             done = at
             for _, cmd, _ in batch:
                 if self._take(cmd, k, waiting, u, world, now) and cmd.frame == k and now > deadline:
                     late.add(cmd.robot)
+            if not waiting or now >= defer_until:
+                _integrate(world, pieces)
+        _integrate(world, pieces)
         world.step(u, h - done)
         return late
 
@@ -366,6 +392,13 @@ class Realtime:
     def braked_frames(self) -> list[int]:
         """Per robot: frames braked to rest for want of a fresh command."""
         return [int(b) for b in self._braked]
+
+
+def _integrate(world: World, pieces: list[tuple[np.ndarray, float]]) -> None:
+    """Step ``world`` through ``pieces`` ((commands, seconds), in order), and forget them."""
+    for u, seconds in pieces:
+        world.step(u, seconds)
+    pieces.clear()
 
 
 def brake(v: np.ndarray, max_accel: float, h: float) -> np.ndarray:

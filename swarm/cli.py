@@ -624,6 +624,16 @@ def _add_bench_latency(bench_sub: _Commands) -> None:
         help="run length [s] (default: 20)",
     )
     bench_lat.add_argument("--hosts-per-process", type=_positive_int, metavar="K", help=HOSTS_HELP)
+    bench_lat.add_argument(
+        "--sched",
+        action="store_true",
+        help="also trace the scheduler with `perf sched record` (Linux; needs perf, and root "
+        "or kernel.perf_event_paranoid <= -1) and report, for each frame's latency window "
+        "(its first sensor frame to its last command at the router), the CPU each process "
+        "spent in it, how long the agents waited for a core and how busy the cores were; "
+        "draws the median and the 99th-percentile frame core by core to "
+        "DIR/<N>-realtime/timeline.png (perf's file beside it: sched.data)",
+    )
     _add_out(bench_lat, "runs/bench-latency")
     bench_lat.set_defaults(func=cmd_bench_latency)
 
@@ -1160,7 +1170,10 @@ def cmd_bench_latency(args: argparse.Namespace) -> int:
     from swarm.latency import GOAL_P99_MS, run_latency
 
     scenario = load_scenario(args.scenario)
-    rows = run_latency(scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process)
+    rows = run_latency(
+        scenario, args.robots, args.duration, args.out, hosts=args.hosts_per_process,
+        sched=args.sched,
+    )  # fmt: skip
     for r in rows:
         if r["robots"] == 4:
             ok = "met" if r["p99_ms"] <= GOAL_P99_MS else "MISSED"

@@ -28,6 +28,8 @@ decodes a frame's messages, so it can run late; measured, its 99th percentile wa
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import secrets
 import sys
 from collections.abc import Sequence
@@ -46,6 +48,15 @@ from protocol.zenoh_bus import free_endpoint
 from swarm.bandwidth import variant
 from swarm.launcher import RunError, RunOptions, run_swarm
 from swarm.report import write_summary
+from swarm.sched_trace import (
+    SchedSummary,
+    SchedTrace,
+    Window,
+    check_perf,
+    describe,
+    monotonic_offset_ns,
+    summarise,
+)
 from swarm.schemas import checked_row, write_report
 from swarm.summary import DeadlineMisses, RobotResult, Totals
 from swarm.table import Column, format_records
@@ -55,8 +66,10 @@ __all__ = [
     "LatencyReport",
     "LatencyRow",
     "format_table",
+    "frame_windows",
     "latencies_ms",
     "run_latency",
+    "stamped_pairs",
 ]
 
 #: issue 9's goal: sensor-to-command p99 at 4 robots [ms]
@@ -152,6 +165,13 @@ class LatencyRow(msgspec.Struct, frozen=True):
         ]
         | None
     ) = None
+    sched: (
+        Annotated[
+            SchedSummary,
+            Meta(description="--sched: what ran on the cores in the frames' latency windows"),
+        ]
+        | None
+    ) = None
 
 
 class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.latency/1"):
@@ -163,13 +183,13 @@ class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.
     clock: Annotated[Literal["realtime"], Meta(description="the sim's clock mode")]
 
 
-def latencies_ms(records: Sequence[Arrival], clock: Clock = "router") -> list[float]:
-    """Sensor frame → command latency of every (robot, frame) seen both ways [ms].
-
-    ``clock``: "router", the router's stamps of the frame's and the command's arrival
-    (pairs either of which the router did not stamp are left out); "observer", the
-    observing client's callback times.
-    """
+def stamped_pairs(
+    records: Sequence[Arrival], clock: Clock = "router"
+) -> dict[tuple[int, int], tuple[float, float]]:
+    """Each (robot, frame) seen both as a sensor frame and as a command: the first arrival
+    of each, by ``clock`` ("router": its stamps [ns], pairs either of which it did not
+    stamp left out; "observer": the callback's times [s]). A command before its frame is
+    left out."""
     frames, cmds = msgspec.msgpack.Decoder(SensorFrame), msgspec.msgpack.Decoder(Command)
     sent: dict[tuple[int, int], float] = {}
     back: dict[tuple[int, int], float] = {}
@@ -187,8 +207,27 @@ def latencies_ms(records: Sequence[Arrival], clock: Clock = "router") -> list[fl
                 back.setdefault((robot, cmds.decode(rec.payload).frame), t)
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue
-    to_ms = 1e-6 if by_router else 1e3
-    return [to_ms * (back[k] - t0) for k, t0 in sent.items() if k in back and back[k] >= t0]
+    return {k: (t0, back[k]) for k, t0 in sent.items() if k in back and back[k] >= t0}
+
+
+def latencies_ms(records: Sequence[Arrival], clock: Clock = "router") -> list[float]:
+    """Sensor frame → command latency of every (robot, frame) seen both ways [ms]
+    (:func:`stamped_pairs`)."""
+    to_ms = 1e-6 if clock == "router" else 1e3
+    return [to_ms * (t1 - t0) for t0, t1 in stamped_pairs(records, clock).values()]
+
+
+def frame_windows(records: Sequence[Arrival], offset_ns: int) -> list[Window]:
+    """Each frame's window by the router's stamps, on CLOCK_MONOTONIC (the stamps minus
+    ``offset_ns``, :func:`swarm.sched_trace.monotonic_offset_ns`): its first sensor
+    frame's arrival to its last command's, over the robots paired for it."""
+    by_frame: dict[int, list[tuple[float, float]]] = {}
+    for (_, frame), (t0, t1) in stamped_pairs(records, "router").items():
+        by_frame.setdefault(frame, []).append(((t0 - offset_ns) * 1e-9, (t1 - offset_ns) * 1e-9))
+    return [
+        Window(f, min(p[0] for p in pairs), max(p[1] for p in pairs), tuple(p[1] for p in pairs))
+        for f, pairs in sorted(by_frame.items())
+    ]
 
 
 def run_latency(
@@ -198,8 +237,17 @@ def run_latency(
     out_dir: Path,
     *,
     hosts: int | None = None,
+    sched: bool = False,
 ) -> list[dict[str, Any]]:
-    """Run every size on the realtime clock; return one row per size."""
+    """Run every size on the realtime clock; return one row per size.
+
+    ``sched``: trace the scheduler during each run (:mod:`swarm.sched_trace`; raises
+    :class:`RunError` before any run if perf cannot).
+    """
+    try:
+        perf = check_perf() if sched else None
+    except RuntimeError as exc:
+        raise RunError(str(exc)) from exc
     rows = []
     # The tap's loop shares this process with the observer's callbacks: hand the GIL
     # over every 0.2 ms rather than 5 ms, so that the callbacks' times (observer_p*_ms)
@@ -213,9 +261,12 @@ def run_latency(
                 file=sys.stderr,
                 flush=True,
             )
-            row = _measure(scenario, n, duration_s, out_dir, hosts)
+            row = _measure(scenario, n, duration_s, out_dir, hosts, perf)
             rows.append(checked_row(row, LatencyRow, f"{out_dir}, {n} robots"))
             print(format_table(rows[-1:], header=k == 1), flush=True)
+            if row["sched"] is not None:
+                summary = msgspec.convert(row["sched"], SchedSummary)
+                print(describe(n, summary), flush=True)
     finally:
         sys.setswitchinterval(switch)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -225,9 +276,14 @@ def run_latency(
 
 
 def _measure(
-    scenario: Scenario, n: int, duration_s: float, out_dir: Path, hosts: int | None
+    scenario: Scenario,
+    n: int,
+    duration_s: float,
+    out_dir: Path,
+    hosts: int | None,
+    perf: str | None = None,
 ) -> dict[str, Any]:
-    """One realtime run of ``n`` robots; its latency row."""
+    """One realtime run of ``n`` robots; its latency row (traced by ``perf`` if given)."""
     sc = variant(scenario, n, duration_s, scenario.trigger.rule).with_overrides(
         clock={"mode": "realtime"}
     )
@@ -244,8 +300,11 @@ def _measure(
     error: str | None = None
     t: Totals | None = None
     robots: list[RobotResult] = []
+    trace = SchedTrace(opts.out_dir / "sched.data", perf) if perf else None
+    offset_ns = monotonic_offset_ns()
     try:
-        summary = asyncio.run(run_swarm(sc, opts))
+        with trace or contextlib.nullcontext():
+            summary = asyncio.run(run_swarm(sc, opts))
         write_summary(summary, opts.out_dir)
         t, robots = summary.totals, summary.robots
     except RunError as exc:
@@ -281,7 +340,24 @@ def _measure(
         "clock": clock,
         "observer_p50_ms": round(float(np.percentile(observed, 50)), 3),
         "observer_p99_ms": round(float(np.percentile(observed, 99)), 3),
+        "sched": _scheduled(trace, log.records, offset_ns, opts.out_dir),
     }
+
+
+def _scheduled(
+    trace: SchedTrace | None, records: Sequence[Arrival], offset_ns: int, out_dir: Path
+) -> dict[str, Any] | None:
+    """The trace's summary of the run's frame windows (None if not traced, or no window
+    lies inside the trace)."""
+    if trace is None:
+        return None
+    try:
+        runs = trace.runs()
+    except RuntimeError as exc:
+        raise RunError(str(exc)) from exc
+    windows = frame_windows(records, offset_ns)
+    summary = summarise(runs, windows, trace.roles, os.getpid(), out_dir, trace.data)
+    return None if summary is None else msgspec.to_builtins(summary)
 
 
 def _agent_quantiles(robots: list[RobotResult], what: str) -> dict[str, float | None]:

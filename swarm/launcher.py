@@ -44,7 +44,7 @@ from swarm.recording import Recorder
 from swarm.report import SUMMARY_FILE, build_summary
 from swarm.secure import render_json5, router_config, write_credentials
 from swarm.summary import Summary
-from swarm.tap import Tap
+from swarm.tap import REALTIME_DEFER_PERIODS, Tap
 
 __all__ = [
     "RECORDING",
@@ -227,6 +227,8 @@ async def run_swarm_tap(scenario: Scenario, opts: RunOptions) -> tuple[Summary, 
     (opts.out_dir / "scenario.json").write_bytes(encode_scenario(scenario))
     # The swarm process's CPU over the run (on the memory transport, the whole run's).
     tap = Tap(keys, scenario.robots, scenario.frames, cpu=time.process_time)
+    if scenario.clock.mode == "realtime":
+        tap.defer_s = REALTIME_DEFER_PERIODS * scenario.period_s
     progress = Progress(scenario.frames, scenario.period_s, opts.progress)
     tap.on_truth = progress.update
     recorder = Recorder(opts.out_dir / RECORDING, scenario) if opts.record else None

@@ -1,8 +1,8 @@
 """run.mcap: every message on a swarm's bus as the tap saw it, readable by Foxglove as is.
 
-One MCAP channel per (key, message type): topic = the zenoh key, log time = when the tap
-received the sample [ns, wall clock], publish time = the message's sim time [ns] (a
-command's frame time; the last sim time seen for messages without one). Each channel's
+One MCAP channel per (key, message type): topic = the zenoh key, log time = when the
+sample reached the tap's process [ns, wall clock], publish time = the message's sim time
+[ns] (a command's frame time; the last sim time seen for messages without one). Each channel's
 schema is the JSON schema msgspec generates for the message type, turned from the wire's
 positional arrays into objects with named fields, and each payload is stored as that
 JSON object, plus ``wire_bytes``: the msgpack size on the bus, which the tap counts.
@@ -192,6 +192,9 @@ class Recorder:
 
     def _record(self, sample: Sample) -> None:
         log_ns = self._clock()
+        if sample.received > 0.0:
+            # when it arrived, not when the tap got to it (it may defer: Tap.defer_s)
+            log_ns -= max(0, round(1e9 * (time.monotonic() - sample.received)))
         try:
             msg: Any = self._decode(sample.payload)
         except msgspec.DecodeError:

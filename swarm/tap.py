@@ -25,7 +25,7 @@ from protocol.codec import decoder
 from protocol.keys import Keys, robot_of
 from protocol.messages import AgentStatus, Message, SimEvent, SimReport, StateBroadcast, Truth
 
-__all__ = ["INVALID", "Tap"]
+__all__ = ["INVALID", "REALTIME_DEFER_PERIODS", "Tap"]
 
 
 class _Invalid:
@@ -34,6 +34,10 @@ class _Invalid:
     def __repr__(self) -> str:
         return "INVALID"
 
+
+#: on the realtime clock, how long the tap defers its work from a frame's start [frame
+#: periods]: the frames' latency windows are the first few ms of each period
+REALTIME_DEFER_PERIODS = 0.5
 
 #: what :meth:`Tap.observe` is given for a payload that failed to decode or validate
 INVALID: Final = _Invalid()
@@ -87,6 +91,13 @@ class Tap:
         self.cpu_s: float | None = None
         self._decode = decoder(Message).decode
         self._subs: list[Subscription[Sample]] = []
+        #: wall seconds the tap waits, once a frame's ground truth (the sim's first message
+        #: of each frame) wakes it, before it counts what has come (0: at once). The
+        #: launcher sets :data:`REALTIME_DEFER_PERIODS` of a frame period on the realtime
+        #: clock, so that its work falls after the frame's latency window, where it took a
+        #: core from the agents (docs/performance.md); what comes later in the period is
+        #: counted as it comes.
+        self.defer_s = 0.0
 
     def consume(self, sample: Sample) -> None:
         """Account for one sample from the bus."""
@@ -196,14 +207,23 @@ class Tap:
 
         async def loop() -> None:
             answering = [asyncio.create_task(answer(r)) for r in (served, served_sim)]
+            batch: list[Sample] = []
             try:
                 while True:
                     batch = await sub.batch()
                     if not batch:
                         return
+                    if self.defer_s > 0 and any(s.key == self.keys.truth for s in batch):
+                        # a frame's start: its window, and its messages, come in the next ms
+                        await asyncio.sleep(self.defer_s)
+                        batch += sub.poll()
                     for s in batch:
                         self.consume(s)
+                    batch = []
             finally:
+                # What came before the end is counted, deferred or not.
+                for s in [*batch, *sub.poll()]:
+                    self.consume(s)
                 for task in answering:
                     task.cancel()
                 for stream in (sub, served, served_sim):

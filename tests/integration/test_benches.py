@@ -13,6 +13,7 @@ from harness import REQUIRE_ENV
 
 from agents.accel import compiled_dir
 from swarm.cli import main
+from swarm.sched_trace import check_perf
 from swarm.schemas import file_type
 
 
@@ -53,6 +54,25 @@ def test_bench_latency_pairs_every_frame_with_its_command(tmp_path: Path) -> Non
     # and their turnarounds, which hold the steps
     assert row["step_p50_ms"] <= row["turnaround_p50_ms"] <= row["turnaround_p99_ms"]
     assert row["step_p99_ms"] <= row["turnaround_p99_ms"]
+
+
+def test_bench_latency_sched_accounts_each_frames_window_core_by_core(tmp_path: Path) -> None:
+    try:
+        check_perf()
+    except RuntimeError as exc:
+        pytest.skip(str(exc))
+    assert main(["bench", "latency", "--robots", "2", "--duration", "2", "--sched",
+                 "--out", str(tmp_path)]) == 0  # fmt: skip
+    (row,) = _read(tmp_path / "latency.json", "latency")["rows"]
+    sched = row["sched"]
+    assert sched is not None and sched["frames"] >= 1 and sched["cores"] >= 1
+    for frame in (sched["median"], sched["p99"]):
+        # Both robots' agents computed inside their frame's window, on the cores it had.
+        assert frame["cpu_ms"]["agents"] > 0
+        assert 0 < frame["busy"] <= 1.0 + 1e-3
+    assert sched["median"]["window_ms"] <= sched["p99"]["window_ms"]
+    assert Path(sched["timeline"]).read_bytes()[:4] == b"\x89PNG"
+    assert Path(sched["trace"]).stat().st_size > 0
 
 
 def test_bench_step_replays_both_builds_and_both_reproduce_the_run(tmp_path: Path) -> None:

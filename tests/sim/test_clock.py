@@ -136,6 +136,65 @@ async def test_realtime_frames_integrate_exactly_h() -> None:
     assert report.wall_s == pytest.approx(sc.duration_s)
 
 
+class _Timed(_Recorder):
+    """A :class:`_Recorder` that also keeps when (fake time) each frame was stepped."""
+
+    def __init__(self, sc: Scenario, time: FakeTime) -> None:
+        super().__init__(sc, time)
+        self.stepped: list[list[float]] = []
+
+    def sense(self, t: float) -> SensorBatch:
+        self.stepped.append([])
+        return super().sense(t)
+
+    def step(self, u: FloatArray, h: float) -> None:
+        assert self.time is not None
+        self.stepped[-1].append(self.time.now())
+        super().step(u, h)
+
+
+async def _timed(sc: Scenario, delay: list[float | None]) -> _Timed:
+    time = FakeTime()
+    world = _Timed(sc, time)
+    hub, keys = MemoryHub(), Keys("clock-test")
+    task = asyncio.create_task(_Agents(hub, keys, delay, time).serve())
+    try:
+        await run_sim(hub.bus(), sc, keys, time=time, world=world)
+    finally:
+        task.cancel()
+    return world
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize(
+    ("delay", "first_step", "last_step"),
+    [
+        # every command in by 20 ms: the frame is stepped then, all at once
+        ([0.0, 0.01, 0.02], 0.02, 0.02),
+        # robot 2 straggles to 45 ms: at 30 ms, past half the 50 ms period
+        # (sim.clock.DEFER_PERIODS), the backlog is stepped, then each arrival as it comes
+        ([0.0, 0.03, 0.045], 0.03, 0.045),
+    ],
+)
+async def test_realtime_steps_the_world_once_the_frames_commands_are_in(
+    delay: list[float | None], first_step: float, last_step: float
+) -> None:
+    """The pieces between arrivals are integrated after the frame's last command (or half
+    its period), not at each arrival, where they took a core from agents still computing;
+    they are the same pieces, so the world ends where stepping at each arrival leaves it."""
+    sc = scenario()
+    _, stepwise = await _run(sc, delay)
+    world = await _timed(sc, delay)
+    for k, times in enumerate(world.stepped[1:], 1):
+        arrivals = sorted(times)[:-1]  # the last step is the frame's end
+        assert min(arrivals) == pytest.approx(k * H + first_step), (k, times)
+        assert max(arrivals) == pytest.approx(k * H + last_step), (k, times)
+    assert [[dt for dt, _ in f] for f in world.frames] == [
+        [dt for dt, _ in f] for f in stepwise.frames
+    ]
+    assert np.array_equal(world.p, stepwise.p) and np.array_equal(world.v, stepwise.v)
+
+
 @pytest.mark.asyncio
 async def test_realtime_behind_the_wall_clock_still_integrates_h() -> None:
     sc = scenario(duration_s=0.5, warmup_s=0.1)

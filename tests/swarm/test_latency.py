@@ -94,11 +94,14 @@ def _fake_row(n: int) -> dict[str, Any]:
         "clock": "router",
         "observer_p50_ms": 1.1,
         "observer_p99_ms": 2.5,
+        "sched": None,
     }
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fake: Any) -> list[dict[str, Any]]:
-    def measure(sc: Scenario, n: int, duration_s: float, out_dir: Path, hosts: Any) -> Any:
+    def measure(
+        sc: Scenario, n: int, duration_s: float, out_dir: Path, hosts: Any, perf: Any
+    ) -> Any:
         return fake(n)
 
     monkeypatch.setattr(latency, "_measure", measure)

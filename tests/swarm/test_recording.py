@@ -173,3 +173,22 @@ def test_a_truncated_recording_is_a_clear_error(
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(RecordingError):
         replay(cut)
+
+
+def test_log_time_is_the_samples_arrival_not_when_the_tap_got_to_it(tmp_path: Path) -> None:
+    """A sample that waited 2 s in the tap's queue (a deferring tap) is logged when it came;
+    one without an arrival stamp (an acknowledged request) when it is recorded."""
+    import time
+
+    sc = _short("circle", 1.0)
+    keys = Keys("t2")
+    now_ns = 10**18
+    rec = Recorder(tmp_path / RECORDING, sc, clock=lambda: now_ns)
+    state = encode(StateBroadcast(1, 1, 0, 0.0, (0.0, 0.0), (0.0, 0.0), 0.1, "m", "first"))
+    rec.record(Sample(keys.state(1), state, time.monotonic() - 2.0))
+    rec.record(Sample(keys.state(1), state))
+    rec.close({"swarm_id": "t2", "transport": "memory", "wall_s": 0.0})
+    with (tmp_path / RECORDING).open("rb") as f:
+        logged = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    assert now_ns - 2.1e9 < logged[0] <= now_ns - 2e9
+    assert logged[1] == now_ns

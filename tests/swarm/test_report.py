@@ -289,3 +289,32 @@ def test_the_schema_describes_every_field() -> None:
         ]
         assert not undescribed, (name, undescribed)
     assert defs["Totals"]["properties"]["state_messages"]["minimum"] == 0
+
+
+def test_a_deferring_tap_counts_everything_even_when_stopped_while_it_waits() -> None:
+    """``defer_s`` (the realtime clock's) delays the counting from a frame's start, its
+    ground truth, and loses nothing: what is queued when the tap is cancelled mid-wait is
+    counted too. What comes without a frame's start is counted at once."""
+    keys = Keys("defer")
+    state = encode(StateBroadcast(1, 1, 0, 0.0, (0.0, 0.0), (0.0, 0.0), 0.1, "m", "first"))
+    truth = encode(Truth(0, 0.0, [(0.0, 0.0)] * 2, [(0.0, 0.0)] * 2, [0.0, 0.0]))
+
+    async def main() -> tuple[int, int, int]:
+        hub = MemoryHub()
+        tap = Tap(keys, 2, 10)
+        tap.defer_s = 60.0  # never over within this test
+        tapping = tap.subscribe(hub.bus())
+        bus = hub.bus()
+        bus.publish(keys.state(1), state)
+        await asyncio.sleep(0.01)
+        at_once = tap.samples
+        bus.publish(keys.truth, truth)
+        for _ in range(3):
+            bus.publish(keys.state(1), state)
+        await asyncio.sleep(0.01)  # the tap woke on the frame's start and waits
+        while_waiting = tap.samples
+        tapping.cancel()
+        await asyncio.gather(tapping, return_exceptions=True)
+        return at_once, while_waiting, tap.samples
+
+    assert asyncio.run(main()) == (1, 1, 5)
