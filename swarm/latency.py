@@ -74,6 +74,9 @@ __all__ = [
 
 #: issue 9's goal: sensor-to-command p99 at 4 robots [ms]
 GOAL_P99_MS = 2.0
+#: wall seconds a ``--sched`` trace may outlast the run's duration (start-up, the end of
+#: run) before perf stops by itself
+SCHED_MARGIN_S = 300.0
 
 Clock = Literal["router", "observer"]
 """Whose times a latency is taken from (:func:`latencies_ms`)."""
@@ -300,7 +303,8 @@ def _measure(
     error: str | None = None
     t: Totals | None = None
     robots: list[RobotResult] = []
-    trace = SchedTrace(opts.out_dir / "sched.data", perf) if perf else None
+    limit = duration_s + SCHED_MARGIN_S
+    trace = SchedTrace(opts.out_dir / "sched.data", perf, limit) if perf else None
     offset_ns = monotonic_offset_ns()
     try:
         with trace or contextlib.nullcontext():

@@ -175,12 +175,16 @@ class SchedTrace:
     this process's children seen meanwhile.
 
     Use as a context manager; then :meth:`runs` reads the trace. ``data`` is perf's file
-    (kept: ``perf sched timehist -i data`` or ``perf sched map -i data`` read it too).
+    (kept: ``perf sched timehist -i data`` or ``perf sched map -i data`` read it too);
+    perf stops at the block's end, or after ``limit_s`` if this process is gone.
     """
 
-    def __init__(self, data: Path, perf: str) -> None:
+    def __init__(self, data: Path, perf: str, limit_s: float) -> None:
         self.data = data
         self._perf = perf
+        #: perf stops by itself after this [s, wall]: a bench killed outright must not leave
+        #: a tracer of the whole machine running
+        self.limit_s = limit_s
         self._proc: subprocess.Popen[bytes] | None = None
         #: pid → role of every child seen while tracing (:func:`role_of`)
         self.roles: dict[int, str] = {}
@@ -195,6 +199,7 @@ class SchedTrace:
     def __enter__(self) -> SchedTrace:
         self.data.parent.mkdir(parents=True, exist_ok=True)
         args = [self._perf, "sched", "record", "-k", "mono", "-o", str(self.data)]
+        args += ["--", "sleep", f"{self.limit_s:.0f}"]  # system-wide (-a) for that long
         self._proc = subprocess.Popen(
             args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )

@@ -3,6 +3,7 @@ accounted core by core, and drawn (swarm/sched_trace.py, swarm/latency.py)."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from swarm.sched_trace import (
     SIM,
     ZENOH,
     CpuRun,
+    SchedTrace,
     Window,
     check_perf,
     group_of,
@@ -175,3 +177,33 @@ def test_bench_latency_sched_without_perf_stops_before_any_run(
     err = capsys.readouterr().err
     assert "needs perf" in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())  # nothing was run
+
+
+def test_the_tracer_stops_by_itself_if_the_bench_is_gone(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """perf traces the whole machine: it is started for a bounded time (`-- sleep S`), so
+    a bench killed outright leaves no tracer running; the block's end stops it sooner."""
+    started: list[Any] = []
+
+    class Perf:
+        def __init__(self, args: list[str], **kw: Any) -> None:
+            self.args, self.signals = args, list[int]()
+            started.append(self)
+
+        def poll(self) -> int | None:
+            return None
+
+        def send_signal(self, sig: int) -> None:
+            self.signals.append(sig)
+
+        def wait(self, timeout: float | None = None) -> int:
+            return 0
+
+    monkeypatch.setattr("subprocess.Popen", Perf)
+    with SchedTrace(tmp_path / "sched.data", "/usr/bin/perf", limit_s=320.0):
+        pass
+    (perf,) = started
+    assert perf.args[:3] == ["/usr/bin/perf", "sched", "record"]
+    assert perf.args[-3:] == ["--", "sleep", "320"]
+    assert perf.signals == [signal.SIGINT]
