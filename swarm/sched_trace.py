@@ -148,7 +148,7 @@ def _children(parent: int) -> dict[int, str]:
 
 
 def check_perf() -> str:
-    """The path of ``perf`` once a one-second trace has worked, else a one-line error.
+    """The path of ``perf`` once a probe trace has worked here, else a one-line error.
 
     Raises
     ------
@@ -291,6 +291,11 @@ def _overlap(a0: float, a1: float, b0: float, b1: float) -> float:
     return max(0.0, min(a1, b1) - max(a0, b0))
 
 
+#: [s] no run of a swarm thread is longer than this where it matters: a thread that runs
+#: longer without a switch covers a whole window, and is counted when it ends within reach
+_LONGEST_RUN_S = 1.0
+
+
 def _near(runs: Sequence[CpuRun], ends: Sequence[float], t0: float, t1: float) -> Iterator[CpuRun]:
     """The runs (sorted by their end; ``ends`` theirs) that may overlap [t0, t1]: every run
     that ends after t0, up to the first that ends a long run's length after t1."""
@@ -299,11 +304,6 @@ def _near(runs: Sequence[CpuRun], ends: Sequence[float], t0: float, t1: float) -
         if ends[k] > reach:
             return
         yield runs[k]
-
-
-#: [s] no run of a swarm thread is longer than this where it matters: a thread that runs
-#: longer without a switch covers a whole window, and is counted when it ends within reach
-_LONGEST_RUN_S = 1.0
 
 
 def usage(

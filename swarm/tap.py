@@ -208,12 +208,13 @@ class Tap:
         async def loop() -> None:
             answering = [asyncio.create_task(answer(r)) for r in (served, served_sim)]
             batch: list[Sample] = []
+            truth = self.keys.truth
             try:
                 while True:
                     batch = await sub.batch()
                     if not batch:
                         return
-                    if self.defer_s > 0 and any(s.key == self.keys.truth for s in batch):
+                    if self.defer_s > 0 and any(s.key == truth for s in batch):
                         # a frame's start: its window, and its messages, come in the next ms
                         await asyncio.sleep(self.defer_s)
                         batch += sub.poll()
