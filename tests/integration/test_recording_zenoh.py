@@ -65,3 +65,25 @@ def test_the_recording_reads_back_complete(recorded: tuple[Summary, Path]) -> No
         assert seq == list(range(1, len(seq) + 1)), topic
     for r in summary.robots:
         assert r.state_messages == len(seqs[f"swarm/v1/{summary.swarm_id}/robot/{r.id}/state"])
+
+
+def test_a_realtime_run_counts_and_records_every_message(tmp_path: Path) -> None:
+    """On the realtime clock the tap defers its work half a period from each frame's start
+    (swarm.tap.Tap.defer_s): deferred, nothing may go uncounted or unrecorded, up to the
+    run's last messages."""
+    summary = run_swarm(tmp_path, "circle", "--duration", "6", "--clock", "realtime")
+    assert summary.clock == "realtime" and summary.totals.tap_overflowed == 0
+    counts: collections.Counter[str] = collections.Counter()
+    truth_frames = []
+    with (tmp_path / "run.mcap").open("rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            counts[channel.topic] += 1
+            if schema is not None and schema.name == "swarm.Truth":
+                truth_frames.append(json.loads(msg.data)["frame"])
+    assert counts == collections.Counter(summary.messages_by_key)
+    frames, robots = summary.totals.frames, summary.robots_count
+    assert sorted(truth_frames) == list(range(frames))
+    assert sum(n for k, n in counts.items() if k.endswith("/sensors")) == frames * robots
+    for r in summary.robots:
+        # what the tap saw is what each agent says it sent
+        assert r.final_status and r.state_messages == r.triggers > 0, r
