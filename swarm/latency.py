@@ -186,9 +186,11 @@ class LatencyReport(msgspec.Struct, frozen=True, tag_field="schema", tag="swarm.
     clock: Annotated[Literal["realtime"], Meta(description="the sim's clock mode")]
 
 
-def stamped_pairs(
-    records: Sequence[Arrival], clock: Clock = "router"
-) -> dict[tuple[int, int], tuple[float, float]]:
+Pairs = dict[tuple[int, int], tuple[float, float]]
+"""(robot, frame) → (its sensor frame's arrival, its command's), by one clock."""
+
+
+def stamped_pairs(records: Sequence[Arrival], clock: Clock = "router") -> Pairs:
     """Each (robot, frame) seen both as a sensor frame and as a command: the first arrival
     of each, by ``clock`` ("router": its stamps [ns], pairs either of which it did not
     stamp left out; "observer": the callback's times [s]). A command before its frame is
@@ -216,16 +218,21 @@ def stamped_pairs(
 def latencies_ms(records: Sequence[Arrival], clock: Clock = "router") -> list[float]:
     """Sensor frame → command latency of every (robot, frame) seen both ways [ms]
     (:func:`stamped_pairs`)."""
+    return _pair_latencies_ms(stamped_pairs(records, clock), clock)
+
+
+def _pair_latencies_ms(pairs: Pairs, clock: Clock) -> list[float]:
     to_ms = 1e-6 if clock == "router" else 1e3
-    return [to_ms * (t1 - t0) for t0, t1 in stamped_pairs(records, clock).values()]
+    return [to_ms * (t1 - t0) for t0, t1 in pairs.values()]
 
 
-def frame_windows(records: Sequence[Arrival], offset_ns: int) -> list[Window]:
-    """Each frame's window by the router's stamps, on CLOCK_MONOTONIC (the stamps minus
-    ``offset_ns``, :func:`swarm.sched_trace.monotonic_offset_ns`): its first sensor
-    frame's arrival to its last command's, over the robots paired for it."""
+def frame_windows(pairs: Pairs, offset_ns: int) -> list[Window]:
+    """Each frame's window by the router's stamps (``pairs``, :func:`stamped_pairs` by the
+    router's clock), on CLOCK_MONOTONIC (the stamps minus ``offset_ns``,
+    :func:`swarm.sched_trace.monotonic_offset_ns`): its first sensor frame's arrival to its
+    last command's, over the robots paired for it."""
     by_frame: dict[int, list[tuple[float, float]]] = {}
-    for (_, frame), (t0, t1) in stamped_pairs(records, "router").items():
+    for (_, frame), (t0, t1) in pairs.items():
         by_frame.setdefault(frame, []).append(((t0 - offset_ns) * 1e-9, (t1 - offset_ns) * 1e-9))
     return [
         Window(f, min(p[0] for p in pairs), max(p[1] for p in pairs), tuple(p[1] for p in pairs))
@@ -319,8 +326,9 @@ def _measure(
         print(f"bench: {n} robots: {error}; latencies from the observer only", file=sys.stderr)
     finally:
         log.close()
+    routed_pairs = stamped_pairs(log.records, "router")
     observed = np.array(latencies_ms(log.records, "observer"))
-    routed = np.array(latencies_ms(log.records, "router"))
+    routed = np.array(_pair_latencies_ms(routed_pairs, "router"))
     clock: Clock = "router" if routed.size else "observer"  # a router stamping nothing
     lat = routed if routed.size else observed
     if not lat.size:
@@ -344,12 +352,12 @@ def _measure(
         "clock": clock,
         "observer_p50_ms": round(float(np.percentile(observed, 50)), 3),
         "observer_p99_ms": round(float(np.percentile(observed, 99)), 3),
-        "sched": _scheduled(trace, log.records, offset_ns, opts.out_dir),
+        "sched": _scheduled(trace, routed_pairs, offset_ns, opts.out_dir),
     }
 
 
 def _scheduled(
-    trace: SchedTrace | None, records: Sequence[Arrival], offset_ns: int, out_dir: Path
+    trace: SchedTrace | None, routed: Pairs, offset_ns: int, out_dir: Path
 ) -> dict[str, Any] | None:
     """The trace's summary of the run's frame windows (None if not traced, or no window
     lies inside the trace)."""
@@ -359,7 +367,7 @@ def _scheduled(
         runs = trace.runs()
     except RuntimeError as exc:
         raise RunError(str(exc)) from exc
-    windows = frame_windows(records, offset_ns)
+    windows = frame_windows(routed, offset_ns)
     summary = summarise(runs, windows, trace.roles, os.getpid(), out_dir, trace.data)
     return None if summary is None else msgspec.to_builtins(summary)
 

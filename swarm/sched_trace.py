@@ -46,6 +46,7 @@ __all__ = [
     "FrameUsage",
     "SchedSummary",
     "SchedTrace",
+    "Trace",
     "Window",
     "check_perf",
     "describe",
@@ -218,13 +219,13 @@ class SchedTrace:
                 self._proc.wait()
 
     def runs(self) -> list[CpuRun]:
-        """Every thread's runs in the trace (``perf sched timehist``), by their end."""
+        """Every thread's runs in the trace (``perf sched timehist``)."""
         args = [self._perf, "sched", "timehist", "-i", str(self.data)]
         done = subprocess.run(args, capture_output=True, check=False)
         if done.returncode != 0:
             lines = done.stderr.decode(errors="replace").strip().splitlines() or ["no message"]
             raise RuntimeError(f"perf sched timehist -i {self.data} failed: {lines[-1]}")
-        return sorted(parse_timehist(done.stdout.decode(errors="replace")), key=lambda r: r.end)
+        return parse_timehist(done.stdout.decode(errors="replace"))
 
 
 class Window(NamedTuple):
@@ -296,30 +297,37 @@ def _overlap(a0: float, a1: float, b0: float, b1: float) -> float:
 _LONGEST_RUN_S = 1.0
 
 
-def _near(runs: Sequence[CpuRun], ends: Sequence[float], t0: float, t1: float) -> Iterator[CpuRun]:
-    """The runs (sorted by their end; ``ends`` theirs) that may overlap [t0, t1]: every run
-    that ends after t0, up to the first that ends a long run's length after t1."""
-    reach = t1 + _LONGEST_RUN_S
-    for k in range(bisect.bisect_right(ends, t0), len(runs)):
-        if ends[k] > reach:
-            return
-        yield runs[k]
+class Trace(NamedTuple):
+    """The threads' runs sorted by their end, with what every window's accounting reads."""
+
+    runs: list[CpuRun]
+    ends: list[float]  #: each run's end, for bisection
+    cores: int  #: the cores the trace saw
+    first: float  #: [s, CLOCK_MONOTONIC] when the trace's first run started
+
+    @classmethod
+    def of(cls, runs: Sequence[CpuRun]) -> Trace:
+        ordered = sorted(runs, key=lambda r: r.end)
+        cores = max((r.cpu for r in ordered), default=0) + 1
+        first = min((r.start for r in ordered), default=0.0)
+        return cls(ordered, [r.end for r in ordered], cores, first)
+
+    def near(self, t0: float, t1: float) -> Iterator[CpuRun]:
+        """The runs that may overlap [t0, t1]: every run that ends after t0, up to the
+        first that ends a long run's length after t1."""
+        reach = t1 + _LONGEST_RUN_S
+        for k in range(bisect.bisect_right(self.ends, t0), len(self.runs)):
+            if self.ends[k] > reach:
+                return
+            yield self.runs[k]
 
 
-def usage(
-    runs: Sequence[CpuRun],
-    window: Window,
-    roles: Mapping[int, str],
-    swarm_pid: int,
-    cores: int,
-    ends: Sequence[float] | None = None,
-) -> FrameUsage:
+def usage(trace: Trace, window: Window, roles: Mapping[int, str], swarm_pid: int) -> FrameUsage:
     """The CPU of each group in ``window``, the agents' wait for a core, and how busy the
-    cores were (``runs`` sorted by their end; ``ends`` theirs, computed if not given)."""
-    ends = [r.end for r in runs] if ends is None else ends
+    trace's cores were."""
     cpu = dict.fromkeys(GROUPS, 0.0)
     wait = 0.0
-    for r in _near(runs, ends, window.start, window.end):
+    for r in trace.near(window.start, window.end):
         group = group_of(r, roles, swarm_pid)
         cpu[group] += _overlap(r.start, r.end, window.start, window.end)
         if group == AGENTS:
@@ -332,16 +340,15 @@ def usage(
         window_ms=round(1e3 * length, 3),
         cpu_ms={g: round(1e3 * v, 3) for g, v in cpu.items()},
         agents_wait_ms=round(1e3 * wait, 3),
-        busy=round(total / (cores * length), 3) if length > 0 else 0.0,
+        busy=round(total / (trace.cores * length), 3) if length > 0 else 0.0,
     )
 
 
-def traced(windows: Sequence[Window], runs: Sequence[CpuRun]) -> list[Window]:
+def traced(windows: Sequence[Window], trace: Trace) -> list[Window]:
     """The windows that lie inside the trace."""
-    if not runs:
+    if not trace.runs:
         return []
-    first, last = min(r.start for r in runs), runs[-1].end
-    return [w for w in windows if first <= w.start and w.end <= last]
+    return [w for w in windows if trace.first <= w.start and w.end <= trace.ends[-1]]
 
 
 def summarise(
@@ -352,20 +359,20 @@ def summarise(
     out_dir: Path,
     trace: Path,
 ) -> SchedSummary | None:
-    """Every window's usage; the median and the 99th-percentile frame drawn to
-    ``out_dir/timeline.png``. None if no window lies inside the trace."""
-    inside = sorted(traced(windows, runs), key=lambda w: w.end - w.start)
+    """Every window's usage (``runs`` in any order); the median and the 99th-percentile
+    frame drawn to ``out_dir/timeline.png``. None if no window lies inside the trace."""
+    timeline = Trace.of(runs)
+    inside = sorted(traced(windows, timeline), key=lambda w: w.end - w.start)
     if not inside:
         return None
-    cores = max(r.cpu for r in runs) + 1
-    ends = [r.end for r in runs]
-    used = [usage(runs, w, roles, swarm_pid, cores, ends) for w in inside]
+    used = [usage(timeline, w, roles, swarm_pid) for w in inside]
     pick = [int(np.percentile(np.arange(len(inside)), q, method="nearest")) for q in (50, 99)]
-    path = plot_timeline(runs, [inside[k] for k in pick], [used[k] for k in pick], roles,
-                         swarm_pid, out_dir / "timeline.png")  # fmt: skip
+    names = ("median", "99th-percentile")
+    panels = [(name, inside[k], used[k]) for name, k in zip(names, pick, strict=True)]
+    path = plot_timeline(timeline, panels, roles, swarm_pid, out_dir / "timeline.png")
     return SchedSummary(
         frames=len(inside),
-        cores=cores,
+        cores=timeline.cores,
         median=used[pick[0]],
         p99=used[pick[1]],
         mean_cpu_ms={g: round(float(np.mean([u.cpu_ms[g] for u in used])), 3) for g in GROUPS},
@@ -402,38 +409,36 @@ def _legend(seen: Mapping[str, str], agents: Sequence[str]) -> tuple[list[Any], 
     """The legend's patches and names: each agent while few, else one entry for all."""
     from matplotlib.patches import Rectangle
 
-    names = [a for a in agents if a in seen]
-    if len(names) > _LEGEND_AGENTS:
-        first = seen[names[0]]
-        names, seen = [f"agents ({len(names)}, colours repeating)"], {**seen}
-        seen[names[0]] = first
-    names += [k for k in (*_FIXED_COLOURS, "other") if k in seen]
-    return [Rectangle((0, 0), 1, 1, color=seen[k]) for k in names], names
+    shown = [a for a in agents if a in seen]
+    entries = [(a, seen[a]) for a in shown]
+    if len(shown) > _LEGEND_AGENTS:
+        entries = [(f"agents ({len(shown)}, colours repeating)", seen[shown[0]])]
+    entries += [(k, seen[k]) for k in (*_FIXED_COLOURS, "other") if k in seen]
+    return [Rectangle((0, 0), 1, 1, color=c) for _, c in entries], [n for n, _ in entries]
 
 
 def plot_timeline(
-    runs: Sequence[CpuRun],
-    windows: Sequence[Window],
-    used: Sequence[FrameUsage],
+    trace: Trace,
+    panels: Sequence[tuple[str, Window, FrameUsage]],
     roles: Mapping[int, str],
     swarm_pid: int,
     path: Path,
 ) -> Path:
-    """Each window, core by core: every thread's runs coloured by process, the frames'
-    arrival at the router (0) and each command's (dotted). One panel per window."""
+    """Each (name, window, its usage), core by core: every thread's runs coloured by
+    process, the frames' arrival at the router (0) and each command's (dotted)."""
     import matplotlib.pyplot as plt
 
-    from swarm.plots import DPI  # and matplotlib's file-only backend
+    from swarm.plots import DPI, _save  # and matplotlib's file-only backend
 
     agents = sorted({r for r in roles.values() if r.startswith("agent")}, key=_agent_order)
-    cores = max(r.cpu for r in runs) + 1
-    fig, axes = plt.subplots(len(windows), 1, figsize=(10, 1.2 + 1.1 * cores * len(windows)))
+    cores = trace.cores
+    size = (10, 1.2 + 1.1 * cores * len(panels))
+    fig, axes = plt.subplots(len(panels), 1, figsize=size, dpi=DPI)
     axes = np.atleast_1d(axes)
-    ends = [r.end for r in runs]
     seen: dict[str, str] = {}
-    for ax, w, u, name in zip(axes, windows, used, ("median", "99th-percentile"), strict=False):
+    for ax, (name, w, u) in zip(axes, panels, strict=True):
         margin = 0.1 * (w.end - w.start) + 2e-4
-        for r in _near(runs, ends, w.start - margin, w.end + margin):
+        for r in trace.near(w.start - margin, w.end + margin):
             a, b = max(r.start, w.start - margin), min(r.end, w.end + margin)
             if b <= a:
                 continue
@@ -461,10 +466,7 @@ def plot_timeline(
     fig.legend(handles, names, loc="lower center", ncol=min(6, len(handles)), fontsize=8,
                frameon=False)  # fmt: skip
     fig.tight_layout(rect=(0, 0.04 + 0.035 * rows, 1, 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _agent_order(role: str) -> int:

@@ -15,7 +15,7 @@ from protocol.keys import Keys
 from protocol.messages import Command, SensorFrame
 from protocol.transport_bench import Arrival
 from swarm.cli import main
-from swarm.latency import frame_windows
+from swarm.latency import frame_windows, stamped_pairs
 from swarm.sched_trace import (
     AGENTS,
     OTHER,
@@ -24,6 +24,7 @@ from swarm.sched_trace import (
     ZENOH,
     CpuRun,
     SchedTrace,
+    Trace,
     Window,
     check_perf,
     group_of,
@@ -102,7 +103,7 @@ def test_a_window_counts_what_ran_in_it_and_what_the_agents_waited() -> None:
         ],
         key=lambda r: r.end,
     )
-    u = usage(runs, w, ROLES, SWARM, cores=2)
+    u = usage(Trace.of(runs), w, ROLES, SWARM)  # two cores ran something
     assert u.frame == 7 and u.window_ms == pytest.approx(4.0)
     assert u.cpu_ms == pytest.approx({AGENTS: 5.0, SIM: 1.0, ZENOH: 1.0, PYTHON: 0.0, OTHER: 0.0})
     assert u.agents_wait_ms == pytest.approx(1.0)
@@ -143,7 +144,7 @@ def test_frame_windows_span_a_frames_first_sensor_frame_to_its_last_command() ->
         at(keys.cmd(0), encode(Command(0, 5, (0.0, 0.0))), 3.0),
         at(keys.sensors(0), frame(0, 6), 100.0),  # no command: no window
     ]
-    (w,) = frame_windows(records, offset)
+    (w,) = frame_windows(stamped_pairs(records), offset)
     assert w.frame == 5
     assert (w.start, w.end) == pytest.approx((0.0, 0.003))
     assert sorted(w.commands) == pytest.approx([0.0015, 0.003])
